@@ -1,0 +1,106 @@
+//! Receding-horizon execution of action chunks.
+//!
+//! A policy predicts `horizon` actions from an observation taken at tick `t0`; the agent executes up to
+//! `n_execute` of them, one per control tick, then asks for a new chunk. When inference takes longer than a
+//! tick, the actions whose time already passed are skipped so the executed action always belongs to the
+//! current tick (latency-aware alignment), and the new chunk replaces the old one without a jump back in time.
+
+use std::collections::VecDeque;
+
+#[derive(Debug, Clone)]
+pub struct ChunkQueue<A> {
+    /// (tick the action is meant for, action)
+    actions: VecDeque<(u64, A)>,
+    n_execute: usize,
+    executed_since_refill: usize,
+    pub skipped_late: u64,
+    pub underruns: u64,
+}
+
+impl<A: Clone> ChunkQueue<A> {
+    pub fn new(n_execute: usize) -> Self {
+        Self { actions: VecDeque::new(), n_execute: n_execute.max(1), executed_since_refill: 0, skipped_late: 0, underruns: 0 }
+    }
+
+    /// Installs a chunk predicted from the observation at `observed_tick`, now that it is `now_tick`.
+    /// Actions meant for ticks before `now_tick` are dropped; at most `n_execute` from the observation are kept.
+    pub fn install(&mut self, chunk: Vec<A>, observed_tick: u64, now_tick: u64) {
+        self.actions.clear();
+        let late = now_tick.saturating_sub(observed_tick) as usize;
+        let keep_until = self.n_execute.max(late + 1).min(chunk.len());
+        for (i, a) in chunk.into_iter().enumerate().take(keep_until) {
+            let tick = observed_tick + i as u64;
+            if tick < now_tick {
+                self.skipped_late += 1;
+                continue;
+            }
+            self.actions.push_back((tick, a));
+        }
+        self.executed_since_refill = 0;
+    }
+
+    /// The action for `now_tick`, dropping any that are overdue. `None` when the chunk ran out.
+    pub fn pop(&mut self, now_tick: u64) -> Option<A> {
+        while let Some((tick, _)) = self.actions.front() {
+            if *tick < now_tick {
+                self.actions.pop_front();
+                self.skipped_late += 1;
+            } else {
+                break;
+            }
+        }
+        match self.actions.front() {
+            Some((tick, _)) if *tick == now_tick => {
+                self.executed_since_refill += 1;
+                self.actions.pop_front().map(|(_, a)| a)
+            }
+            _ => {
+                self.underruns += 1;
+                None
+            }
+        }
+    }
+
+    /// True when a new chunk should be requested (the executed part is used up).
+    pub fn needs_refill(&self) -> bool {
+        self.actions.is_empty() || self.executed_since_refill >= self.n_execute
+    }
+
+    pub fn clear(&mut self) {
+        self.actions.clear();
+        self.executed_since_refill = 0;
+    }
+
+    pub fn len(&self) -> usize {
+        self.actions.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.actions.is_empty()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn on_time_chunk_executes_n_actions_in_order() {
+        let mut q = ChunkQueue::new(8);
+        q.install((0..16).collect(), 10, 10);
+        let got: Vec<_> = (10..18).map(|t| q.pop(t).unwrap()).collect();
+        assert_eq!(got, (0..8).collect::<Vec<_>>());
+        assert!(q.needs_refill());
+        assert_eq!(q.pop(18), None);
+    }
+
+    #[test]
+    fn late_chunk_skips_the_past_and_stays_aligned() {
+        let mut q = ChunkQueue::new(8);
+        // Inference took 3 ticks: actions 0..3 belong to the past.
+        q.install((0..16).collect(), 10, 13);
+        assert_eq!(q.skipped_late, 3);
+        assert_eq!(q.pop(13), Some(3));
+        assert_eq!(q.pop(15), Some(5), "a missed tick skips its action, it does not replay it");
+    }
+}

@@ -1,0 +1,347 @@
+//! Configuration: one TOML file shared by every program, each reading its own section.
+//!
+//! Unknown fields are refused with the field's name (serde `deny_unknown_fields`), and values are checked
+//! after parsing, naming the dotted path of the bad field. `--print-config` prints the effective file.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config {path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("config {path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("config field `{field}`: {reason}")]
+    Invalid { field: String, reason: String },
+}
+
+fn invalid(field: &str, reason: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid { field: field.to_string(), reason: reason.into() }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FalconConfig {
+    /// Robot namespace: every key lives under `falcon/{robot}/`.
+    pub robot: String,
+    pub zenoh: ZenohConfig,
+    pub clock: ClockConfig,
+    pub safety: SafetyConfig,
+    pub limits: Limits,
+    pub rates: Rates,
+    pub coordinator: CoordinatorSection,
+    pub agent_arm: AgentSection,
+    pub agent_base: AgentSection,
+}
+
+impl Default for FalconConfig {
+    fn default() -> Self {
+        Self {
+            robot: "falcon".into(),
+            zenoh: ZenohConfig::default(),
+            clock: ClockConfig::default(),
+            safety: SafetyConfig::default(),
+            limits: Limits::default(),
+            rates: Rates::default(),
+            coordinator: CoordinatorSection::default(),
+            agent_arm: AgentSection::default(),
+            agent_base: AgentSection::default(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ZenohMode {
+    Peer,
+    Client,
+    Router,
+}
+
+/// How this program's Zenoh session joins the network.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ZenohConfig {
+    /// `peer` (direct links), `client` (through a router) or `router`.
+    pub mode: ZenohMode,
+    /// Endpoints to listen on, e.g. `tcp/0.0.0.0:7447`. Empty: Zenoh's default for the mode.
+    pub listen: Vec<String>,
+    /// Endpoints to connect to, e.g. `tcp/192.168.1.10:7447` (the router or a peer).
+    pub connect: Vec<String>,
+    /// Multicast scouting finds peers on the LAN automatically; off by default so deployments are explicit.
+    pub multicast_scouting: bool,
+    /// A full Zenoh json5 config (TLS, access control, ...). Fields above, when set, override it.
+    pub config_file: Option<PathBuf>,
+}
+
+impl Default for ZenohConfig {
+    fn default() -> Self {
+        Self { mode: ZenohMode::Peer, listen: vec![], connect: vec![], multicast_scouting: false, config_file: None }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ClockSource {
+    /// Wall-clock time (real robot, real-time simulator).
+    Wall,
+    /// Simulated time from the `clock` key (lockstep simulator), like ROS `use_sim_time`.
+    Sim,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ClockConfig {
+    pub source: ClockSource,
+}
+
+impl Default for ClockConfig {
+    fn default() -> Self {
+        Self { source: ClockSource::Wall }
+    }
+}
+
+/// Watchdog timeouts (DESIGN.md, safety behaviour).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    /// `z_t` older than this puts both agents in safe-stop.
+    pub latent_timeout_ms: u64,
+    /// An agent's own camera older than this puts it in safe-stop.
+    pub camera_timeout_ms: u64,
+    /// Own proprioception older than this puts the agent in safe-stop.
+    pub state_timeout_ms: u64,
+    /// Whether agents require `z_t` at all (false for the no-coordinator baselines and ablations).
+    pub require_latent: bool,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self { latent_timeout_ms: 300, camera_timeout_ms: 300, state_timeout_ms: 300, require_latent: true }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Limits {
+    pub base: BaseLimits,
+    pub arm: ArmLimits,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self { base: BaseLimits::default(), arm: ArmLimits::default() }
+    }
+}
+
+/// Command limits for `a_quad`, each `[min, max]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BaseLimits {
+    /// Forward velocity, m/s.
+    pub vx: [f32; 2],
+    /// Lateral velocity, m/s.
+    pub vy: [f32; 2],
+    /// Yaw rate, rad/s.
+    pub wz: [f32; 2],
+    /// Body pitch, rad.
+    pub pitch: [f32; 2],
+    /// Body height, m.
+    pub height: [f32; 2],
+    /// Height held when nothing else is known (startup before the first base state).
+    pub nominal_height: f32,
+}
+
+impl Default for BaseLimits {
+    fn default() -> Self {
+        Self {
+            vx: [-0.5, 0.8],
+            vy: [-0.4, 0.4],
+            wz: [-1.0, 1.0],
+            pitch: [-0.35, 0.35],
+            height: [0.20, 0.36],
+            nominal_height: 0.30,
+        }
+    }
+}
+
+/// Arm limits: the workspace box in the arm base frame and the interpolator's speeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ArmLimits {
+    pub workspace_min: [f32; 3],
+    pub workspace_max: [f32; 3],
+    /// Gripper opening `[min, max]` in metres.
+    pub gripper: [f32; 2],
+    /// Largest end-effector speed the 100 Hz interpolator commands, m/s.
+    pub max_linear_speed: f32,
+    /// Largest end-effector rotation speed, rad/s.
+    pub max_angular_speed: f32,
+}
+
+impl Default for ArmLimits {
+    fn default() -> Self {
+        Self {
+            workspace_min: [-0.10, -0.55, -0.45],
+            workspace_max: [0.65, 0.55, 0.60],
+            gripper: [0.0, 0.08],
+            max_linear_speed: 0.6,
+            max_angular_speed: 2.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Rates {
+    /// Diffusion-policy tick of both agents, Hz (paper: 10 Hz).
+    pub policy_hz: f64,
+    /// Arm end-effector interpolation and joint-command rate, Hz.
+    pub arm_driver_hz: f64,
+    /// Rate at which the base side sends `a_quad` to the LLC, Hz.
+    pub base_cmd_hz: f64,
+    /// Rate at which the coordinator publishes `z_t`, Hz (at least 10).
+    pub latent_hz: f64,
+}
+
+impl Default for Rates {
+    fn default() -> Self {
+        Self { policy_hz: 10.0, arm_driver_hz: 100.0, base_cmd_hz: 50.0, latent_hz: 10.0 }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CoordinatorSection {
+    /// Coordinator checkpoint directory (adapter + phase head + CLIP reference).
+    pub model: Option<PathBuf>,
+    /// Task id whose instruction and phases the coordinator encodes (`t1`, `t2`).
+    pub task: String,
+}
+
+impl Default for CoordinatorSection {
+    fn default() -> Self {
+        Self { model: None, task: "t1".into() }
+    }
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AgentSection {
+    /// Policy checkpoint directory of this agent.
+    pub policy: Option<PathBuf>,
+}
+
+impl FalconConfig {
+    /// Reads, parses and validates a config file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.into(), source })?;
+        Self::parse(&text, path)
+    }
+
+    pub fn parse(text: &str, origin: &Path) -> Result<Self, ConfigError> {
+        let config: FalconConfig =
+            toml::from_str(text).map_err(|e| ConfigError::Parse { path: origin.into(), message: e.to_string() })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("config is always serialisable")
+    }
+
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        crate::keys::Keys::new(&self.robot).map_err(|e| invalid("robot", e.to_string()))?;
+        let s = &self.safety;
+        for (field, ms) in [
+            ("safety.latent_timeout_ms", s.latent_timeout_ms),
+            ("safety.camera_timeout_ms", s.camera_timeout_ms),
+            ("safety.state_timeout_ms", s.state_timeout_ms),
+        ] {
+            if ms == 0 || ms > 60_000 {
+                return Err(invalid(field, format!("{ms} outside 1..=60000")));
+            }
+        }
+        let b = &self.limits.base;
+        for (field, r) in [
+            ("limits.base.vx", b.vx),
+            ("limits.base.vy", b.vy),
+            ("limits.base.wz", b.wz),
+            ("limits.base.pitch", b.pitch),
+            ("limits.base.height", b.height),
+            ("limits.arm.gripper", self.limits.arm.gripper),
+        ] {
+            check_range(field, r)?;
+        }
+        if !(b.height[0]..=b.height[1]).contains(&b.nominal_height) {
+            return Err(invalid("limits.base.nominal_height", "outside limits.base.height"));
+        }
+        let a = &self.limits.arm;
+        for i in 0..3 {
+            check_range("limits.arm.workspace_min/max", [a.workspace_min[i], a.workspace_max[i]])?;
+        }
+        for (field, v) in [
+            ("limits.arm.max_linear_speed", a.max_linear_speed),
+            ("limits.arm.max_angular_speed", a.max_angular_speed),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(invalid(field, "must be positive"));
+            }
+        }
+        let r = &self.rates;
+        for (field, hz) in [
+            ("rates.policy_hz", r.policy_hz),
+            ("rates.arm_driver_hz", r.arm_driver_hz),
+            ("rates.base_cmd_hz", r.base_cmd_hz),
+            ("rates.latent_hz", r.latent_hz),
+        ] {
+            if !(hz.is_finite() && hz > 0.0 && hz <= 10_000.0) {
+                return Err(invalid(field, format!("{hz} outside (0, 10000]")));
+            }
+        }
+        if r.latent_hz < 10.0 {
+            return Err(invalid("rates.latent_hz", "the coordinator must publish z_t at 10 Hz or more"));
+        }
+        if self.coordinator.task.is_empty() {
+            return Err(invalid("coordinator.task", "must name a task"));
+        }
+        Ok(())
+    }
+}
+
+fn check_range(field: &str, [min, max]: [f32; 2]) -> Result<(), ConfigError> {
+    if !(min.is_finite() && max.is_finite() && min <= max) {
+        return Err(invalid(field, format!("[{min}, {max}] is not an ordered finite range")));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_field_is_refused_by_name() {
+        let err = FalconConfig::parse("[safety]\nlatent_timeout_msec = 5\n", Path::new("x.toml")).unwrap_err();
+        assert!(err.to_string().contains("latent_timeout_msec"), "{err}");
+    }
+
+    #[test]
+    fn bad_value_names_the_dotted_field() {
+        let err = FalconConfig::parse("[limits.base]\nvx = [1.0, -1.0]\n", Path::new("x.toml")).unwrap_err();
+        assert!(err.to_string().contains("limits.base.vx"), "{err}");
+        let err = FalconConfig::parse("[rates]\nlatent_hz = 2.0\n", Path::new("x.toml")).unwrap_err();
+        assert!(err.to_string().contains("rates.latent_hz"), "{err}");
+    }
+
+    #[test]
+    fn printed_config_parses_back_to_the_same_value() {
+        let mut c = FalconConfig::default();
+        c.robot = "go2".into();
+        c.zenoh.connect = vec!["tcp/10.0.0.2:7447".into()];
+        let back = FalconConfig::parse(&c.to_toml(), Path::new("printed")).unwrap();
+        assert_eq!(back, c);
+    }
+}

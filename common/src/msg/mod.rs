@@ -1,0 +1,21 @@
+//! Wire types: every payload that crosses a process boundary.
+//!
+//! Each type implements [`WireMessage`](crate::codec::WireMessage): a message kind, a size bound and a
+//! validation that rejects non-finite numbers, wrong dimensions and out-of-range values before anything
+//! downstream (policy, driver) sees the value.
+
+mod camera;
+mod command;
+mod control;
+mod latent;
+mod pose;
+mod state;
+
+pub use camera::{Camera, CameraFrame, MAX_IMAGE_BYTES, MAX_IMAGE_SIDE};
+pub use command::{
+    ArmJointCommand, ArmTarget, BaseCommand, CommandSource, LegJointCommand, ARM_JOINTS, LEG_JOINTS,
+};
+pub use control::{ClockTick, EStop, EpisodeControl, StageResult};
+pub use latent::{Latent, LATENT_DIM, MAX_PHASES};
+pub use pose::Pose;
+pub use state::{ArmState, BaseState};

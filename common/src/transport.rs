@@ -1,0 +1,341 @@
+//! A program's Zenoh node: typed publishers and subscribers over the codec, drop counters, a liveliness token
+//! and an introspection queryable that reports every key the program declared.
+//!
+//! All declarations go through [`Node`], so the introspection report is the complete list of what a program
+//! reads and writes: the isolation test relies on that.
+
+use std::collections::BTreeMap;
+use std::marker::PhantomData;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+
+use anyhow::Context;
+use serde::Serialize;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::Wait;
+
+use crate::clock::Clock;
+use crate::codec::{self, DropReason, WireMessage};
+use crate::config::{FalconConfig, ZenohConfig, ZenohMode};
+use crate::keys::{Keys, Role};
+
+/// Per-key receive counters.
+#[derive(Debug, Default)]
+pub struct KeyCounters {
+    pub received: AtomicU64,
+    pub oversized: AtomicU64,
+    pub malformed: AtomicU64,
+    pub version: AtomicU64,
+    pub invalid: AtomicU64,
+}
+
+impl KeyCounters {
+    fn count_drop(&self, reason: DropReason) -> u64 {
+        let counter = match reason {
+            DropReason::Oversized => &self.oversized,
+            DropReason::Malformed => &self.malformed,
+            DropReason::Version => &self.version,
+            DropReason::Invalid => &self.invalid,
+        };
+        counter.fetch_add(1, Ordering::Relaxed) + 1
+    }
+
+    pub fn dropped(&self) -> u64 {
+        [&self.oversized, &self.malformed, &self.version, &self.invalid].iter().map(|c| c.load(Ordering::Relaxed)).sum()
+    }
+}
+
+/// What a node reports about itself on its introspection key.
+#[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
+pub struct Introspection {
+    pub role: String,
+    pub zid: String,
+    pub subscriptions: Vec<String>,
+    pub publications: Vec<String>,
+    /// key -> [received, oversized, malformed, version, invalid]
+    pub counters: BTreeMap<String, [u64; 5]>,
+    /// Program-specific status (safety state, policy, ...).
+    pub status: serde_json::Value,
+}
+
+#[derive(Debug, Default)]
+struct Registry {
+    subscriptions: Mutex<Vec<String>>,
+    publications: Mutex<Vec<String>>,
+    counters: Mutex<BTreeMap<String, Arc<KeyCounters>>>,
+    status: Mutex<serde_json::Value>,
+}
+
+impl Registry {
+    fn counters_for(&self, key: &str) -> Arc<KeyCounters> {
+        self.counters.lock().unwrap().entry(key.to_string()).or_default().clone()
+    }
+}
+
+/// One program's connection to the system.
+pub struct Node {
+    session: zenoh::Session,
+    keys: Keys,
+    role: Role,
+    clock: Clock,
+    registry: Arc<Registry>,
+    _alive: zenoh::liveliness::LivelinessToken,
+    _introspect: zenoh::query::Queryable<()>,
+}
+
+/// Builds the Zenoh session config from our config section (a json5 file first, explicit fields on top).
+pub fn zenoh_config(z: &ZenohConfig) -> anyhow::Result<zenoh::Config> {
+    let mut c = match &z.config_file {
+        Some(path) => zenoh::Config::from_file(path)
+            .map_err(|e| anyhow::anyhow!("zenoh.config_file {}: {e}", path.display()))?,
+        None => zenoh::Config::default(),
+    };
+    let mode = match z.mode {
+        ZenohMode::Peer => "peer",
+        ZenohMode::Client => "client",
+        ZenohMode::Router => "router",
+    };
+    let set = |c: &mut zenoh::Config, key: &str, value: String| {
+        c.insert_json5(key, &value).map_err(|e| anyhow::anyhow!("zenoh setting {key} = {value}: {e}"))
+    };
+    set(&mut c, "mode", format!("{mode:?}"))?;
+    if !z.listen.is_empty() {
+        set(&mut c, "listen/endpoints", serde_json::to_string(&z.listen)?)?;
+    }
+    if !z.connect.is_empty() {
+        set(&mut c, "connect/endpoints", serde_json::to_string(&z.connect)?)?;
+    }
+    set(&mut c, "scouting/multicast/enabled", z.multicast_scouting.to_string())?;
+    Ok(c)
+}
+
+impl Node {
+    pub fn open(config: &FalconConfig, role: Role, clock: Clock) -> anyhow::Result<Node> {
+        let keys = Keys::new(&config.robot)?;
+        let session = zenoh::open(zenoh_config(&config.zenoh)?)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))?;
+        let registry = Arc::new(Registry::default());
+        let alive = session
+            .liveliness()
+            .declare_token(keys.alive(role))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring liveliness token: {e}"))?;
+        let introspect = {
+            let registry = registry.clone();
+            let zid = session.zid().to_string();
+            session
+                .declare_queryable(keys.introspect(role))
+                .callback(move |query| {
+                    let report = introspection(&registry, role, &zid);
+                    let bytes = serde_json::to_vec(&report).unwrap_or_default();
+                    if let Err(e) = query.reply(query.key_expr().clone(), bytes).wait() {
+                        tracing::debug!("introspection reply failed: {e}");
+                    }
+                })
+                .wait()
+                .map_err(|e| anyhow::anyhow!("declaring introspection queryable: {e}"))?
+        };
+        tracing::info!(role = %role, zid = %session.zid(), robot = %config.robot, "node up");
+        Ok(Node { session, keys, role, clock, registry, _alive: alive, _introspect: introspect })
+    }
+
+    pub fn keys(&self) -> &Keys {
+        &self.keys
+    }
+
+    pub fn role(&self) -> Role {
+        self.role
+    }
+
+    pub fn clock(&self) -> &Clock {
+        &self.clock
+    }
+
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+
+    /// Replaces the program-specific part of the introspection report.
+    pub fn set_status(&self, status: serde_json::Value) {
+        *self.registry.status.lock().unwrap() = status;
+    }
+
+    pub fn report(&self) -> Introspection {
+        introspection(&self.registry, self.role, &self.session.zid().to_string())
+    }
+
+    /// Total messages dropped by the decoder on every key of this node.
+    pub fn dropped(&self) -> u64 {
+        self.registry.counters.lock().unwrap().values().map(|c| c.dropped()).sum()
+    }
+
+    pub fn publisher<T: WireMessage>(&self, key: String) -> anyhow::Result<Publisher<T>> {
+        let large = T::MAX_BYTES > 64 << 10;
+        let priority = match T::KIND {
+            codec::MessageKind::EStop => Priority::RealTime,
+            codec::MessageKind::Latent | codec::MessageKind::BaseCommand | codec::MessageKind::ArmTarget => {
+                Priority::InteractiveHigh
+            }
+            _ => Priority::Data,
+        };
+        let inner = self
+            .session
+            .declare_publisher(key.clone())
+            .congestion_control(CongestionControl::Drop)
+            .priority(priority)
+            // Small control messages skip batching: latency matters more than throughput for them.
+            .express(!large)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring publisher on {key}: {e}"))?;
+        self.registry.publications.lock().unwrap().push(key.clone());
+        Ok(Publisher { inner, key, _ty: PhantomData })
+    }
+
+    /// Subscribes with a callback that only ever sees decoded, validated messages. Everything else is
+    /// counted per key and reason, and logged on the first occurrence and every 1000th after.
+    pub fn subscribe<T, F>(&self, key: String, on_message: F) -> anyhow::Result<Subscription>
+    where
+        T: WireMessage,
+        F: Fn(T) + Send + Sync + 'static,
+    {
+        let counters = self.registry.counters_for(&key);
+        let label = key.clone();
+        let inner = self
+            .session
+            .declare_subscriber(key.clone())
+            .callback(move |sample| {
+                let bytes = sample.payload().to_bytes();
+                counters.received.fetch_add(1, Ordering::Relaxed);
+                match codec::decode::<T>(&bytes) {
+                    Ok(msg) => on_message(msg),
+                    Err(e) => {
+                        let n = counters.count_drop(e.drop_reason());
+                        if n == 1 || n % 1000 == 0 {
+                            tracing::warn!(key = %label, dropped = n, "dropping message: {e}");
+                        }
+                    }
+                }
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring subscriber on {key}: {e}"))?;
+        self.registry.subscriptions.lock().unwrap().push(key);
+        Ok(Subscription { _inner: inner })
+    }
+
+    /// Subscribes into a [`Latest`] slot that keeps the newest message and its local receipt time.
+    pub fn subscribe_latest<T: WireMessage + Clone>(&self, key: String) -> anyhow::Result<(Latest<T>, Subscription)> {
+        let slot = Latest::new();
+        let writer = slot.clone();
+        let clock = self.clock.clone();
+        let sub = self.subscribe(key, move |msg: T| writer.put(msg, clock.now_ns()))?;
+        Ok((slot, sub))
+    }
+
+    /// Queries every program's introspection report on this robot (used by tests and status tools).
+    pub fn query_introspection(&self, timeout: std::time::Duration) -> anyhow::Result<Vec<Introspection>> {
+        let replies = self
+            .session
+            .get(self.keys.introspect_any())
+            .timeout(timeout)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("introspection query: {e}"))?;
+        let mut out = Vec::new();
+        while let Ok(reply) = replies.recv() {
+            if let Ok(sample) = reply.result() {
+                let report: Introspection = serde_json::from_slice(&sample.payload().to_bytes())
+                    .context("introspection reply is not valid JSON")?;
+                out.push(report);
+            }
+        }
+        Ok(out)
+    }
+}
+
+fn introspection(registry: &Registry, role: Role, zid: &str) -> Introspection {
+    let counters = registry
+        .counters
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|(k, c)| {
+            let get = |a: &AtomicU64| a.load(Ordering::Relaxed);
+            (k.clone(), [get(&c.received), get(&c.oversized), get(&c.malformed), get(&c.version), get(&c.invalid)])
+        })
+        .collect();
+    Introspection {
+        role: role.name().to_string(),
+        zid: zid.to_string(),
+        subscriptions: registry.subscriptions.lock().unwrap().clone(),
+        publications: registry.publications.lock().unwrap().clone(),
+        counters,
+        status: registry.status.lock().unwrap().clone(),
+    }
+}
+
+/// A typed publisher: encodes (and so validates) every message it sends.
+pub struct Publisher<T> {
+    inner: zenoh::pubsub::Publisher<'static>,
+    key: String,
+    _ty: PhantomData<fn(T)>,
+}
+
+impl<T: WireMessage> Publisher<T> {
+    pub fn put(&self, msg: &T) -> anyhow::Result<()> {
+        let bytes = codec::encode(msg).with_context(|| format!("encoding for {}", self.key))?;
+        self.inner.put(bytes).wait().map_err(|e| anyhow::anyhow!("publishing on {}: {e}", self.key))
+    }
+
+    pub fn key(&self) -> &str {
+        &self.key
+    }
+}
+
+/// Keeps a subscription declared; dropping it undeclares.
+pub struct Subscription {
+    _inner: zenoh::pubsub::Subscriber<()>,
+}
+
+/// The newest message on a key and when it arrived (local clock), shared between a callback and a loop.
+#[derive(Debug)]
+pub struct Latest<T> {
+    inner: Arc<Mutex<Option<(T, u64)>>>,
+    updates: Arc<AtomicU64>,
+}
+
+impl<T> Clone for Latest<T> {
+    fn clone(&self) -> Self {
+        Self { inner: self.inner.clone(), updates: self.updates.clone() }
+    }
+}
+
+impl<T: Clone> Latest<T> {
+    pub fn new() -> Self {
+        Self { inner: Arc::new(Mutex::new(None)), updates: Arc::new(AtomicU64::new(0)) }
+    }
+
+    pub fn put(&self, msg: T, received_ns: u64) {
+        *self.inner.lock().unwrap() = Some((msg, received_ns));
+        self.updates.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// The newest message and its receipt time.
+    pub fn get(&self) -> Option<(T, u64)> {
+        self.inner.lock().unwrap().clone()
+    }
+
+    pub fn received_ns(&self) -> Option<u64> {
+        self.inner.lock().unwrap().as_ref().map(|(_, t)| *t)
+    }
+
+    /// How many messages have arrived so far.
+    pub fn updates(&self) -> u64 {
+        self.updates.load(Ordering::Relaxed)
+    }
+}
+
+impl<T: Clone> Default for Latest<T> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
