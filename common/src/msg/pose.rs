@@ -35,10 +35,34 @@ impl Pose {
         Pose { position, orientation: slerp(self.orientation, other.orientation, t) }
     }
 
+    /// The same pose with its orientation turned by `angle` radians about the frame's z axis.
+    pub fn rotated_about_z(&self, angle: f32) -> Pose {
+        let (s, c) = (angle / 2.0).sin_cos();
+        Pose { position: self.position, orientation: quat_mul([0.0, 0.0, s, c], self.orientation) }
+    }
+
+    /// Rotation angle in radians between the two orientations (0..=pi).
+    pub fn angle_to(&self, other: &Pose) -> f32 {
+        let dot: f32 = (0..4).map(|i| self.orientation[i] * other.orientation[i]).sum();
+        2.0 * dot.abs().clamp(0.0, 1.0).acos()
+    }
+
     /// Euclidean distance between positions in metres.
     pub fn distance(&self, other: &Pose) -> f32 {
         (0..3).map(|i| (self.position[i] - other.position[i]).powi(2)).sum::<f32>().sqrt()
     }
+}
+
+/// Hamilton product of `[x, y, z, w]` quaternions.
+pub fn quat_mul(a: [f32; 4], b: [f32; 4]) -> [f32; 4] {
+    let [ax, ay, az, aw] = a;
+    let [bx, by, bz, bw] = b;
+    [
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ]
 }
 
 fn slerp(a: [f32; 4], mut b: [f32; 4], t: f32) -> [f32; 4] {
@@ -78,6 +102,12 @@ mod tests {
         let mid = a.interpolate(&b, 0.5);
         assert!(mid.validate("mid").is_ok());
         assert!((mid.orientation[2] - (std::f32::consts::PI / 8.0).sin()).abs() < 1e-4);
+    }
+
+    #[test]
+    fn rotation_about_z_composes_and_measures() {
+        let p = Pose::IDENTITY.rotated_about_z(0.3).rotated_about_z(0.2);
+        assert!((Pose::IDENTITY.angle_to(&p) - 0.5).abs() < 1e-5);
     }
 
     #[test]

@@ -1,0 +1,12 @@
+//! The arm agent: its own cameras (wrist, body), its own state and `z_t` in; end-effector set-points (and,
+//! with a kinematics model, joint targets) out. It reads nothing the base agent writes.
+
+pub mod agent;
+pub mod cli;
+#[cfg(feature = "test-doubles")]
+pub mod doubles;
+pub mod driver;
+pub mod observation;
+pub mod teleop;
+
+pub use observation::{ArmAction, ArmObservation};

@@ -1,0 +1,111 @@
+//! Operator mapping for the arm side: jogs the end-effector target in the arm base frame.
+//!
+//! Keyboard: `w`/`s` x +/-, `a`/`d` y +/-, `r`/`f` z +/- (1 cm per press), `q`/`e` yaw +/- (0.05 rad),
+//! space toggles the gripper. Gamepad: left stick x/y, right stick y z, right stick x yaw (velocity), A toggles
+//! the gripper. Script channels: `x y z yaw gripper` (absolute; yaw relative to the starting orientation).
+
+use falcon_common::msg::Pose;
+use falcon_common::teleop::{Axis, TeleopEvent};
+
+use crate::ArmAction;
+
+pub const CHANNELS: [&str; 5] = ["x", "y", "z", "yaw", "gripper"];
+const JOG: f32 = 0.01;
+const YAW_JOG: f32 = 0.05;
+const STICK_SPEED: f32 = 0.15;
+const STICK_YAW_SPEED: f32 = 0.8;
+
+pub struct ArmTeleop {
+    /// Orientation when teleop started; yaw is applied on top of it.
+    start: Option<Pose>,
+    position: [f32; 3],
+    yaw: f32,
+    gripper: f32,
+    gripper_range: [f32; 2],
+    /// Stick velocities [x, y, z, yaw], integrated each tick.
+    rates: [f32; 4],
+}
+
+impl ArmTeleop {
+    pub fn new(gripper_range: [f32; 2]) -> Self {
+        Self { start: None, position: [0.0; 3], yaw: 0.0, gripper: gripper_range[1], gripper_range, rates: [0.0; 4] }
+    }
+
+    /// Starts from the measured pose the first time one is known.
+    pub fn seed(&mut self, current: ArmAction) {
+        if self.start.is_none() {
+            self.start = Some(current.pose);
+            self.position = current.pose.position;
+            self.gripper = current.gripper;
+        }
+    }
+
+    pub fn apply(&mut self, event: &TeleopEvent) -> bool {
+        match event {
+            TeleopEvent::Key(k) => match k {
+                'w' => self.position[0] += JOG,
+                's' => self.position[0] -= JOG,
+                'a' => self.position[1] += JOG,
+                'd' => self.position[1] -= JOG,
+                'r' => self.position[2] += JOG,
+                'f' => self.position[2] -= JOG,
+                'q' => self.yaw += YAW_JOG,
+                'e' => self.yaw -= YAW_JOG,
+                ' ' => {
+                    let [closed, open] = self.gripper_range;
+                    self.gripper = if self.gripper > (closed + open) / 2.0 { closed } else { open };
+                }
+                _ => {}
+            },
+            TeleopEvent::Axis(axis, v) => match axis {
+                Axis::LeftY => self.rates[0] = v * STICK_SPEED,
+                Axis::LeftX => self.rates[1] = -v * STICK_SPEED,
+                Axis::RightY => self.rates[2] = v * STICK_SPEED,
+                Axis::RightX => self.rates[3] = -v * STICK_YAW_SPEED,
+                Axis::DPadX | Axis::DPadY => {}
+            },
+            TeleopEvent::Set(name, v) => match name.as_str() {
+                "x" => self.position[0] = *v,
+                "y" => self.position[1] = *v,
+                "z" => self.position[2] = *v,
+                "yaw" => self.yaw = *v,
+                "gripper" => self.gripper = *v,
+                _ => return false,
+            },
+            TeleopEvent::EStop(_) | TeleopEvent::Quit => {}
+        }
+        true
+    }
+
+    /// The target after integrating stick rates over `dt`; None until seeded with a measured pose.
+    pub fn target(&mut self, dt: f32) -> Option<ArmAction> {
+        let start = self.start?;
+        for i in 0..3 {
+            self.position[i] += self.rates[i] * dt;
+        }
+        self.yaw += self.rates[3] * dt;
+        let pose = Pose { position: self.position, orientation: start.orientation }.rotated_about_z(self.yaw);
+        Some(ArmAction { pose, gripper: self.gripper })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn jogs_from_the_measured_pose() {
+        let mut t = ArmTeleop::new([0.0, 0.08]);
+        assert!(t.target(0.01).is_none());
+        let start = Pose { position: [0.3, 0.0, 0.2], orientation: [0.0, 0.0, 0.0, 1.0] };
+        t.seed(ArmAction { pose: start, gripper: 0.08 });
+        t.apply(&TeleopEvent::Key('w'));
+        t.apply(&TeleopEvent::Key('q'));
+        t.apply(&TeleopEvent::Key(' '));
+        let a = t.target(0.01).unwrap();
+        assert!((a.pose.position[0] - 0.31).abs() < 1e-6);
+        assert!((start.angle_to(&a.pose) - 0.05).abs() < 1e-4);
+        assert_eq!(a.gripper, 0.0);
+        assert!(!t.apply(&TeleopEvent::Set("vx".into(), 1.0)));
+    }
+}

@@ -1,0 +1,11 @@
+//! The coordinator: every camera, both proprioceptive states and the task instruction in; the shared latent
+//! `z_t = [h_t, rho_t, p_t]` out, at 10 Hz or more. It is the only program both agents listen to.
+
+pub mod cli;
+pub mod coordinator;
+#[cfg(feature = "test-doubles")]
+pub mod doubles;
+pub mod encoder;
+pub mod phase_head;
+
+pub use encoder::{CoordinatorObservation, LatentEncoder, LatentParts};

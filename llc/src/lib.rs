@@ -1,0 +1,53 @@
+//! The low-level locomotion controller's interface (paper Sec. IV-C): the observation
+//! `s_LLC = [q, q_dot, g, omega, a_quad]`, the desired projected gravity for a commanded roll/pitch, and the
+//! orientation-tracking term. The PPO-trained controller implements [`LocomotionController`].
+
+use falcon_common::msg::{BaseCommand, BaseState, LegJointCommand, LEG_JOINTS};
+
+/// Length of `s_LLC`: 12 joint positions, 12 velocities, gravity (3), angular velocity (3), `a_quad` (5).
+pub const OBS_DIM: usize = 2 * LEG_JOINTS + 3 + 3 + 5;
+
+/// Builds `s_LLC` in the paper's order.
+pub fn observation(state: &BaseState, command: &BaseCommand) -> [f32; OBS_DIM] {
+    let mut s = [0.0; OBS_DIM];
+    s[..LEG_JOINTS].copy_from_slice(&state.joint_positions);
+    s[LEG_JOINTS..2 * LEG_JOINTS].copy_from_slice(&state.joint_velocities);
+    s[24..27].copy_from_slice(&state.projected_gravity);
+    s[27..30].copy_from_slice(&state.angular_velocity);
+    s[30..35].copy_from_slice(&command.as_array());
+    s
+}
+
+/// `g_des = R(q_des)^T g0`: world gravity `[0, 0, -1]` seen from a body at the commanded roll and pitch.
+pub fn desired_gravity(roll: f32, pitch: f32) -> [f32; 3] {
+    // R = Ry(pitch) * Rx(roll); R^T applied to [0, 0, -1] is minus the third row of R.
+    let (sr, cr) = roll.sin_cos();
+    let (sp, cp) = pitch.sin_cos();
+    [sp, -sr * cp, -cr * cp]
+}
+
+/// The orientation term `|g_xy - g_des_xy|^2` (a penalty: zero when the body tracks the commanded attitude).
+pub fn orientation_error(gravity: &[f32; 3], roll: f32, pitch: f32) -> f32 {
+    let d = desired_gravity(roll, pitch);
+    (gravity[0] - d[0]).powi(2) + (gravity[1] - d[1]).powi(2)
+}
+
+/// A controller that turns `s_LLC` into leg joint targets at its own rate (typically 50 Hz).
+pub trait LocomotionController: Send {
+    fn name(&self) -> String;
+    fn step(&mut self, observation: &[f32; OBS_DIM]) -> anyhow::Result<LegJointCommand>;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn level_body_sees_gravity_straight_down() {
+        assert_eq!(desired_gravity(0.0, 0.0), [0.0, -0.0, -1.0]);
+        let g = desired_gravity(0.0, 0.3);
+        assert!((g[0] - 0.3f32.sin()).abs() < 1e-6, "nose-down pitch tilts gravity forward in the body frame");
+        assert!(orientation_error(&g, 0.0, 0.3) < 1e-10);
+        assert!(orientation_error(&[0.0, 0.0, -1.0], 0.0, 0.3) > 0.05);
+    }
+}
