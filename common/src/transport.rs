@@ -124,12 +124,13 @@ impl Node {
         let introspect = {
             let registry = registry.clone();
             let zid = session.zid().to_string();
+            let own_key = keys.introspect(role);
             session
                 .declare_queryable(keys.introspect(role))
                 .callback(move |query| {
                     let report = introspection(&registry, role, &zid);
                     let bytes = serde_json::to_vec(&report).unwrap_or_default();
-                    if let Err(e) = query.reply(query.key_expr().clone(), bytes).wait() {
+                    if let Err(e) = query.reply(own_key.clone(), bytes).wait() {
                         tracing::debug!("introspection reply failed: {e}");
                     }
                 })
@@ -237,6 +238,8 @@ impl Node {
         let replies = self
             .session
             .get(self.keys.introspect_any())
+            // Every program replies on its own key; keep all replies (no consolidation).
+            .consolidation(zenoh::query::ConsolidationMode::None)
             .timeout(timeout)
             .wait()
             .map_err(|e| anyhow::anyhow!("introspection query: {e}"))?;
