@@ -20,7 +20,11 @@ pub enum ControlMode {
 }
 
 #[derive(Debug, Parser)]
-#[command(name = "falcon-agent-arm", version, about = "FALCON arm agent: wrist + body cameras and z_t in, end-effector targets out")]
+#[command(
+    name = "falcon-agent-arm",
+    version,
+    about = "FALCON arm agent: wrist + body cameras and z_t in, end-effector targets out"
+)]
 pub struct Args {
     #[command(flatten)]
     pub common: CommonArgs,
@@ -61,7 +65,8 @@ fn start(args: Args) -> anyhow::Result<()> {
         ControlMode::Policy => {
             #[cfg(feature = "test-doubles")]
             if let Some(spec) = &args.policy_double {
-                let policy: Box<dyn Policy<ArmObservation, ArmAction>> = Box::new(crate::doubles::ConstantPolicy::parse(spec)?);
+                let policy: Box<dyn Policy<ArmObservation, ArmAction>> =
+                    Box::new(crate::doubles::ConstantPolicy::parse(spec)?);
                 return run(Runtime::start(config, Role::AgentArm, Shutdown::install()?)?, Control::Policy(policy));
             }
             let path = args.policy.clone().or_else(|| config.agent_arm.policy.clone());

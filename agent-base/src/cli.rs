@@ -61,7 +61,8 @@ fn start(args: Args) -> anyhow::Result<()> {
         ControlMode::Policy => {
             #[cfg(feature = "test-doubles")]
             if let Some(spec) = &args.policy_double {
-                let policy: Box<dyn Policy<BaseObservation, BaseAction>> = Box::new(crate::doubles::ConstantPolicy::parse(spec)?);
+                let policy: Box<dyn Policy<BaseObservation, BaseAction>> =
+                    Box::new(crate::doubles::ConstantPolicy::parse(spec)?);
                 return run(Runtime::start(config, Role::AgentBase, Shutdown::install()?)?, Control::Policy(policy));
             }
             let path = args.policy.clone().or_else(|| config.agent_base.policy.clone());

@@ -19,7 +19,13 @@ pub struct ChunkQueue<A> {
 
 impl<A: Clone> ChunkQueue<A> {
     pub fn new(n_execute: usize) -> Self {
-        Self { actions: VecDeque::new(), n_execute: n_execute.max(1), executed_since_refill: 0, skipped_late: 0, underruns: 0 }
+        Self {
+            actions: VecDeque::new(),
+            n_execute: n_execute.max(1),
+            executed_since_refill: 0,
+            skipped_late: 0,
+            underruns: 0,
+        }
     }
 
     /// Installs a chunk predicted from the observation at `observed_tick`, now that it is `now_tick`.

@@ -120,7 +120,8 @@ pub enum EncodeError {
 /// Validates and encodes a message. Invalid values are refused at the sender too, so bad data has one origin.
 pub fn encode<T: WireMessage>(msg: &T) -> Result<Vec<u8>, EncodeError> {
     msg.validate()?;
-    let mut out = Vec::with_capacity(256);
+    // One allocation for the common case (z_t is ~2.1 KB): growing a small vector costs more than the codec.
+    let mut out = Vec::with_capacity(T::MAX_BYTES.min(16 << 10));
     out.extend_from_slice(&MAGIC);
     out.extend_from_slice(&SCHEMA_VERSION.to_le_bytes());
     out.push(T::KIND as u8);
@@ -208,5 +209,27 @@ impl WireMessage for ClockTick {
     const MAX_BYTES: usize = 64;
     fn validate(&self) -> Result<(), ValidationError> {
         Ok(())
+    }
+}
+
+/// Serde adapter that puts a `Vec<f32>` on the wire as one little-endian byte string: the 512-float `h_t`
+/// decodes with one bounds check and a copy instead of 512 element visits.
+pub mod f32_bytes {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(values: &[f32], s: S) -> Result<S::Ok, S::Error> {
+        let mut bytes = Vec::with_capacity(values.len() * 4);
+        for v in values {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+        s.serialize_bytes(&bytes)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f32>, D::Error> {
+        let bytes: serde_bytes::ByteBuf = Deserialize::deserialize(d)?;
+        if bytes.len() % 4 != 0 {
+            return Err(serde::de::Error::custom(format!("{} bytes is not a whole number of f32", bytes.len())));
+        }
+        Ok(bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
     }
 }

@@ -282,10 +282,9 @@ impl FalconConfig {
         for i in 0..3 {
             check_range("limits.arm.workspace_min/max", [a.workspace_min[i], a.workspace_max[i]])?;
         }
-        for (field, v) in [
-            ("limits.arm.max_linear_speed", a.max_linear_speed),
-            ("limits.arm.max_angular_speed", a.max_angular_speed),
-        ] {
+        for (field, v) in
+            [("limits.arm.max_linear_speed", a.max_linear_speed), ("limits.arm.max_angular_speed", a.max_angular_speed)]
+        {
             if !(v.is_finite() && v > 0.0) {
                 return Err(invalid(field, "must be positive"));
             }

@@ -28,7 +28,8 @@ pub fn clamp_arm(target: &ArmTarget, l: &ArmLimits) -> (ArmTarget, bool) {
     let mut clamped = false;
     let mut out = *target;
     for i in 0..3 {
-        out.pose.position[i] = clamp_to(target.pose.position[i], [l.workspace_min[i], l.workspace_max[i]], &mut clamped);
+        out.pose.position[i] =
+            clamp_to(target.pose.position[i], [l.workspace_min[i], l.workspace_max[i]], &mut clamped);
     }
     out.gripper = clamp_to(target.gripper, l.gripper, &mut clamped);
     (out, clamped)

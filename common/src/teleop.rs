@@ -47,8 +47,8 @@ pub struct ScriptInput {
 
 impl ScriptInput {
     pub fn load(path: &Path) -> anyhow::Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| anyhow::anyhow!("teleop script {}: {e}", path.display()))?;
+        let text =
+            std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("teleop script {}: {e}", path.display()))?;
         Self::parse(&text, &path.display().to_string())
     }
 
@@ -249,7 +249,9 @@ pub fn open_input(spec: &str) -> anyhow::Result<Box<dyn TeleopInput>> {
         #[cfg(feature = "gamepad")]
         "gamepad" => Ok(Box::new(GamepadInput::open()?)),
         #[cfg(not(feature = "gamepad"))]
-        "gamepad" => anyhow::bail!("this build has no gamepad support: rebuild with `--features gamepad` (needs libudev-dev)"),
+        "gamepad" => {
+            anyhow::bail!("this build has no gamepad support: rebuild with `--features gamepad` (needs libudev-dev)")
+        }
         other => anyhow::bail!("unknown teleop input `{other}`: use keyboard, gamepad or script:PATH"),
     }
 }

@@ -86,8 +86,9 @@ pub struct Node {
 /// Builds the Zenoh session config from our config section (a json5 file first, explicit fields on top).
 pub fn zenoh_config(z: &ZenohConfig) -> anyhow::Result<zenoh::Config> {
     let mut c = match &z.config_file {
-        Some(path) => zenoh::Config::from_file(path)
-            .map_err(|e| anyhow::anyhow!("zenoh.config_file {}: {e}", path.display()))?,
+        Some(path) => {
+            zenoh::Config::from_file(path).map_err(|e| anyhow::anyhow!("zenoh.config_file {}: {e}", path.display()))?
+        }
         None => zenoh::Config::default(),
     };
     let mode = match z.mode {

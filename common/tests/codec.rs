@@ -70,8 +70,7 @@ fn samples() -> Vec<(&'static str, Vec<u8>)> {
         ),
         (
             "leg_joint_cmd",
-            encode(&LegJointCommand { seq: 0, stamp_ns: 0, positions: [0.0; LEG_JOINTS], kp: 20.0, kd: 0.5 })
-                .unwrap(),
+            encode(&LegJointCommand { seq: 0, stamp_ns: 0, positions: [0.0; LEG_JOINTS], kp: 20.0, kd: 0.5 }).unwrap(),
         ),
         ("estop", encode(&EStop { stamp_ns: 0, engaged: true, source: "op".into(), reason: "test".into() }).unwrap()),
         (

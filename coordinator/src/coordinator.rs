@@ -41,7 +41,9 @@ pub fn run(rt: Runtime, mut encoder: Box<dyn LatentEncoder>) -> anyhow::Result<(
     while !rt.shutdown.requested() {
         rate.wait();
         let now = clock.now_ns();
-        let fresh = |received: Option<u64>, timeout_ms: u64| received.is_some_and(|t| now.saturating_sub(t) <= timeout_ms * 1_000_000);
+        let fresh = |received: Option<u64>, timeout_ms: u64| {
+            received.is_some_and(|t| now.saturating_sub(t) <= timeout_ms * 1_000_000)
+        };
         let mut missing = BTreeSet::new();
         for (camera, slot) in &cameras {
             if !fresh(slot.received_ns(), safety.camera_timeout_ms) {

@@ -186,4 +186,3 @@ pub fn wait_for<T>(timeout: Duration, mut check: impl FnMut() -> Option<T>) -> O
 pub fn first_after<T: Clone>(log: &Log<T>, since: Instant, pred: impl Fn(&T) -> bool) -> Option<(Instant, T)> {
     log.lock().unwrap().iter().find(|(t, m)| *t >= since && pred(m)).cloned()
 }
-

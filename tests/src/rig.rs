@@ -76,6 +76,8 @@ impl Every {
 
 pub struct RigOptions {
     pub sensors: bool,
+    /// Stop publishing this camera after the given time (a stalled camera driver).
+    pub stall: Option<(Camera, Duration)>,
     pub latent_hz: Option<f64>,
     pub image_side: u32,
 }
@@ -86,7 +88,13 @@ pub fn run_streams(node: &Node, opts: &RigOptions, stop: impl Fn() -> bool) -> a
     let clock = node.clock().clone();
     let cams: Vec<_> = Camera::ALL
         .iter()
-        .map(|&c| Ok((c, node.publisher::<CameraFrame>(keys.camera(c))?, Every::hz(if c == Camera::Body { 60.0 } else { 15.0 }))))
+        .map(|&c| {
+            Ok((
+                c,
+                node.publisher::<CameraFrame>(keys.camera(c))?,
+                Every::hz(if c == Camera::Body { 60.0 } else { 15.0 }),
+            ))
+        })
         .collect::<anyhow::Result<_>>()?;
     let mut cams = cams;
     let arm_pub = node.publisher::<ArmState>(keys.arm_state())?;
@@ -95,13 +103,15 @@ pub fn run_streams(node: &Node, opts: &RigOptions, stop: impl Fn() -> bool) -> a
     let mut states = Every::hz(50.0);
     let mut z = opts.latent_hz.map(Every::hz);
     let mut seq = 0u64;
+    let started = Instant::now();
     while !stop() {
         let now = Instant::now();
         let stamp = clock.now_ns();
         seq += 1;
         if opts.sensors {
             for (camera, publisher, every) in cams.iter_mut() {
-                if every.due(now) {
+                let stalled = opts.stall.is_some_and(|(c, after)| c == *camera && started.elapsed() >= after);
+                if every.due(now) && !stalled {
                     publisher.put(&camera_frame(*camera, seq, stamp, opts.image_side))?;
                 }
             }

@@ -145,13 +145,30 @@ fn agents_share_only_the_latent() {
 
     // What they do share is exactly z_t (and estop, which belongs to neither agent).
     let shared: BTreeSet<_> = set(&arm.subscriptions).intersection(&set(&base.subscriptions)).cloned().collect();
-    let allowed: BTreeSet<_> = [keys.latent(), keys.estop(), keys.camera(falcon_common::msg::Camera::Body), keys.clock()].into();
+    let allowed: BTreeSet<_> =
+        [keys.latent(), keys.estop(), keys.camera(falcon_common::msg::Camera::Body), keys.clock()].into();
     assert!(shared.is_subset(&allowed), "agents share {shared:?}");
     assert!(shared.contains(&keys.latent()));
     // Neither agent reads the other side's state or commands.
     for (report, forbidden) in [
-        (arm, vec![keys.base_state(), keys.base_cmd(), keys.base_joint_cmd(), keys.camera(falcon_common::msg::Camera::Head)]),
-        (base, vec![keys.arm_state(), keys.arm_target(), keys.arm_joint_cmd(), keys.camera(falcon_common::msg::Camera::Wrist)]),
+        (
+            arm,
+            vec![
+                keys.base_state(),
+                keys.base_cmd(),
+                keys.base_joint_cmd(),
+                keys.camera(falcon_common::msg::Camera::Head),
+            ],
+        ),
+        (
+            base,
+            vec![
+                keys.arm_state(),
+                keys.arm_target(),
+                keys.arm_joint_cmd(),
+                keys.camera(falcon_common::msg::Camera::Wrist),
+            ],
+        ),
     ] {
         for key in forbidden {
             assert!(!report.subscriptions.contains(&key), "{} reads {key}", report.role);
@@ -185,8 +202,12 @@ fn teleop_replaces_the_base_while_the_arm_runs_from_z_t_and_estop_stops_both() {
     .expect("second script step");
     assert_eq!(clamped.1.vx, falcon_common::config::BaseLimits::default().vx[1]);
     // The operator's estop holds both sides; its release lets both go again.
-    let stopped = wait_for(Duration::from_secs(15), || base_holding(&c, clamped.0)).expect("estop did not hold the base");
-    assert!(wait_for(Duration::from_secs(2), || arm_holding(&c, stopped - Duration::from_millis(200))).is_some(), "estop did not hold the arm");
+    let stopped =
+        wait_for(Duration::from_secs(15), || base_holding(&c, clamped.0)).expect("estop did not hold the base");
+    assert!(
+        wait_for(Duration::from_secs(2), || arm_holding(&c, stopped - Duration::from_millis(200))).is_some(),
+        "estop did not hold the arm"
+    );
     let resumed = wait_for(Duration::from_secs(10), || {
         first_after(&c.observer.base_cmds, stopped, |m| m.source == CommandSource::Teleop && (m.vx - 0.1).abs() < 1e-6)
     });
@@ -209,4 +230,24 @@ fn sigterm_leaves_both_drivers_holding_and_exits_cleanly() {
     assert_eq!(last_base.source, CommandSource::SafetyHold);
     assert_eq!((last_base.vx, last_base.vy, last_base.wz), (0.0, 0.0, 0.0));
     assert_eq!(last_arm.source, CommandSource::SafetyHold);
+}
+
+#[test]
+fn a_stalled_wrist_camera_holds_the_arm_only() {
+    let mut c = Cluster::new("camstall");
+    let _rig = c.spawn(RIG, &["--latent-hz", "20", "--stall", "wrist:3"]);
+    let (_arm, _base) = spawn_agents(&mut c);
+    let t0 = Instant::now();
+    assert!(both_driving(&c, t0, Duration::from_secs(20)), "agents never drove");
+    // The stall starts 3 s after the rig; wait for the arm to notice (after it first drove).
+    let drove = arm_driving(&c, t0).unwrap();
+    let held =
+        wait_for(Duration::from_secs(10), || arm_holding(&c, drove)).expect("arm kept driving on a stalled camera");
+    std::thread::sleep(Duration::from_millis(300));
+    let report = c.observer.report(Role::AgentArm).unwrap();
+    assert!(report.status["reasons"].to_string().contains("Wrist camera stale"), "{:?}", report.status);
+    // The base has its own cameras: it keeps driving.
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(base_driving(&c, held + Duration::from_millis(200)).is_some(), "base stopped for the arm's camera");
+    assert!(base_holding(&c, held).is_none());
 }

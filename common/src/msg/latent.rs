@@ -17,6 +17,7 @@ pub struct Latent {
     /// Content hash of the coordinator checkpoint that produced it, so agents can log which model drove them.
     pub model_hash: String,
     /// Global embedding `h_t`, [`LATENT_DIM`] floats.
+    #[serde(with = "crate::codec::f32_bytes")]
     pub h: Vec<f32>,
     /// Phase belief `rho_t`: K probabilities summing to 1.
     pub rho: Vec<f32>,
@@ -42,7 +43,10 @@ impl Latent {
         }
         check_finite("h", &self.h)?;
         if self.rho.is_empty() || self.rho.len() > MAX_PHASES {
-            return Err(ValidationError::new("rho", format!("has {} phases, expected 1..={MAX_PHASES}", self.rho.len())));
+            return Err(ValidationError::new(
+                "rho",
+                format!("has {} phases, expected 1..={MAX_PHASES}", self.rho.len()),
+            ));
         }
         check_finite("rho", &self.rho)?;
         if self.rho.iter().any(|&r| !(0.0..=1.0).contains(&r)) {

@@ -12,9 +12,7 @@ mod pose;
 mod state;
 
 pub use camera::{Camera, CameraFrame, MAX_IMAGE_BYTES, MAX_IMAGE_SIDE};
-pub use command::{
-    ArmJointCommand, ArmTarget, BaseCommand, CommandSource, LegJointCommand, ARM_JOINTS, LEG_JOINTS,
-};
+pub use command::{ArmJointCommand, ArmTarget, BaseCommand, CommandSource, LegJointCommand, ARM_JOINTS, LEG_JOINTS};
 pub use control::{ClockTick, EStop, EpisodeControl, StageResult};
 pub use latent::{Latent, LATENT_DIM, MAX_PHASES};
 pub use pose::Pose;

@@ -4,6 +4,7 @@ use std::time::Duration;
 
 use clap::Parser;
 use falcon_common::cli::{init_logging, CommonArgs, Runtime, Shutdown};
+use falcon_common::msg::Camera;
 use falcon_common::Role;
 use falcon_tests::rig::{run_garbage, run_streams, RigOptions};
 
@@ -20,6 +21,9 @@ struct Args {
     /// Image side in pixels.
     #[arg(long, default_value_t = 32)]
     image_side: u32,
+    /// Stall one camera after some seconds, e.g. `wrist:3`.
+    #[arg(long)]
+    stall: Option<String>,
     /// Instead of streams: publish garbage on every key for this many seconds, then exit.
     #[arg(long)]
     garbage_secs: Option<f64>,
@@ -34,6 +38,14 @@ fn main() -> anyhow::Result<()> {
         println!("garbage sent: {sent}");
         return Ok(());
     }
-    let opts = RigOptions { sensors: !args.no_sensors, latent_hz: args.latent_hz, image_side: args.image_side };
+    let stall = match &args.stall {
+        Some(spec) => {
+            let (name, secs) = spec.split_once(':').ok_or_else(|| anyhow::anyhow!("--stall CAMERA:SECONDS"))?;
+            let camera = Camera::parse(name).ok_or_else(|| anyhow::anyhow!("unknown camera `{name}`"))?;
+            Some((camera, Duration::from_secs_f64(secs.parse()?)))
+        }
+        None => None,
+    };
+    let opts = RigOptions { sensors: !args.no_sensors, stall, latent_hz: args.latent_hz, image_side: args.image_side };
     run_streams(&rt.node, &opts, || rt.shutdown.requested())
 }

@@ -1,0 +1,65 @@
+//! `falcon` command line.
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use falcon_common::cli::{init_logging, CommonArgs};
+
+#[derive(Debug, Parser)]
+#[command(name = "falcon", version, about = "FALCON operator and deployment tools")]
+pub struct Args {
+    #[command(flatten)]
+    pub common: CommonArgs,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run a Zenoh router (default listen tcp/0.0.0.0:7447) for multi-host deployments.
+    Router,
+    /// Show every running program: what it reads and writes, drops, safety state.
+    Status,
+    /// Engage the emergency stop on every driver (or --release it).
+    Estop {
+        #[arg(long)]
+        release: bool,
+        #[arg(long, default_value = "operator")]
+        reason: String,
+    },
+    /// Benchmarks.
+    #[command(subcommand)]
+    Bench(Bench),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Bench {
+    /// z_t latency through the FALCON path against raw Zenoh pub/sub of the same bytes.
+    Latency(crate::bench_latency::LatencyArgs),
+}
+
+pub fn main() -> ExitCode {
+    let args = Args::parse();
+    init_logging(&args.common.log);
+    match dispatch(args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("falcon: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn dispatch(args: Args) -> anyhow::Result<()> {
+    let config = args.common.resolve()?;
+    if args.common.print_config {
+        print!("{}", config.to_toml());
+        return Ok(());
+    }
+    match args.command {
+        Command::Router => crate::tools::router(config),
+        Command::Status => crate::tools::status(config),
+        Command::Estop { release, reason } => crate::tools::estop(config, release, &reason),
+        Command::Bench(Bench::Latency(a)) => crate::bench_latency::run(&a),
+    }
+}
