@@ -3,35 +3,23 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Parser, ValueEnum};
+use clap::Parser;
 use falcon_common::agent::Policy;
-use falcon_common::cli::{init_logging, CommonArgs, Runtime, Shutdown};
+use falcon_common::cli::{
+    config_or_print, exit_status, init_logging, CommonArgs, ControlArgs, ControlMode, Runtime, Shutdown,
+};
 use falcon_common::Role;
 
 use crate::agent::{run, Control};
 use crate::{BaseAction, BaseObservation};
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum ControlMode {
-    /// The base diffusion policy drives (needs --policy or agent_base.policy).
-    Policy,
-    /// A human drives the base side through the same driver, clamps and estop (see --input).
-    Teleop,
-}
 
 #[derive(Debug, Parser)]
 #[command(name = "falcon-agent-base", version, about = "FALCON base agent: head + body cameras and z_t in, a_quad out")]
 pub struct Args {
     #[command(flatten)]
     pub common: CommonArgs,
-    #[arg(long, value_enum, default_value = "policy")]
-    pub control: ControlMode,
-    /// Base policy checkpoint directory (overrides agent_base.policy).
-    #[arg(long)]
-    pub policy: Option<PathBuf>,
-    /// Teleop input: keyboard, gamepad, or script:PATH.
-    #[arg(long, default_value = "keyboard")]
-    pub input: String,
+    #[command(flatten)]
+    pub control: ControlArgs,
     /// Test-only constant policy, e.g. `vx=0.2,wz=0.1`. Present only in builds with the `test-doubles` feature.
     #[cfg(feature = "test-doubles")]
     #[arg(long)]
@@ -41,36 +29,29 @@ pub struct Args {
 pub fn main() -> ExitCode {
     let args = Args::parse();
     init_logging(&args.common.log);
-    match start(args) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("falcon-agent-base: {e:#}");
-            ExitCode::from(2)
-        }
-    }
+    exit_status("falcon-agent-base", start(args))
 }
 
 fn start(args: Args) -> anyhow::Result<()> {
-    let config = args.common.resolve()?;
-    if args.common.print_config {
-        print!("{}", config.to_toml());
-        return Ok(());
-    }
-    let control = match args.control {
-        ControlMode::Teleop => Control::Teleop(falcon_common::teleop::open_input(&args.input)?),
-        ControlMode::Policy => {
-            #[cfg(feature = "test-doubles")]
-            if let Some(spec) = &args.policy_double {
-                let policy: Box<dyn Policy<BaseObservation, BaseAction>> =
-                    Box::new(crate::doubles::ConstantPolicy::parse(spec)?);
-                return run(Runtime::start(config, Role::AgentBase, Shutdown::install()?)?, Control::Policy(policy));
-            }
-            let path = args.policy.clone().or_else(|| config.agent_base.policy.clone());
-            Control::Policy(load_policy(path)?)
+    let Some(config) = config_or_print(&args.common)? else { return Ok(()) };
+    let (role, control) = match args.control.control {
+        ControlMode::Teleop => {
+            (Role::TeleopBase, Control::Teleop(falcon_common::teleop::open_input(&args.control.input)?))
         }
+        ControlMode::Policy => (Role::AgentBase, Control::Policy(policy(&args, &config)?)),
     };
-    let role = if args.control == ControlMode::Teleop { Role::TeleopBase } else { Role::AgentBase };
     run(Runtime::start(config, role, Shutdown::install()?)?, control)
+}
+
+fn policy(
+    args: &Args,
+    config: &falcon_common::FalconConfig,
+) -> anyhow::Result<Box<dyn Policy<BaseObservation, BaseAction>>> {
+    #[cfg(feature = "test-doubles")]
+    if let Some(spec) = &args.policy_double {
+        return Ok(Box::new(crate::doubles::ConstantPolicy::parse(spec)?));
+    }
+    load_policy(args.control.policy.clone().or_else(|| config.agent_base.policy.clone()))
 }
 
 /// Loads the base diffusion policy. There is no built-in fallback: without a checkpoint the agent refuses.

@@ -132,3 +132,46 @@ impl Runtime {
         Ok(Runtime { node, config, shutdown, _clock_subscription: clock_subscription })
     }
 }
+
+/// Who drives an agent's side.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ControlMode {
+    /// The side's diffusion policy (needs --policy or the config's policy path).
+    Policy,
+    /// A human, through the same driver, clamps and estop as the policy (see --input).
+    Teleop,
+}
+
+/// Flags shared by both agents.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ControlArgs {
+    #[arg(long, value_enum, default_value = "policy")]
+    pub control: ControlMode,
+    /// Policy checkpoint directory (overrides the config's agent_arm/agent_base.policy).
+    #[arg(long)]
+    pub policy: Option<PathBuf>,
+    /// Teleop input: keyboard, gamepad, or script:PATH.
+    #[arg(long, default_value = "keyboard")]
+    pub input: String,
+}
+
+/// The resolved config, or None after printing it for `--print-config`.
+pub fn config_or_print(common: &CommonArgs) -> anyhow::Result<Option<FalconConfig>> {
+    let config = common.resolve()?;
+    if common.print_config {
+        print!("{}", config.to_toml());
+        return Ok(None);
+    }
+    Ok(Some(config))
+}
+
+/// Maps a program's result to its exit status, printing the whole error chain (exit 2 on error).
+pub fn exit_status(program: &str, result: anyhow::Result<()>) -> std::process::ExitCode {
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{program}: {e:#}");
+            std::process::ExitCode::from(2)
+        }
+    }
+}

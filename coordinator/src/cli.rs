@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use falcon_common::cli::{init_logging, CommonArgs, Runtime, Shutdown};
+use falcon_common::cli::{exit_status, init_logging, CommonArgs, Runtime, Shutdown};
 use falcon_common::Role;
 
 use crate::coordinator::run;
@@ -30,13 +30,7 @@ pub struct Args {
 pub fn main() -> ExitCode {
     let args = Args::parse();
     init_logging(&args.common.log);
-    match start(args) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("falcon-coordinator: {e:#}");
-            ExitCode::from(2)
-        }
-    }
+    exit_status("falcon-coordinator", start(args))
 }
 
 fn start(args: Args) -> anyhow::Result<()> {

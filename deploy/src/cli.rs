@@ -3,7 +3,7 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use falcon_common::cli::{init_logging, CommonArgs};
+use falcon_common::cli::{config_or_print, exit_status, init_logging, CommonArgs};
 
 #[derive(Debug, Parser)]
 #[command(name = "falcon", version, about = "FALCON operator and deployment tools")]
@@ -41,21 +41,11 @@ pub enum Bench {
 pub fn main() -> ExitCode {
     let args = Args::parse();
     init_logging(&args.common.log);
-    match dispatch(args) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("falcon: {e:#}");
-            ExitCode::from(2)
-        }
-    }
+    exit_status("falcon", dispatch(args))
 }
 
 fn dispatch(args: Args) -> anyhow::Result<()> {
-    let config = args.common.resolve()?;
-    if args.common.print_config {
-        print!("{}", config.to_toml());
-        return Ok(());
-    }
+    let Some(config) = config_or_print(&args.common)? else { return Ok(()) };
     match args.command {
         Command::Router => crate::tools::router(config),
         Command::Status => crate::tools::status(config),
