@@ -1,16 +1,18 @@
 //! The arm agent's control loop: watch inputs, run the policy (or take teleop targets), interpolate at the
-//! driver rate and publish end-effector set-points.
+//! driver rate and publish end-effector set-points, with their IK joint targets.
 
 use std::time::{Duration, Instant};
 
 use falcon_common::agent::{AgentInputs, Policy, PolicyRunner, PolicyTicker, TeleopSession};
 use falcon_common::cli::Runtime;
-use falcon_common::msg::{ArmState, ArmTarget, Camera, CommandSource};
+use falcon_common::msg::{ArmJointCommand, ArmState, ArmTarget, Camera, CommandSource};
 use falcon_common::rate::RateLoop;
 use falcon_common::safety::{SafetyMonitor, SafetyState, StopReason};
 use falcon_common::teleop::TeleopInput;
 
 use crate::driver::ArmDriver;
+use crate::joint_driver::JointDriver;
+use crate::kinematics::ArmKinematics;
 use crate::teleop::ArmTeleop;
 use crate::{ArmAction, ArmObservation};
 
@@ -29,6 +31,12 @@ pub fn run(rt: Runtime, control: Control) -> anyhow::Result<()> {
     let clock = node.clock().clone();
     let inputs = AgentInputs::<ArmState>::subscribe(node, &CAMERAS, keys.arm_state())?;
     let target_pub = node.publisher::<ArmTarget>(keys.arm_target())?;
+    let joint_pub = node.publisher::<ArmJointCommand>(keys.arm_joint_cmd())?;
+    let kinematics = match &rt.config.agent_arm.urdf {
+        Some(path) => ArmKinematics::from_urdf_path(path)?,
+        None => ArmKinematics::embedded()?,
+    };
+    let mut joints = JointDriver::new(kinematics, [0.0; falcon_common::msg::ARM_JOINTS]);
     let mut driver = ArmDriver::new(rt.config.limits.arm.clone());
     let mut monitor = SafetyMonitor::new(node.role());
     let mut ticker = PolicyTicker::new(rt.config.rates.policy_hz);
@@ -53,6 +61,7 @@ pub fn run(rt: Runtime, control: Control) -> anyhow::Result<()> {
         let mut reasons = inputs.stop_reasons(now, &rt.config.safety, policy_mode);
         if let Some((state, _)) = inputs.state.get() {
             driver.observe(&state);
+            joints.observe(&state);
         }
 
         if let Some((session, teleop)) = teleop.as_mut() {
@@ -89,6 +98,7 @@ pub fn run(rt: Runtime, control: Control) -> anyhow::Result<()> {
         let target = driver.step(state, dt, now);
         if let Some(target) = &target {
             target_pub.put(target)?;
+            joint_pub.put(&joints.step(target))?;
         }
 
         if last_status.elapsed() >= Duration::from_millis(200) {
@@ -101,6 +111,7 @@ pub fn run(rt: Runtime, control: Control) -> anyhow::Result<()> {
                 "latent_updates": inputs.latent.updates(),
                 "clamped": driver.clamped,
                 "rejected": driver.rejected,
+                "ik_failures": joints.ik_failures,
                 "policy_inference_ms": runner.as_ref().map(|r| r.last_inference_ms),
                 "policy_skipped_late": runner.as_ref().map(|r| r.skipped_late()),
                 "loop": rate.stats.summary(),
@@ -112,6 +123,7 @@ pub fn run(rt: Runtime, control: Control) -> anyhow::Result<()> {
     for _ in 0..3 {
         if let Some(hold) = driver.step(SafetyState::SafeStop, dt, clock.now_ns()) {
             target_pub.put(&hold)?;
+            joint_pub.put(&joints.step(&hold))?;
         }
         std::thread::sleep(Duration::from_millis(10));
     }

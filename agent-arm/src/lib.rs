@@ -6,6 +6,8 @@ pub mod cli;
 #[cfg(feature = "test-doubles")]
 pub mod doubles;
 pub mod driver;
+pub mod joint_driver;
+pub mod kinematics;
 pub mod observation;
 pub mod teleop;
 

@@ -232,6 +232,8 @@ impl Default for CoordinatorSection {
 pub struct AgentSection {
     /// Policy checkpoint directory of this agent.
     pub policy: Option<PathBuf>,
+    /// Robot description (URDF) for this agent's kinematics; default: the embedded simulator robot.
+    pub urdf: Option<PathBuf>,
 }
 
 impl FalconConfig {

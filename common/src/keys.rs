@@ -4,6 +4,7 @@
 
 use std::fmt;
 
+use crate::codec::MessageKind;
 use crate::msg::Camera;
 
 /// The programs of the system; each holds a liveliness token under its role name.
@@ -135,6 +136,25 @@ impl Keys {
         keys.extend(Camera::ALL.iter().map(|&c| self.camera(c)));
         keys
     }
+
+    /// The message kind a data key of this robot carries, or None for keys outside [`data_keys`](Self::data_keys).
+    pub fn kind_of(&self, key: &str) -> Option<MessageKind> {
+        let topic = key.strip_prefix(self.root.as_str())?.strip_prefix('/')?;
+        Some(match topic {
+            "latent" => MessageKind::Latent,
+            "arm/state" => MessageKind::ArmState,
+            "base/state" => MessageKind::BaseState,
+            "base/cmd" => MessageKind::BaseCommand,
+            "arm/target" => MessageKind::ArmTarget,
+            "arm/joint_cmd" => MessageKind::ArmJointCommand,
+            "base/joint_cmd" => MessageKind::LegJointCommand,
+            "clock" => MessageKind::Clock,
+            "estop" => MessageKind::EStop,
+            "episode" => MessageKind::Episode,
+            _ if Camera::ALL.iter().any(|&c| self.camera(c) == key) => MessageKind::CameraFrame,
+            _ => return None,
+        })
+    }
 }
 
 #[cfg(test)]
@@ -148,6 +168,22 @@ mod tests {
         assert_eq!(k.camera(Camera::Wrist), "falcon/go2-lab/cam/wrist");
         assert_eq!(k.alive(Role::AgentArm), "falcon/go2-lab/alive/agent-arm");
         assert!(k.data_keys().iter().all(|key| key.starts_with("falcon/go2-lab/")));
+    }
+
+    #[test]
+    fn every_data_key_has_a_kind_and_other_keys_none() {
+        let k = Keys::new("go2").unwrap();
+        for key in k.data_keys() {
+            assert!(k.kind_of(&key).is_some(), "{key} has no kind");
+        }
+        assert_eq!(k.kind_of(&k.latent()), Some(MessageKind::Latent));
+        assert_eq!(k.kind_of(&k.base_joint_cmd()), Some(MessageKind::LegJointCommand));
+        assert_eq!(k.kind_of(&k.camera(Camera::Wrist)), Some(MessageKind::CameraFrame));
+        assert_eq!(k.kind_of(&k.episode()), Some(MessageKind::Episode));
+        assert_eq!(k.kind_of(&k.alive(Role::Recorder)), None);
+        assert_eq!(k.kind_of("falcon/go2/cam/nope"), None);
+        assert_eq!(k.kind_of(&Keys::new("other").unwrap().latent()), None);
+        assert_eq!(k.kind_of("falcon/go2latent"), None);
     }
 
     #[test]

@@ -225,6 +225,26 @@ impl Node {
         Ok(Subscription { _inner: inner })
     }
 
+    /// Subscribes with a callback that sees every sample's key and raw bytes, undecoded (tools such as the
+    /// recorder that store wire bytes and validate them themselves). Arrivals are counted per key.
+    pub fn subscribe_raw<F>(&self, key: String, on_bytes: F) -> anyhow::Result<Subscription>
+    where
+        F: Fn(&str, &[u8]) + Send + Sync + 'static,
+    {
+        let counters = self.registry.counters_for(&key);
+        let inner = self
+            .session
+            .declare_subscriber(key.clone())
+            .callback(move |sample| {
+                counters.received.fetch_add(1, Ordering::Relaxed);
+                on_bytes(sample.key_expr().as_str(), &sample.payload().to_bytes());
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring subscriber on {key}: {e}"))?;
+        self.registry.subscriptions.lock().unwrap().push(key);
+        Ok(Subscription { _inner: inner })
+    }
+
     /// Subscribes into a [`Latest`] slot that keeps the newest message and its local receipt time.
     pub fn subscribe_latest<T: WireMessage + Clone>(&self, key: String) -> anyhow::Result<(Latest<T>, Subscription)> {
         let slot = Latest::new();

@@ -1,9 +1,12 @@
 //! `falcon` command line.
 
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use falcon_common::cli::{config_or_print, exit_status, init_logging, CommonArgs};
+use falcon_common::cli::{config_or_print, exit_status, init_logging, CommonArgs, Runtime, Shutdown};
+use falcon_common::config::FalconConfig;
+use falcon_common::Role;
 
 #[derive(Debug, Parser)]
 #[command(name = "falcon", version, about = "FALCON operator and deployment tools")]
@@ -26,6 +29,12 @@ pub enum Command {
         release: bool,
         #[arg(long, default_value = "operator")]
         reason: String,
+    },
+    /// Record every stream of the robot, one MCAP file per episode (Reset .. Result), until SIGINT/SIGTERM.
+    Record {
+        /// Directory for the episode files (created if missing).
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Benchmarks.
     #[command(subcommand)]
@@ -50,6 +59,16 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
         Command::Router => crate::tools::router(config),
         Command::Status => crate::tools::status(config),
         Command::Estop { release, reason } => crate::tools::estop(config, release, &reason),
+        Command::Record { out } => record(config, &out),
         Command::Bench(Bench::Latency(a)) => crate::bench_latency::run(&a),
     }
+}
+
+/// Runs the episode recorder until SIGINT/SIGTERM, then prints what it recorded.
+fn record(config: FalconConfig, out: &Path) -> anyhow::Result<()> {
+    let rt = Runtime::start(config, Role::Recorder, Shutdown::install()?)?;
+    tracing::info!(robot = %rt.config.robot, out = %out.display(), "recording episodes");
+    let stats = falcon_record::run_recorder(&rt.node, out, || rt.shutdown.requested())?;
+    print!("{stats}");
+    Ok(())
 }

@@ -1,0 +1,174 @@
+//! The arm expert: for the current stage it plans a short sequence of tool-centre-point waypoints in the
+//! world frame (from privileged object poses) and follows it to the end before planning the next stage, so a
+//! stage's predicate firing mid-motion never cuts a motion short. Targets go out in the arm base frame, as
+//! an arm policy's would, so body motion (height, pitch) is compensated for.
+
+use std::collections::VecDeque;
+
+use nalgebra::{Translation3, UnitQuaternion, Vector3};
+
+use falcon_agent_arm::kinematics::iso_to_pose;
+use falcon_common::msg::{ArmTarget, CommandSource};
+
+use crate::geom::Iso;
+use crate::sim::SimWorld;
+use crate::stages::Stage;
+use crate::world::cabinet;
+
+const OPEN: f32 = 0.08;
+const CLOSED: f32 = 0.0;
+/// Waypoint reached within this distance of the tool centre point.
+const TOLERANCE: f32 = 0.012;
+/// Give up waiting for a waypoint after this long and take the next one.
+const WAYPOINT_TIMEOUT_S: f32 = 4.0;
+
+#[derive(Debug, Clone, Copy)]
+struct Waypoint {
+    tcp: Iso,
+    gripper: f32,
+    /// Extra time to hold once reached (gripper closing/opening).
+    dwell_s: f32,
+}
+
+#[derive(Debug, Clone)]
+pub struct ArmExpert {
+    plan: VecDeque<Waypoint>,
+    planned_for: Option<Stage>,
+    current: Option<Waypoint>,
+    since_s: f32,
+    reached_at: Option<f32>,
+    home: Option<Iso>,
+    seq: u64,
+}
+
+impl Default for ArmExpert {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Tool axis forward (+x), fingers opening along world z: grips a horizontal handle bar.
+fn handle_grip() -> UnitQuaternion<f32> {
+    UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f32::consts::FRAC_PI_2)
+}
+
+/// Tool axis forward, pitched down by `deg`.
+fn pitched(deg: f32) -> UnitQuaternion<f32> {
+    UnitQuaternion::from_axis_angle(&Vector3::y_axis(), deg.to_radians())
+}
+
+fn at(x: f32, y: f32, z: f32, r: UnitQuaternion<f32>) -> Iso {
+    Iso::from_parts(Translation3::new(x, y, z), r)
+}
+
+impl ArmExpert {
+    pub fn new() -> Self {
+        Self {
+            plan: VecDeque::new(),
+            planned_for: None,
+            current: None,
+            since_s: 0.0,
+            reached_at: None,
+            home: None,
+            seq: 0,
+        }
+    }
+
+    fn wp(tcp: Iso, gripper: f32, dwell_s: f32) -> Waypoint {
+        Waypoint { tcp, gripper, dwell_s }
+    }
+
+    fn plan_stage(&mut self, stage: Stage, world: &SimWorld) {
+        let d = *world.cabinet.top();
+        let toy = world.toy.position;
+        let home_rel = self.home.unwrap_or_else(|| world.ee_in_arm_base());
+        let home = world.arm_base_to_world() * home_rel;
+        let mut plan = Vec::new();
+        match stage {
+            Stage::Navigation => {}
+            Stage::OpenDrawer => {
+                let h = d.handle();
+                let g = handle_grip();
+                plan.push(Self::wp(at(h.x - 0.10, h.y, h.z, g), OPEN, 0.0));
+                plan.push(Self::wp(at(h.x + 0.005, h.y, h.z, g), OPEN, 0.0));
+                plan.push(Self::wp(at(h.x + 0.005, h.y, h.z, g), CLOSED, 0.6));
+                // The base steps back while the drawer comes out (see the base expert), so the pull fits the reach.
+                let pulled = h.x + 0.005 - (0.24 - d.opening).max(0.0);
+                plan.push(Self::wp(at(pulled, h.y, h.z, g), CLOSED, 0.2));
+                plan.push(Self::wp(at(pulled, h.y, h.z, g), OPEN, 0.6));
+            }
+            Stage::PickToy => {
+                // A horizontal approach from the front: the toy sits at the edge of the arm's reach.
+                let r = pitched(0.0);
+                plan.push(Self::wp(at(toy.x - 0.09, toy.y, toy.z + 0.02, r), OPEN, 0.0));
+                plan.push(Self::wp(at(toy.x, toy.y, toy.z + 0.003, r), OPEN, 0.0));
+                plan.push(Self::wp(at(toy.x, toy.y, toy.z + 0.003, r), CLOSED, 0.6));
+                plan.push(Self::wp(at(toy.x - 0.03, toy.y, toy.z + 0.09, r), CLOSED, 0.0));
+            }
+            Stage::PlaceToy => {
+                let r = pitched(45.0);
+                let x = (d.front_x() + 0.11).min(cabinet::FRONT_X - 0.04);
+                plan.push(Self::wp(at(x - 0.02, 0.0, d.z_max + 0.10, r), CLOSED, 0.0));
+                plan.push(Self::wp(at(x, 0.0, d.z_max - 0.02, r), CLOSED, 0.0));
+                plan.push(Self::wp(at(x, 0.0, d.z_max - 0.02, r), OPEN, 0.5));
+                plan.push(Self::wp(at(x - 0.04, 0.0, d.z_max + 0.12, r), OPEN, 0.0));
+            }
+            Stage::CloseDrawer => {
+                // Pitched down so the wrist passes above the drawer front while the fingers push its face.
+                let r = pitched(30.0);
+                let z = d.z_max - 0.015;
+                plan.push(Self::wp(at(d.front_x() - 0.07, 0.0, z, r), CLOSED, 0.0));
+                plan.push(Self::wp(at(d.front_x() - 0.02, 0.0, z, r), CLOSED, 0.0));
+                plan.push(Self::wp(at(cabinet::FRONT_X - 0.012, 0.0, z, r), CLOSED, 0.3));
+                plan.push(Self::wp(at(cabinet::FRONT_X - 0.10, 0.0, z + 0.04, r), CLOSED, 0.0));
+            }
+        }
+        // Every plan ends back at the ready pose the arm started in.
+        if stage != Stage::Navigation {
+            let last_gripper = plan.last().map(|w| w.gripper).unwrap_or(OPEN);
+            plan.push(Self::wp(home, last_gripper, 0.0));
+        }
+        self.plan = plan.into();
+        self.planned_for = Some(stage);
+    }
+
+    /// This tick's end-effector target in the arm base frame (None: hold the current pose).
+    pub fn act(&mut self, world: &SimWorld) -> Option<ArmTarget> {
+        let now = world.time_s;
+        if self.home.is_none() {
+            self.home = Some(world.ee_in_arm_base());
+        }
+        if self.current.is_none() && self.plan.is_empty() {
+            if let Some(stage) = world.stage() {
+                if self.planned_for != Some(stage) {
+                    self.plan_stage(stage, world);
+                }
+            }
+        }
+        if self.current.is_none() {
+            self.current = self.plan.pop_front();
+            self.since_s = now;
+            self.reached_at = None;
+        }
+        let wp = self.current?;
+        let tcp = world.ee_to_world();
+        let close = (tcp.translation.vector - wp.tcp.translation.vector).norm() <= TOLERANCE
+            && (world.gripper_opening() - wp.gripper).abs() < 0.004;
+        if close && self.reached_at.is_none() {
+            self.reached_at = Some(now);
+        }
+        let dwell_done = self.reached_at.is_some_and(|t| now - t >= wp.dwell_s);
+        if dwell_done || now - self.since_s > WAYPOINT_TIMEOUT_S {
+            self.current = None;
+        }
+        self.seq += 1;
+        let in_arm = world.arm_base_to_world().inverse() * wp.tcp;
+        Some(ArmTarget {
+            seq: self.seq,
+            stamp_ns: 0,
+            source: CommandSource::Policy,
+            pose: iso_to_pose(&in_arm),
+            gripper: wp.gripper,
+        })
+    }
+}

@@ -1,0 +1,12 @@
+//! The simulator: FALCON's embedded default robot and the paper's two tasks.
+
+pub mod base;
+pub mod episode;
+pub mod experts;
+pub mod geom;
+pub mod render;
+pub mod robot;
+pub mod sim;
+pub mod stages;
+pub mod task;
+pub mod world;

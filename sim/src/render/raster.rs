@@ -1,0 +1,251 @@
+//! Polygon clipping in camera space and z-buffered triangle rasterization.
+
+/// Number of interpolated attributes: local position (3) and the light cosine n . l (1).
+pub(crate) const N_ATTR: usize = 4;
+
+/// A vertex in camera space with its attributes, as clipped.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct ClipVert {
+    pub p: [f32; 3],
+    pub a: [f32; N_ATTR],
+}
+
+impl ClipVert {
+    #[inline]
+    pub fn lerp(&self, o: &ClipVert, t: f32) -> ClipVert {
+        let mut r = *self;
+        for k in 0..3 {
+            r.p[k] += (o.p[k] - self.p[k]) * t;
+        }
+        for k in 0..N_ATTR {
+            r.a[k] += (o.a[k] - self.a[k]) * t;
+        }
+        r
+    }
+
+    /// Exact same result for (a, b) and (b, a), so edges shared by two triangles split identically.
+    #[inline]
+    pub fn midpoint(&self, o: &ClipVert) -> ClipVert {
+        let (p, q) = (&self.p, &o.p);
+        let (a, b) = (&self.a, &o.a);
+        ClipVert {
+            p: [(p[0] + q[0]) * 0.5, (p[1] + q[1]) * 0.5, (p[2] + q[2]) * 0.5],
+            a: [(a[0] + b[0]) * 0.5, (a[1] + b[1]) * 0.5, (a[2] + b[2]) * 0.5, (a[3] + b[3]) * 0.5],
+        }
+    }
+}
+
+/// Half-space n . p + d >= 0 in camera space.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Plane {
+    pub n: [f32; 3],
+    pub d: f32,
+}
+
+impl Plane {
+    #[inline]
+    pub fn dist(&self, p: &[f32; 3]) -> f32 {
+        self.n[0] * p[0] + self.n[1] * p[1] + self.n[2] * p[2] + self.d
+    }
+}
+
+/// Largest polygon a triangle can become after clipping by the planes we use (3 + one per plane).
+pub(crate) const MAX_POLY: usize = 12;
+
+/// A convex polygon in a fixed-size buffer (no allocation).
+#[derive(Clone, Copy)]
+pub(crate) struct Poly {
+    pub v: [ClipVert; MAX_POLY],
+    pub n: usize,
+}
+
+impl Poly {
+    pub fn triangle(a: ClipVert, b: ClipVert, c: ClipVert) -> Poly {
+        let mut v = [ClipVert::default(); MAX_POLY];
+        v[0] = a;
+        v[1] = b;
+        v[2] = c;
+        Poly { v, n: 3 }
+    }
+
+    /// Sutherland-Hodgman against one half-space; returns the kept part (possibly empty).
+    pub fn clip(&self, plane: &Plane) -> Poly {
+        let mut out = Poly { v: [ClipVert::default(); MAX_POLY], n: 0 };
+        if self.n == 0 {
+            return out;
+        }
+        let mut prev = self.v[self.n - 1];
+        let mut d_prev = plane.dist(&prev.p);
+        for i in 0..self.n {
+            let cur = self.v[i];
+            let d_cur = plane.dist(&cur.p);
+            if (d_prev >= 0.0) != (d_cur >= 0.0) && out.n < MAX_POLY {
+                // Interpolate from the inside end, so both triangles sharing this edge agree.
+                out.v[out.n] = if d_prev >= 0.0 {
+                    prev.lerp(&cur, d_prev / (d_prev - d_cur))
+                } else {
+                    cur.lerp(&prev, d_cur / (d_cur - d_prev))
+                };
+                out.n += 1;
+            }
+            if d_cur >= 0.0 && out.n < MAX_POLY {
+                out.v[out.n] = cur;
+                out.n += 1;
+            }
+            prev = cur;
+            d_prev = d_cur;
+        }
+        out
+    }
+}
+
+/// A projected vertex: image position, 1/w, and attributes premultiplied by 1/w.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct ScreenVert {
+    pub x: f32,
+    pub y: f32,
+    pub iw: f32,
+    pub a: [f32; N_ATTR],
+}
+
+impl ScreenVert {
+    #[inline]
+    pub fn new(s: [f32; 3], attr: &[f32; N_ATTR]) -> ScreenVert {
+        let iw = 1.0 / s[2];
+        ScreenVert { x: s[0], y: s[1], iw, a: attr.map(|a| a * iw) }
+    }
+}
+
+/// Per-pixel surface record of one frame (a g-buffer): rasterization keeps the nearest surface
+/// per pixel and shading runs once per pixel afterwards, so overdraw costs no texture lookups.
+pub(crate) struct Target<'a> {
+    /// 1/w of the nearest surface, 0 where nothing was drawn (larger is nearer).
+    pub depth: &'a mut [f32],
+    /// Interpolated attributes of the nearest surface.
+    pub attr: &'a mut [[f32; N_ATTR]],
+    /// Which item (index into the scene) the nearest surface belongs to.
+    pub item: &'a mut [u32],
+    pub width: usize,
+    pub height: usize,
+}
+
+impl Target<'_> {
+    /// Records the pixels whose centres lie inside the triangle (edges inclusive) and pass the
+    /// depth test, with perspective-correct attributes, as belonging to `item`.
+    pub fn triangle(&mut self, v: [ScreenVert; 3], item: u32) {
+        let [v0, mut v1, mut v2] = v;
+        let mut area = (v1.x - v0.x) * (v2.y - v0.y) - (v1.y - v0.y) * (v2.x - v0.x);
+        if area.is_nan() || area.abs() <= 1e-9 {
+            return; // degenerate or NaN
+        }
+        if area < 0.0 {
+            std::mem::swap(&mut v1, &mut v2);
+            area = -area;
+        }
+        let min_x = v0.x.min(v1.x).min(v2.x);
+        let max_x = v0.x.max(v1.x).max(v2.x);
+        let min_y = v0.y.min(v1.y).min(v2.y);
+        let max_y = v0.y.max(v1.y).max(v2.y);
+        // Pixel i covers centre i + 0.5.
+        let x_lo = (min_x - 0.5).ceil().max(0.0);
+        let x_hi = (max_x - 0.5).floor().min(self.width as f32 - 1.0);
+        let y_lo = (min_y - 0.5).ceil().max(0.0);
+        let y_hi = (max_y - 0.5).floor().min(self.height as f32 - 1.0);
+        if x_lo.is_nan() || y_lo.is_nan() || x_lo > x_hi || y_lo > y_hi {
+            return;
+        }
+        let (x_lo, x_hi, y_lo, y_hi) = (x_lo as usize, x_hi as usize, y_lo as usize, y_hi as usize);
+
+        // Edge functions: e_i is the (scaled) barycentric weight of vertex i, positive inside.
+        let edge = |a: &ScreenVert, b: &ScreenVert| {
+            // value at (px, py): (b.x - a.x) * (py - a.y) - (b.y - a.y) * (px - a.x)
+            let dx = -(b.y - a.y);
+            let dy = b.x - a.x;
+            let c = -(a.x * dx + a.y * dy);
+            (dx, dy, c)
+        };
+        let e = [edge(&v1, &v2), edge(&v2, &v0), edge(&v0, &v1)];
+        let inv_area = 1.0 / area;
+        let vs = [v0, v1, v2];
+        // Attribute planes in terms of edge weights: q = sum_i e_i * q_i / area.
+        let iw_k = vs.map(|v| v.iw * inv_area);
+        let a_k: [[f32; N_ATTR]; 3] = vs.map(|v| v.a.map(|a| a * inv_area));
+
+        let px0 = x_lo as f32 + 0.5;
+        let step = e.map(|(dx, _, _)| dx);
+        for y in y_lo..=y_hi {
+            let py = y as f32 + 0.5;
+            let w_lo = e.map(|(dx, dy, c)| dx * px0 + dy * py + c);
+            // Span of this row inside all three edges: w_i(k) = w_lo_i + step_i * k >= 0. One pixel
+            // of slack each side; the per-pixel test below is exact.
+            let (mut k0, mut k1) = (0.0f32, (x_hi - x_lo) as f32);
+            for i in 0..3 {
+                if step[i] > 0.0 {
+                    k0 = k0.max((-w_lo[i] / step[i]).floor());
+                } else if step[i] < 0.0 {
+                    k1 = k1.min((w_lo[i] / -step[i]).ceil());
+                } else if w_lo[i] < 0.0 {
+                    k1 = -1.0;
+                }
+            }
+            if k0.is_nan() || k1.is_nan() || k0 > k1 {
+                continue;
+            }
+            let (k0, k1) = (k0 as usize, k1 as usize);
+            let mut w = [0, 1, 2].map(|i| w_lo[i] + step[i] * k0 as f32);
+            let row = y * self.width + x_lo;
+            for idx in row + k0..=row + k1 {
+                if w[0] >= 0.0 && w[1] >= 0.0 && w[2] >= 0.0 {
+                    let iw = w[0] * iw_k[0] + w[1] * iw_k[1] + w[2] * iw_k[2];
+                    if iw > self.depth[idx] {
+                        self.depth[idx] = iw;
+                        let inv = 1.0 / iw;
+                        let at = |k: usize| (w[0] * a_k[0][k] + w[1] * a_k[1][k] + w[2] * a_k[2][k]) * inv;
+                        self.attr[idx] = [at(0), at(1), at(2), at(3)];
+                        self.item[idx] = item;
+                    }
+                }
+                w[0] += step[0];
+                w[1] += step[1];
+                w[2] += step[2];
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cv(x: f32, y: f32, z: f32) -> ClipVert {
+        ClipVert { p: [x, y, z], a: [x, y, z, 1.0] }
+    }
+
+    #[test]
+    fn clip_keeps_inside_part() {
+        let tri = Poly::triangle(cv(-1.0, 0.0, 0.0), cv(1.0, 1.0, 0.0), cv(1.0, -1.0, 0.0));
+        let near = Plane { n: [1.0, 0.0, 0.0], d: 0.0 }; // keep x >= 0
+        let out = tri.clip(&near);
+        assert_eq!(out.n, 4);
+        assert!(out.v[..out.n].iter().all(|v| v.p[0] >= -1e-6));
+        assert!(out.v[..out.n].iter().all(|v| (v.a[0] - v.p[0]).abs() < 1e-6));
+        let all_out = Plane { n: [1.0, 0.0, 0.0], d: -5.0 };
+        assert_eq!(tri.clip(&all_out).n, 0);
+    }
+
+    #[test]
+    fn shared_edge_leaves_no_gaps() {
+        let (w, h) = (32usize, 32usize);
+        let mut depth = vec![0.0f32; w * h];
+        let mut attr = vec![[0.0f32; N_ATTR]; w * h];
+        let mut item = vec![u32::MAX; w * h];
+        let mut t = Target { depth: &mut depth, attr: &mut attr, item: &mut item, width: w, height: h };
+        let sv = |x: f32, y: f32| ScreenVert::new([x, y, 1.0], &[0.0, 0.0, 0.0, 1.0]);
+        // A quad as two triangles with opposite windings, covering the whole image.
+        t.triangle([sv(0.0, 0.0), sv(32.0, 0.0), sv(32.0, 32.0)], 0);
+        t.triangle([sv(0.0, 0.0), sv(0.0, 32.0), sv(32.0, 32.0)], 1);
+        assert!(depth.iter().all(|&d| d > 0.0), "every pixel covered");
+        assert!(item.iter().all(|&i| i < 2));
+        assert!(attr.iter().all(|a| (a[3] - 1.0).abs() < 1e-5));
+    }
+}

@@ -1,0 +1,381 @@
+//! The frame pipeline: cull items, transform vertices, cull/clip triangles, project, rasterize.
+
+use super::camera::{CameraIntrinsics, CameraModel};
+use super::raster::{ClipVert, Plane, Poly, ScreenVert, Target, N_ATTR};
+use super::scene::{Scene, SceneItem};
+use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
+
+/// Fisheye triangles are split until their projected edges are at most this long (pixels)...
+const FISHEYE_MIN_EDGE_PX: f32 = 4.0;
+const FISHEYE_MAX_EDGE_PX: f32 = 32.0;
+/// ...or this many halvings deep.
+const FISHEYE_MAX_LEVEL: u32 = 6;
+/// Texture lookups happen this far (metres) inside the surface, so faces lying exactly on a
+/// pattern boundary (a floor at z = 0 under a checker) do not flicker between the two colours.
+const TEXTURE_INSET: f32 = 1e-3;
+/// Pinhole triangles are clipped to a guard band this many times wider than the view, which
+/// keeps projected coordinates small; the bounding box handles the rest.
+const GUARD_BAND: f32 = 2.0;
+/// Item id of pixels no surface covers.
+const NO_ITEM: u32 = u32::MAX;
+
+/// Software rasterizer owning its frame buffers; reuse one per camera to avoid allocation.
+pub struct Renderer {
+    /// Near clipping distance, metres: along the view axis for the pinhole, from the camera for
+    /// the fisheye.
+    pub near: f32,
+    color: Vec<u8>,
+    depth: Vec<f32>,
+    attr: Vec<[f32; N_ATTR]>,
+    item: Vec<u32>,
+    width: usize,
+    height: usize,
+    verts: Vec<ClipVert>,
+    order: Vec<(f32, u32)>,
+}
+
+impl Default for Renderer {
+    fn default() -> Self {
+        Renderer::new()
+    }
+}
+
+/// Per-frame constants shared by all triangles.
+struct Frame {
+    cam: CameraModel,
+    /// Clip planes: near first, then (pinhole) the four guard-band planes.
+    clip: [Plane; 5],
+    n_clip: usize,
+    /// Tight view planes (pinhole sides), for the cheap all-outside rejection.
+    view: [Plane; 5],
+    n_view: usize,
+    fisheye_edge2: f32,
+}
+
+impl Renderer {
+    pub fn new() -> Renderer {
+        Renderer {
+            near: 0.01,
+            color: Vec::new(),
+            depth: Vec::new(),
+            attr: Vec::new(),
+            item: Vec::new(),
+            width: 0,
+            height: 0,
+            verts: Vec::new(),
+            order: Vec::new(),
+        }
+    }
+
+    /// Renders `scene` seen from `camera_to_world` (camera looks along +x, +y left, +z up) and
+    /// returns the RGB8 image, row-major, top row first, `width * height * 3` bytes.
+    pub fn render(&mut self, scene: &Scene, camera_to_world: &Isometry3<f32>, intr: &CameraIntrinsics) -> &[u8] {
+        let (w, h) = (intr.width as usize, intr.height as usize);
+        self.width = w;
+        self.height = h;
+        self.color.resize(w * h * 3, 0);
+        self.depth.resize(w * h, 0.0);
+        self.attr.resize(w * h, [0.0; N_ATTR]);
+        self.item.resize(w * h, NO_ITEM);
+        self.depth.fill(0.0);
+        self.item.fill(NO_ITEM);
+        if w == 0 || h == 0 {
+            return &self.color;
+        }
+
+        let frame = self.frame(intr);
+        let world_to_cam = camera_to_world.inverse();
+        let light = scene.light_dir.try_normalize(1e-12).unwrap_or_else(Vector3::z);
+
+        // Visible items, nearest first, so most hidden pixels fail the depth test before shading.
+        self.order.clear();
+        for (i, item) in scene.items.iter().enumerate() {
+            if let Some(dist) = item_in_view(item, &world_to_cam, &frame) {
+                self.order.push((dist, i as u32));
+            }
+        }
+        self.order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+
+        let mut target =
+            Target { depth: &mut self.depth, attr: &mut self.attr, item: &mut self.item, width: w, height: h };
+        for &(_, i) in &self.order {
+            let item = &scene.items[i as usize];
+            transform_vertices(item, &world_to_cam, &light, &mut self.verts);
+            draw_item(&mut target, &frame, item, i, &self.verts);
+        }
+
+        // Shade each pixel once, from its nearest surface.
+        for ((px, &id), at) in self.color.chunks_exact_mut(3).zip(&self.item).zip(&self.attr) {
+            let c = match scene.items.get(id as usize) {
+                Some(item) => item.material.shade([at[0], at[1], at[2]], at[3]),
+                None => scene.background,
+            };
+            px.copy_from_slice(&c);
+        }
+        &self.color
+    }
+
+    /// The last rendered image (same as `render`'s return value).
+    pub fn image(&self) -> &[u8] {
+        &self.color
+    }
+
+    /// Inverse depth of the last frame per pixel, 0 where nothing was drawn: 1 / (distance along
+    /// the view axis) for the pinhole, 1 / (distance from the camera) for the fisheye.
+    pub fn inverse_depth(&self) -> &[f32] {
+        &self.depth
+    }
+
+    pub fn size(&self) -> (u32, u32) {
+        (self.width as u32, self.height as u32)
+    }
+
+    fn frame(&self, intr: &CameraIntrinsics) -> Frame {
+        let cam = CameraModel::new(intr);
+        // Pinhole: `near` along the view axis. Fisheye: keep everything at least `near` away up to
+        // the widest angle the image sees (at most 89.5 degrees; the camera plane bounds the view).
+        let near_x = if cam.fisheye { self.near * cam.max_theta.min(89.5f32.to_radians()).cos() } else { self.near };
+        let near = Plane { n: [1.0, 0.0, 0.0], d: -near_x };
+        let sides = |gx: f32, gy: f32| {
+            [
+                near,
+                Plane { n: [gx, -1.0, 0.0], d: 0.0 }, // y <= gx * x (left edge)
+                Plane { n: [gx, 1.0, 0.0], d: 0.0 },  // right edge
+                Plane { n: [gy, 0.0, -1.0], d: 0.0 }, // top edge
+                Plane { n: [gy, 0.0, 1.0], d: 0.0 },  // bottom edge
+            ]
+        };
+        let edge = (2.0 * cam.f).sqrt().clamp(FISHEYE_MIN_EDGE_PX, FISHEYE_MAX_EDGE_PX);
+        if cam.fisheye {
+            Frame { cam, clip: [near; 5], n_clip: 1, view: [near; 5], n_view: 1, fisheye_edge2: edge * edge }
+        } else {
+            Frame {
+                cam,
+                clip: sides(GUARD_BAND * cam.tan_x, GUARD_BAND * cam.tan_y),
+                n_clip: 5,
+                view: sides(cam.tan_x, cam.tan_y),
+                n_view: 5,
+                fisheye_edge2: 0.0,
+            }
+        }
+    }
+}
+
+/// Bounding-sphere test; returns the distance of the item's centre from the camera if any part of
+/// it may be visible.
+fn item_in_view(item: &SceneItem, world_to_cam: &Isometry3<f32>, frame: &Frame) -> Option<f32> {
+    if !item.visible || item.mesh.indices.is_empty() {
+        return None;
+    }
+    let (c, r) = item.mesh.bounds();
+    let s = item.scale;
+    let r = r * s.abs().max();
+    let c = world_to_cam * (item.pose * Point3::from(c.coords.component_mul(&s)));
+    if frame.clip[0].dist(&[c.x, c.y, c.z]) < -r {
+        return None;
+    }
+    let dist = c.coords.norm();
+    let cam = &frame.cam;
+    if cam.fisheye {
+        if dist > r {
+            let theta = (c.y * c.y + c.z * c.z).sqrt().atan2(c.x);
+            if theta - (r / dist).asin() > cam.max_theta {
+                return None;
+            }
+        }
+    } else {
+        let planes = [(cam.tan_x, c.y), (cam.tan_x, -c.y), (cam.tan_y, c.z), (cam.tan_y, -c.z)];
+        for (t, off) in planes {
+            // Side plane through the origin with inward normal (t, -1) / sqrt(t^2 + 1).
+            if (t * c.x - off) < -r * (t * t + 1.0).sqrt() {
+                return None;
+            }
+        }
+    }
+    Some(dist)
+}
+
+/// Fills `out` with the item's vertices in camera space, with the scaled local position and the
+/// light cosine as attributes.
+fn transform_vertices(item: &SceneItem, world_to_cam: &Isometry3<f32>, light: &Vector3<f32>, out: &mut Vec<ClipVert>) {
+    let to_cam = world_to_cam * item.pose;
+    let rot: Matrix3<f32> = to_cam.rotation.to_rotation_matrix().into_inner();
+    let t = to_cam.translation.vector;
+    let s = item.scale;
+    let inv_s = s.map(|v| if v != 0.0 { 1.0 / v } else { 0.0 });
+    let light_local = item.pose.rotation.inverse() * light;
+    let uniform = s.x == s.y && s.y == s.z;
+    let mesh = &item.mesh;
+    out.clear();
+    out.extend(mesh.positions.iter().zip(&mesh.normals).map(|(p, n)| {
+        let ps = p.coords.component_mul(&s);
+        let pc = rot * ps + t;
+        let ndl = if uniform {
+            n.dot(&light_local) * s.x.signum()
+        } else {
+            let ns = n.component_mul(&inv_s);
+            ns.dot(&light_local) / ns.norm().max(1e-12)
+        };
+        ClipVert { p: [pc.x, pc.y, pc.z], a: [ps.x, ps.y, ps.z, ndl] }
+    }));
+}
+
+fn draw_item(target: &mut Target, frame: &Frame, item: &SceneItem, id: u32, verts: &[ClipVert]) {
+    let mesh = &item.mesh;
+    let mirrored = item.scale.x * item.scale.y * item.scale.z < 0.0;
+    for tri in &mesh.indices {
+        let mut v = tri.map(|i| verts[i as usize]);
+        // Cheap rejection: all three corners outside one view plane.
+        if frame.view[..frame.n_view].iter().any(|pl| v.iter().all(|c| pl.dist(&c.p) < 0.0)) {
+            continue;
+        }
+        // Facing: the camera is at the origin, so front faces have normals against the view ray.
+        let (p0, p1, p2) = (vec3(v[0].p), vec3(v[1].p), vec3(v[2].p));
+        let facing = (p1 - p0).cross(&(p2 - p0)).dot(&p0);
+        let front = (facing < 0.0) != mirrored;
+        if !front {
+            if mesh.closed {
+                continue;
+            }
+            for c in &mut v {
+                c.a[3] = -c.a[3]; // lit from the side we see
+            }
+        }
+        inset_texture_coords(&mut v);
+
+        let needs_clip: [bool; 5] =
+            std::array::from_fn(|k| k < frame.n_clip && v.iter().any(|c| frame.clip[k].dist(&c.p) < 0.0));
+        if needs_clip.iter().any(|&b| b) {
+            let mut poly = Poly::triangle(v[0], v[1], v[2]);
+            for (k, _) in needs_clip.iter().enumerate().filter(|(_, &b)| b) {
+                poly = poly.clip(&frame.clip[k]);
+                if poly.n < 3 {
+                    break;
+                }
+            }
+            for i in 1..poly.n.saturating_sub(1) {
+                emit(target, frame, id, &poly.v[0], &poly.v[i], &poly.v[i + 1]);
+            }
+        } else {
+            emit(target, frame, id, &v[0], &v[1], &v[2]);
+        }
+    }
+}
+
+#[inline]
+fn vec3(p: [f32; 3]) -> Vector3<f32> {
+    Vector3::new(p[0], p[1], p[2])
+}
+
+/// Moves the texture lookup points of a triangle slightly against its local geometric normal.
+#[inline]
+fn inset_texture_coords(v: &mut [ClipVert; 3]) {
+    let q = |c: &ClipVert| Vector3::new(c.a[0], c.a[1], c.a[2]);
+    let n = (q(&v[1]) - q(&v[0])).cross(&(q(&v[2]) - q(&v[0])));
+    if let Some(n) = n.try_normalize(1e-20) {
+        for c in v.iter_mut() {
+            for k in 0..3 {
+                c.a[k] -= n[k] * TEXTURE_INSET;
+            }
+        }
+    }
+}
+
+/// Projects and rasterizes a triangle already inside the clip volume.
+fn emit(target: &mut Target, frame: &Frame, id: u32, a: &ClipVert, b: &ClipVert, c: &ClipVert) {
+    if frame.cam.fisheye {
+        fisheye_triangle(target, frame, id, a, b, c);
+    } else {
+        let s = [a, b, c].map(|v| ScreenVert::new(frame.cam.project(v.p), &v.a));
+        target.triangle(s, id);
+    }
+}
+
+/// A fisheye sub-triangle: camera-space vertices, their projections, and how many times each
+/// edge (0: v0-v1, 1: v1-v2, 2: v2-v0) has been halved.
+#[derive(Clone, Copy)]
+struct FishTri {
+    v: [ClipVert; 3],
+    s: [[f32; 3]; 3],
+    level: [u32; 3],
+}
+
+impl FishTri {
+    /// The same triangle with vertex `r` first (orientation kept).
+    fn rotated(&self, r: usize) -> FishTri {
+        FishTri {
+            v: std::array::from_fn(|i| self.v[(i + r) % 3]),
+            s: std::array::from_fn(|i| self.s[(i + r) % 3]),
+            level: std::array::from_fn(|i| self.level[(i + r) % 3]),
+        }
+    }
+}
+
+/// The fisheye projection bends straight edges, so triangles are refined until their projected
+/// edges are short. Whether an edge is split depends only on that edge (its end points and halving
+/// count), so neighbouring triangles split shared edges identically and no cracks open.
+fn fisheye_triangle(target: &mut Target, frame: &Frame, id: u32, a: &ClipVert, b: &ClipVert, c: &ClipVert) {
+    let cam = &frame.cam;
+    let t = FishTri { v: [*a, *b, *c], s: [cam.project(a.p), cam.project(b.p), cam.project(c.p)], level: [0; 3] };
+    fisheye_refine(target, frame, id, &t);
+}
+
+fn fisheye_refine(target: &mut Target, frame: &Frame, id: u32, t: &FishTri) {
+    let s = &t.s;
+    let d2 = |i: usize, j: usize| (s[i][0] - s[j][0]).powi(2) + (s[i][1] - s[j][1]).powi(2);
+    let len2 = [d2(0, 1), d2(1, 2), d2(2, 0)];
+    // Off-screen rejection, with a margin for how far the true (curved) edges may bulge.
+    let margin = len2[0].max(len2[1]).max(len2[2]).sqrt() * 0.5;
+    let (xs, ys) = (s.map(|p| p[0]), s.map(|p| p[1]));
+    let (w, h) = (target.width as f32, target.height as f32);
+    if xs.iter().all(|&x| x < -margin)
+        || xs.iter().all(|&x| x > w + margin)
+        || ys.iter().all(|&y| y < -margin)
+        || ys.iter().all(|&y| y > h + margin)
+    {
+        return;
+    }
+    let split: [bool; 3] = std::array::from_fn(|k| t.level[k] < FISHEYE_MAX_LEVEL && len2[k] > frame.fisheye_edge2);
+    let n_split = split.iter().filter(|&&b| b).count();
+    let fresh = t.level.iter().max().copied().unwrap_or(0) + 1; // level of edges created inside
+    let cam = &frame.cam;
+    let mid = |t: &FishTri, i: usize, j: usize| {
+        let m = t.v[i].midpoint(&t.v[j]);
+        (m, cam.project(m.p))
+    };
+    let mut child = |v: [(ClipVert, [f32; 3]); 3], level: [u32; 3]| {
+        let c = FishTri { v: v.map(|x| x.0), s: v.map(|x| x.1), level };
+        fisheye_refine(target, frame, id, &c);
+    };
+    match n_split {
+        0 => target.triangle(std::array::from_fn(|i| ScreenVert::new(s[i], &t.v[i].a)), id),
+        1 => {
+            // Rotate so edge 0 (v0-v1) is the split one.
+            let t = t.rotated(split.iter().position(|&b| b).unwrap_or(0));
+            let [a, b, c] = std::array::from_fn(|i| (t.v[i], t.s[i]));
+            let m = mid(&t, 0, 1);
+            let [l0, l1, l2] = t.level;
+            child([a, m, c], [l0 + 1, fresh, l2]);
+            child([m, b, c], [l0 + 1, l1, fresh]);
+        }
+        2 => {
+            // Rotate so edge 2 (v2-v0) is the unsplit one.
+            let t = t.rotated((split.iter().position(|&b| !b).unwrap_or(2) + 1) % 3);
+            let [a, b, c] = std::array::from_fn(|i| (t.v[i], t.s[i]));
+            let (m01, m12) = (mid(&t, 0, 1), mid(&t, 1, 2));
+            let [l0, l1, l2] = t.level;
+            child([m01, b, m12], [l0 + 1, l1 + 1, fresh]);
+            child([a, m01, m12], [l0 + 1, fresh, fresh]);
+            child([a, m12, c], [fresh, l1 + 1, l2]);
+        }
+        _ => {
+            let [a, b, c] = std::array::from_fn(|i| (t.v[i], t.s[i]));
+            let (m01, m12, m20) = (mid(t, 0, 1), mid(t, 1, 2), mid(t, 2, 0));
+            let [l0, l1, l2] = t.level;
+            child([a, m01, m20], [l0 + 1, fresh, l2 + 1]);
+            child([m01, b, m12], [l0 + 1, l1 + 1, fresh]);
+            child([m20, m12, c], [fresh, l1 + 1, l2 + 1]);
+            child([m01, m12, m20], [fresh; 3]);
+        }
+    }
+}

@@ -1,0 +1,488 @@
+//! The simulated world: one episode of a task, stepped at a fixed `dt`. It consumes exactly what a real robot's
+//! drivers consume (`a_quad` for the LLC, arm joint targets) and produces what real sensors produce (states,
+//! camera poses for rendering), plus the privileged facts the experts and the stage predicates read.
+
+use nalgebra::{Point3, Translation3, UnitQuaternion, Vector3};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+use falcon_agent_arm::kinematics::{pose_to_iso, ArmKinematics};
+use falcon_common::config::BaseLimits;
+use falcon_common::msg::{ArmState, BaseState, StageResult, ARM_JOINTS};
+
+use crate::base::{BaseDynamics, BasePose, TrackingBase};
+use crate::geom::{Iso, Obb};
+use crate::robot::{Geometry, RobotModel};
+use crate::stages::{self, Stage, StageFacts};
+use crate::task::TaskDef;
+use crate::world::{cabinet, toy, Cabinet, Toy, ToyState};
+
+/// Physics and arm-servo step (100 Hz, the arm driver's rate).
+pub const DT: f32 = 0.01;
+/// Arm joint servo speed limit, rad/s.
+const JOINT_SPEED: f32 = 2.5;
+/// Gripper finger speed, m/s (opening).
+const GRIPPER_SPEED: f32 = 0.15;
+/// A closing gripper attaches an object whose grasp point is this close to the tool centre point.
+const GRASP_RADIUS: f32 = 0.035;
+/// Opening below which the gripper counts as closed on an object, and above which it releases.
+const CLOSED_BELOW: f32 = 0.045;
+const OPEN_ABOVE: f32 = 0.06;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Grasp {
+    Free,
+    Toy,
+    /// Holding the top drawer's handle; `offset_x` = ee.x - handle.x at the grasp.
+    Handle {
+        offset_x: f32,
+    },
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outcome {
+    pub success: bool,
+    pub reason: String,
+}
+
+/// Where and how an episode starts.
+#[derive(Debug, Clone)]
+pub struct EpisodeSpec {
+    pub task: TaskDef,
+    pub region: String,
+    pub seed: u64,
+}
+
+pub struct SimWorld {
+    pub task: TaskDef,
+    pub spec_region: String,
+    pub seed: u64,
+    rng: StdRng,
+    pub time_s: f32,
+    pub steps: u64,
+    base: Box<dyn BaseDynamics>,
+    robot: RobotModel,
+    kinematics: ArmKinematics,
+    arm_q: [f32; ARM_JOINTS],
+    arm_target: [f32; ARM_JOINTS],
+    gripper: f32,
+    gripper_target: f32,
+    pub cabinet: Cabinet,
+    pub toy: Toy,
+    grasp: Grasp,
+    stages: Vec<Stage>,
+    stage_index: usize,
+    pub stage_results: Vec<StageResult>,
+    pub outcome: Option<Outcome>,
+    /// World poses of the robot's links after the last step, indexed like `robot.link_visuals()`.
+    link_poses: Vec<Iso>,
+    last_base_command: [f32; 5],
+}
+
+/// The arm's starting joint configuration: tucked above the trunk, tool forward.
+pub const ARM_HOME: [f32; ARM_JOINTS] = [0.0, -0.35, 0.9, 0.0, -0.55, 0.0];
+
+impl SimWorld {
+    pub fn new(spec: &EpisodeSpec, limits: BaseLimits) -> anyhow::Result<SimWorld> {
+        let robot = RobotModel::embedded()?;
+        let kinematics = ArmKinematics::embedded()?;
+        let base = Box::new(TrackingBase::new(limits, robot.standing_legs()));
+        let mut world = SimWorld {
+            task: spec.task.clone(),
+            spec_region: spec.region.clone(),
+            seed: spec.seed,
+            rng: StdRng::seed_from_u64(spec.seed),
+            time_s: 0.0,
+            steps: 0,
+            base,
+            robot,
+            kinematics,
+            arm_q: ARM_HOME,
+            arm_target: ARM_HOME,
+            gripper: 0.08,
+            gripper_target: 0.08,
+            cabinet: Cabinet::new(0.0),
+            toy: Toy { position: Point3::origin(), yaw: 0.0, state: ToyState::OnCabinet },
+            grasp: Grasp::Free,
+            stages: spec.task.stages(),
+            stage_index: 0,
+            stage_results: Vec::new(),
+            outcome: None,
+            link_poses: Vec::new(),
+            last_base_command: [0.0, 0.0, 0.0, 0.0, 0.30],
+        };
+        world.reset()?;
+        Ok(world)
+    }
+
+    /// Draws the episode's start from the seed: base pose in the region, drawer opening, toy placement.
+    fn reset(&mut self) -> anyhow::Result<()> {
+        let region = self.task.region(&self.spec_region)?.clone();
+        let start = self.task.start.clone();
+        let rng = &mut self.rng;
+        let draw = |rng: &mut StdRng, r: [f32; 2]| if r[0] < r[1] { rng.random_range(r[0]..=r[1]) } else { r[0] };
+        let pose = BasePose {
+            x: draw(rng, region.x),
+            y: draw(rng, region.y),
+            yaw: draw(rng, region.yaw_deg).to_radians(),
+            pitch: 0.0,
+            height: 0.30,
+        };
+        self.cabinet = Cabinet::new(draw(rng, start.drawer_opening));
+        let toy_xy = [draw(rng, start.toy_x), draw(rng, start.toy_y)];
+        let toy_yaw = rng.random_range(-0.3..0.3);
+        self.base.reset(pose, &mut self.rng);
+        self.update_links();
+        if start.holding_toy {
+            self.gripper = 0.04;
+            self.gripper_target = 0.04;
+            // The toy sits between the fingers, slightly ahead of the tool centre point.
+            let in_ee = Iso::translation(0.005, 0.0, 0.0);
+            self.toy = Toy { position: Point3::origin(), yaw: 0.0, state: ToyState::Held { in_ee } };
+            self.grasp = Grasp::Toy;
+            self.update_toy();
+        } else {
+            let z = self.cabinet.top_z() + toy::HALF_SIZE;
+            self.toy = Toy { position: Point3::new(toy_xy[0], toy_xy[1], z), yaw: toy_yaw, state: ToyState::OnCabinet };
+        }
+        Ok(())
+    }
+
+    // ---- frames -------------------------------------------------------------------------------------------
+
+    pub fn base_pose(&self) -> BasePose {
+        self.base.pose()
+    }
+
+    pub fn trunk_to_world(&self) -> Iso {
+        let p = self.base.pose();
+        let rotation = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), p.yaw)
+            * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), p.pitch);
+        Iso::from_parts(Translation3::new(p.x, p.y, p.height), rotation)
+    }
+
+    pub fn arm_base_to_world(&self) -> Iso {
+        self.trunk_to_world() * self.robot.trunk_to_arm_base()
+    }
+
+    /// Tool centre point in the arm base frame.
+    pub fn ee_in_arm_base(&self) -> Iso {
+        pose_to_iso(&self.kinematics.fk(&self.arm_q))
+    }
+
+    pub fn ee_to_world(&self) -> Iso {
+        self.arm_base_to_world() * self.ee_in_arm_base()
+    }
+
+    /// World pose of a named robot frame (cameras, `arm_base`, `ee`) after the last step.
+    pub fn frame(&self, name: &str) -> Option<Iso> {
+        self.robot.frame(name)
+    }
+
+    pub fn robot(&self) -> &RobotModel {
+        &self.robot
+    }
+
+    pub fn link_poses(&self) -> &[Iso] {
+        &self.link_poses
+    }
+
+    pub fn gripper_opening(&self) -> f32 {
+        self.gripper
+    }
+
+    pub fn stage(&self) -> Option<Stage> {
+        self.stages.get(self.stage_index).copied()
+    }
+
+    pub fn stages(&self) -> &[Stage] {
+        &self.stages
+    }
+
+    pub fn done(&self) -> bool {
+        self.outcome.is_some()
+    }
+
+    pub fn kinematics(&self) -> &ArmKinematics {
+        &self.kinematics
+    }
+
+    pub fn arm_joints(&self) -> [f32; ARM_JOINTS] {
+        self.arm_q
+    }
+
+    fn update_links(&mut self) {
+        let (legs, _) = self.base.legs();
+        self.link_poses = self.robot.link_poses(&self.trunk_to_world(), &legs, &self.arm_q, self.gripper);
+    }
+
+    fn update_toy(&mut self) {
+        match self.toy.state {
+            ToyState::Held { in_ee } => {
+                let pose = self.ee_to_world() * in_ee;
+                self.toy.position = Point3::from(pose.translation.vector);
+                self.toy.yaw = pose.rotation.euler_angles().2;
+            }
+            ToyState::InDrawer { offset_x, y } => {
+                let d = self.cabinet.top();
+                self.toy.position = Point3::new(d.front_x() + offset_x, y, d.floor_z() + toy::HALF_SIZE);
+            }
+            ToyState::OnCabinet | ToyState::OnFloor => {}
+        }
+    }
+
+    // ---- observations -------------------------------------------------------------------------------------
+
+    pub fn arm_state(&self, seq: u64, stamp_ns: u64) -> ArmState {
+        ArmState {
+            seq,
+            stamp_ns,
+            ee_pose: self.kinematics.fk(&self.arm_q),
+            joint_positions: self.arm_q,
+            gripper: self.gripper,
+        }
+    }
+
+    pub fn base_state(&self, seq: u64, stamp_ns: u64) -> BaseState {
+        let p = self.base.pose();
+        let t = self.base.twist();
+        let (legs, leg_v) = self.base.legs();
+        let g_body = self.trunk_to_world().rotation.inverse() * Vector3::new(0.0, 0.0, -1.0);
+        BaseState {
+            seq,
+            stamp_ns,
+            velocity: [t.vx, t.vy, t.wz],
+            pitch: p.pitch,
+            height: p.height,
+            projected_gravity: [g_body.x, g_body.y, g_body.z],
+            angular_velocity: self.base.angular_velocity(),
+            joint_positions: legs,
+            joint_velocities: leg_v,
+        }
+    }
+
+    pub fn facts(&self) -> StageFacts {
+        let p = self.base.pose();
+        let t = self.base.twist();
+        StageFacts {
+            base_xy: [p.x, p.y],
+            base_yaw: p.yaw,
+            base_speed: (t.vx * t.vx + t.vy * t.vy).sqrt(),
+            top_opening: self.cabinet.top().opening,
+            toy: self.toy.state,
+            toy_z: self.toy.position.z,
+            cabinet_top_z: self.cabinet.top_z(),
+        }
+    }
+
+    /// The last `a_quad` the base was given.
+    pub fn last_base_command(&self) -> [f32; 5] {
+        self.last_base_command
+    }
+
+    // ---- stepping -----------------------------------------------------------------------------------------
+
+    /// Sets the arm joint targets and gripper opening (what the arm driver's joint commands carry).
+    pub fn command_arm(&mut self, joints: [f32; ARM_JOINTS], gripper: f32) {
+        if joints.iter().all(|q| q.is_finite()) && gripper.is_finite() {
+            self.arm_target = joints;
+            self.gripper_target = gripper.clamp(0.0, 0.08);
+        }
+    }
+
+    /// Advances the world by one [`DT`] under the base command `a_quad`.
+    pub fn step(&mut self, a_quad: [f32; 5]) {
+        if self.outcome.is_some() {
+            return;
+        }
+        let a_quad = if a_quad.iter().all(|v| v.is_finite()) { a_quad } else { [0.0, 0.0, 0.0, 0.0, 0.30] };
+        self.last_base_command = a_quad;
+        self.base.step(a_quad, DT, &mut self.rng);
+        let max_dq = JOINT_SPEED * DT;
+        for i in 0..ARM_JOINTS {
+            self.arm_q[i] += (self.arm_target[i] - self.arm_q[i]).clamp(-max_dq, max_dq);
+        }
+        let max_dg = GRIPPER_SPEED * DT;
+        self.gripper += (self.gripper_target - self.gripper).clamp(-max_dg, max_dg);
+        self.update_links();
+        self.update_grasp();
+        self.update_toy();
+        self.time_s += DT;
+        self.steps += 1;
+        self.check_collisions();
+        self.evaluate_stages();
+    }
+
+    fn update_grasp(&mut self) {
+        let ee = self.ee_to_world();
+        let tcp = Point3::from(ee.translation.vector);
+        let closing = self.gripper_target < CLOSED_BELOW;
+        match self.grasp {
+            Grasp::Free => {
+                if closing && self.gripper <= CLOSED_BELOW {
+                    if matches!(self.toy.state, ToyState::OnCabinet | ToyState::InDrawer { .. })
+                        && (tcp - self.toy.position).norm() <= GRASP_RADIUS
+                    {
+                        let in_ee = ee.inverse()
+                            * Iso::translation(self.toy.position.x, self.toy.position.y, self.toy.position.z);
+                        self.toy.state = ToyState::Held { in_ee };
+                        self.grasp = Grasp::Toy;
+                    } else if (tcp - self.cabinet.top().handle()).norm() <= GRASP_RADIUS {
+                        self.grasp = Grasp::Handle { offset_x: tcp.x - self.cabinet.top().handle().x };
+                    }
+                }
+                self.push_drawer(&tcp);
+            }
+            Grasp::Toy => {
+                if self.gripper_target > OPEN_ABOVE {
+                    self.release_toy();
+                    self.grasp = Grasp::Free;
+                }
+            }
+            Grasp::Handle { offset_x } => {
+                let handle = self.cabinet.top().handle();
+                let off_axis = ((tcp.y - handle.y).powi(2) + (tcp.z - handle.z).powi(2)).sqrt();
+                if self.gripper_target > OPEN_ABOVE || off_axis > 0.06 {
+                    self.grasp = Grasp::Free;
+                } else {
+                    // The drawer slides on its rail with the hand: only x follows.
+                    let handle_x = tcp.x - offset_x;
+                    let front_x = handle_x + cabinet::HANDLE_OUT;
+                    self.cabinet.top_mut().opening = (cabinet::FRONT_X - front_x).clamp(0.0, cabinet::MAX_OPENING);
+                }
+            }
+        }
+    }
+
+    /// A closed gripper pressing on the top drawer's front face from outside pushes the drawer in.
+    fn push_drawer(&mut self, tcp: &Point3<f32>) -> bool {
+        let d = *self.cabinet.top();
+        let on_face = tcp.y.abs() <= cabinet::HALF_WIDTH - 0.02 && tcp.z >= d.z_min && tcp.z <= d.z_max;
+        let front = d.front_x();
+        if on_face && d.opening > 0.0 && tcp.x > front - 0.012 && tcp.x < front + 0.05 {
+            let new_front = (tcp.x + 0.012).min(cabinet::FRONT_X);
+            self.cabinet.top_mut().opening = (cabinet::FRONT_X - new_front).clamp(0.0, cabinet::MAX_OPENING);
+            return true;
+        }
+        false
+    }
+
+    /// Drops the toy onto whatever is below it.
+    fn release_toy(&mut self) {
+        let p = self.toy.position;
+        let d = *self.cabinet.top();
+        let interior = d.interior();
+        let inside_xy = p.x >= interior.pose.translation.x - interior.half.x
+            && p.x <= interior.pose.translation.x + interior.half.x
+            && p.y.abs() <= interior.half.y;
+        if inside_xy && p.z >= d.floor_z() && p.z <= d.z_max + 0.12 && p.x < cabinet::FRONT_X {
+            self.toy.state = ToyState::InDrawer { offset_x: p.x - d.front_x(), y: p.y };
+        } else if self.cabinet.over_top(&p) && p.z >= self.cabinet.top_z() {
+            self.toy.state = ToyState::OnCabinet;
+            self.toy.position.z = self.cabinet.top_z() + toy::HALF_SIZE;
+        } else {
+            self.toy.state = ToyState::OnFloor;
+            self.toy.position.z = toy::HALF_SIZE;
+        }
+    }
+
+    fn check_collisions(&mut self) {
+        let mut obstacles: Vec<(Obb, &'static str)> = Vec::with_capacity(24);
+        for b in self.cabinet.carcass() {
+            obstacles.push((b, "cabinet"));
+        }
+        for d in &self.cabinet.drawers {
+            for p in d.panels() {
+                obstacles.push((p, "drawer edge"));
+            }
+        }
+        let pushing_front = self.cabinet.top().panels()[0];
+        for (i, visual) in self.robot.link_visuals().iter().enumerate() {
+            let Some(link_pose) = self.link_poses.get(i) else { continue };
+            let half = match visual.geometry {
+                Geometry::Box { size } => Vector3::new(size[0], size[1], size[2]) / 2.0,
+                Geometry::Cylinder { radius, length } => Vector3::new(radius, radius, length / 2.0),
+                Geometry::Sphere { radius } => Vector3::new(radius, radius, radius),
+            };
+            let obb = Obb::new(*link_pose * visual.origin, half);
+            let part = body_part(&visual.link);
+            for (obstacle, what) in &obstacles {
+                let is_top_front = obstacle.pose == pushing_front.pose && obstacle.half == pushing_front.half;
+                if part == BodyPart::Gripper && is_top_front {
+                    // Pushing the drawer shut with the gripper is how Task 2 is solved, not a collision.
+                    continue;
+                }
+                if part != BodyPart::Trunk
+                    && *what == "drawer edge"
+                    && self.grasp_is_handle()
+                    && part == BodyPart::Gripper
+                {
+                    continue;
+                }
+                if obb.intersects(obstacle) {
+                    let who = match part {
+                        BodyPart::Trunk => "body",
+                        BodyPart::Arm => "arm",
+                        BodyPart::Gripper => "gripper",
+                    };
+                    self.fail(format!("collision: {who} ({}) hit the {what}", visual.link));
+                    return;
+                }
+            }
+        }
+    }
+
+    fn grasp_is_handle(&self) -> bool {
+        matches!(self.grasp, Grasp::Handle { .. })
+    }
+
+    fn fail(&mut self, reason: String) {
+        if self.outcome.is_none() {
+            if let Some(stage) = self.stage() {
+                self.stage_results.push(StageResult { stage: stage.name().into(), success: false, at_s: self.time_s });
+            }
+            self.outcome = Some(Outcome { success: false, reason });
+        }
+    }
+
+    fn evaluate_stages(&mut self) {
+        if self.outcome.is_some() {
+            return;
+        }
+        if self.toy.state == ToyState::OnFloor {
+            self.fail("the toy fell to the floor".into());
+            return;
+        }
+        let facts = self.facts();
+        while let Some(stage) = self.stage() {
+            if !stages::holds(stage, &facts) {
+                break;
+            }
+            self.stage_results.push(StageResult { stage: stage.name().into(), success: true, at_s: self.time_s });
+            self.stage_index += 1;
+        }
+        if self.stage().is_none() {
+            self.outcome = Some(Outcome { success: true, reason: "all stages done".into() });
+        } else if self.time_s >= self.task.time_limit_s {
+            let stage = self.stage().unwrap().name();
+            self.fail(format!("time limit ({} s) in stage {stage}", self.task.time_limit_s));
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum BodyPart {
+    Trunk,
+    Arm,
+    Gripper,
+}
+
+fn body_part(link: &str) -> BodyPart {
+    if link.starts_with("gripper") || link.contains("finger") || link == "ee" || link.contains("wrist_camera") {
+        BodyPart::Gripper
+    } else if link.starts_with("arm") || link.contains("link") {
+        BodyPart::Arm
+    } else {
+        BodyPart::Trunk
+    }
+}
