@@ -27,6 +27,9 @@ pub struct EpisodeReport {
     pub stages: Vec<StageResult>,
     pub duration_s: f32,
     pub ik_failures: u64,
+    /// World position of the tool centre point and the toy when the episode ended (for failure analysis).
+    pub tcp_at_end: [f32; 3],
+    pub toy_at_end: [f32; 3],
 }
 
 impl EpisodeReport {
@@ -97,6 +100,8 @@ pub fn report(world: &SimWorld, ik_failures: u64) -> EpisodeReport {
         stages: world.stage_results.clone(),
         duration_s: world.time_s,
         ik_failures,
+        tcp_at_end: world.ee_to_world().translation.vector.into(),
+        toy_at_end: world.toy.position.coords.into(),
     }
 }
 
@@ -108,15 +113,15 @@ mod tests {
     #[test]
     #[ignore = "diagnostic: prints one expert episode per task"]
     fn one_expert_episode_each() {
-        falcon_common::cli::init_logging("warn");
+        falcon_common::cli::init_logging("error");
         let config = FalconConfig::default();
         for task in ["t1", "t2"] {
             for seed in 0..3 {
                 let spec = EpisodeSpec { task: TaskDef::load(task).unwrap(), region: "center".into(), seed };
                 let r = run_experts(&spec, &config).unwrap();
                 eprintln!(
-                    "{task} seed {seed}: {} {} in {:.1}s ik_fail {} {:?}",
-                    r.success, r.reason, r.duration_s, r.ik_failures, r.stages
+                    "{task} seed {seed}: {} {} in {:.1}s ik_fail {} tcp {:?} toy {:?}",
+                    r.success, r.reason, r.duration_s, r.ik_failures, r.tcp_at_end, r.toy_at_end
                 );
             }
         }

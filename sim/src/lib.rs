@@ -6,6 +6,7 @@ pub mod experts;
 pub mod geom;
 pub mod render;
 pub mod robot;
+pub mod scene;
 pub mod sim;
 pub mod stages;
 pub mod task;

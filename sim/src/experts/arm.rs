@@ -101,8 +101,8 @@ impl ArmExpert {
                 // A horizontal approach from the front: the toy sits at the edge of the arm's reach.
                 let r = pitched(0.0);
                 plan.push(Self::wp(at(toy.x - 0.09, toy.y, toy.z + 0.02, r), OPEN, 0.0));
-                plan.push(Self::wp(at(toy.x, toy.y, toy.z + 0.003, r), OPEN, 0.0));
-                plan.push(Self::wp(at(toy.x, toy.y, toy.z + 0.003, r), CLOSED, 0.6));
+                plan.push(Self::wp(at(toy.x, toy.y, toy.z + 0.01, r), OPEN, 0.0));
+                plan.push(Self::wp(at(toy.x, toy.y, toy.z + 0.01, r), CLOSED, 0.6));
                 plan.push(Self::wp(at(toy.x - 0.03, toy.y, toy.z + 0.09, r), CLOSED, 0.0));
             }
             Stage::PlaceToy => {

@@ -23,7 +23,7 @@ impl BaseExpert {
         let stage = world.stage();
         let p = world.base_pose();
         let (height, pitch) = match stage {
-            Some(Stage::PickToy) => (0.34, 0.0),
+            Some(Stage::PickToy) => (0.32, 0.0),
             Some(Stage::CloseDrawer) => (0.30, 0.06),
             _ => (0.30, 0.0),
         };

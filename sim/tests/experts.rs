@@ -1,0 +1,38 @@
+//! The scripted experts in-process: success rate and determinism.
+
+use falcon_common::config::FalconConfig;
+use falcon_sim::episode::run_experts;
+use falcon_sim::sim::EpisodeSpec;
+use falcon_sim::task::TaskDef;
+
+fn spec(task: &str, seed: u64) -> EpisodeSpec {
+    EpisodeSpec { task: TaskDef::load(task).unwrap(), region: "center".into(), seed }
+}
+
+#[test]
+fn task2_experts_succeed_from_the_center_region() {
+    let config = FalconConfig::default();
+    let n = 20;
+    let ok = (0..n).filter(|&seed| run_experts(&spec("t2", seed), &config).unwrap().success).count();
+    assert!(ok * 100 >= n as usize * 95, "Task 2 experts: {ok}/{n}");
+}
+
+#[test]
+fn navigation_succeeds_in_task1_from_the_center_region() {
+    let config = FalconConfig::default();
+    for seed in 0..5 {
+        let r = run_experts(&spec("t1", seed), &config).unwrap();
+        assert!(r.reached("Navigation"), "seed {seed}: {r:?}");
+        assert!(r.reached("Open Drawer"), "seed {seed}: {r:?}");
+    }
+}
+
+#[test]
+fn the_same_seed_gives_the_same_episode() {
+    let config = FalconConfig::default();
+    let a = run_experts(&spec("t2", 7), &config).unwrap();
+    let b = run_experts(&spec("t2", 7), &config).unwrap();
+    assert_eq!(format!("{a:?}"), format!("{b:?}"));
+    let c = run_experts(&spec("t2", 8), &config).unwrap();
+    assert_ne!(a.tcp_at_end, c.tcp_at_end, "different seeds start differently");
+}
