@@ -32,7 +32,7 @@ pub struct CommonArgs {
     #[arg(long)]
     pub print_config: bool,
     /// Log filter (tracing env-filter syntax); RUST_LOG wins when set.
-    #[arg(long, default_value = "info,zenoh=warn")]
+    #[arg(long, default_value = "info,zenoh=warn,k=warn")]
     pub log: String,
 }
 

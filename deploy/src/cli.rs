@@ -36,6 +36,26 @@ pub enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Run the simulator's scripted experts in-process and record each episode as MCAP (the cameras rendered
+    /// at their rates, every stream in its wire encoding), then print the experts' stage-wise success.
+    Collect {
+        /// Task: t1, t2 or a task file.
+        #[arg(long)]
+        task: String,
+        #[arg(long, default_value_t = 50)]
+        episodes: u64,
+        /// Directory for the episode files (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "center")]
+        region: String,
+        /// First seed; episode i uses seed + i.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Square side of every camera image, pixels.
+        #[arg(long, default_value_t = 96)]
+        image_size: u32,
+    },
     /// Benchmarks.
     #[command(subcommand)]
     Bench(Bench),
@@ -60,6 +80,12 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
         Command::Status => crate::tools::status(config),
         Command::Estop { release, reason } => crate::tools::estop(config, release, &reason),
         Command::Record { out } => record(config, &out),
+        Command::Collect { task, episodes, out, region, seed, image_size } => {
+            let task = falcon_sim::task::TaskDef::load(&task)?;
+            let summary = falcon_sim::collect::collect(&task, &region, episodes, seed, &out, image_size, &config)?;
+            print!("{summary}");
+            Ok(())
+        }
         Command::Bench(Bench::Latency(a)) => crate::bench_latency::run(&a),
     }
 }

@@ -7,7 +7,7 @@ use falcon_agent_arm::joint_driver::JointDriver;
 use falcon_agent_arm::kinematics::ArmKinematics;
 use falcon_agent_arm::ArmAction;
 use falcon_common::config::FalconConfig;
-use falcon_common::msg::{ArmTarget, StageResult};
+use falcon_common::msg::{ArmJointCommand, ArmTarget, StageResult};
 use falcon_common::safety::SafetyState;
 
 use crate::experts::{ArmExpert, BaseExpert};
@@ -59,30 +59,86 @@ impl ArmSide {
 
     /// One 100 Hz driver tick: interpolate, solve IK, command the world's arm.
     pub fn drive(&mut self, world: &mut SimWorld) {
-        if let Some(setpoint) = self.driver.step(SafetyState::Running, DT, 0) {
-            let cmd = self.joints.step(&setpoint);
-            world.command_arm(cmd.positions, cmd.gripper);
-        }
+        self.drive_traced(world, 0);
     }
+
+    /// [`drive`](Self::drive), returning this tick's set-point and joint command (stamped `stamp_ns`).
+    pub fn drive_traced(&mut self, world: &mut SimWorld, stamp_ns: u64) -> Option<(ArmTarget, ArmJointCommand)> {
+        let setpoint = self.driver.step(SafetyState::Running, DT, stamp_ns)?;
+        let cmd = self.joints.step(&setpoint);
+        world.command_arm(cmd.positions, cmd.gripper);
+        Some((setpoint, cmd))
+    }
+}
+
+/// What a per-step observer of [`run_experts_observed`] sees on each 100 Hz tick: the world as sensors see it
+/// at `stamp_ns` (before the step) and what the controllers sent on this tick.
+pub struct Tick<'a> {
+    pub world: &'a SimWorld,
+    /// Simulated time of this tick, nanoseconds (`world.steps` x 10 ms).
+    pub stamp_ns: u64,
+    /// The base expert's `a_quad`, on the ticks it acted (50 Hz).
+    pub base_cmd: Option<[f32; 5]>,
+    /// The arm expert's end-effector goal, on the ticks it set one (10 Hz).
+    pub arm_goal: Option<&'a ArmTarget>,
+    /// The arm driver's interpolated set-point (100 Hz).
+    pub arm_setpoint: Option<&'a ArmTarget>,
+    /// The joint command IK made of the set-point (100 Hz).
+    pub arm_joint_cmd: Option<&'a ArmJointCommand>,
+}
+
+/// A per-tick observer of [`run_experts_observed`].
+pub type Observer<'o> = &'o mut dyn FnMut(&Tick) -> anyhow::Result<()>;
+
+/// Simulated time of world step `steps`, nanoseconds.
+pub fn step_ns(steps: u64) -> u64 {
+    steps * (DT as f64 * 1e9).round() as u64
 }
 
 /// Runs one episode with the scripted experts on both sides.
 pub fn run_experts(spec: &EpisodeSpec, config: &FalconConfig) -> anyhow::Result<EpisodeReport> {
+    run_experts_observed(spec, config, None)
+}
+
+/// [`run_experts`] with an optional observer called on every tick (recording, trajectories); an observer's
+/// error ends the episode with that error. The observer cannot change the episode: with or without one, the
+/// same spec gives the same report.
+pub fn run_experts_observed(
+    spec: &EpisodeSpec,
+    config: &FalconConfig,
+    mut observer: Option<Observer>,
+) -> anyhow::Result<EpisodeReport> {
     let mut world = SimWorld::new(spec, config.limits.base.clone())?;
     let mut base = BaseExpert::new();
     let mut arm = ArmExpert::new();
     let mut arm_side = ArmSide::new(config, &world)?;
     let mut a_quad = [0.0, 0.0, 0.0, 0.0, 0.30];
     while !world.done() {
+        let stamp_ns = step_ns(world.steps);
+        let mut base_cmd = None;
         if world.steps % BASE_EVERY == 0 {
             a_quad = base.act(&world);
+            base_cmd = Some(a_quad);
         }
+        let mut arm_goal = None;
         if world.steps % POLICY_EVERY == 0 {
-            if let Some(target) = arm.act(&world) {
+            if let Some(mut target) = arm.act(&world) {
+                target.stamp_ns = stamp_ns;
                 arm_side.set_goal(&target);
+                arm_goal = Some(target);
             }
         }
-        arm_side.drive(&mut world);
+        let driven = arm_side.drive_traced(&mut world, stamp_ns);
+        if let Some(observe) = observer.as_mut() {
+            observe(&Tick {
+                world: &world,
+                stamp_ns,
+                base_cmd,
+                arm_goal: arm_goal.as_ref(),
+                arm_setpoint: driven.as_ref().map(|d| &d.0),
+                arm_joint_cmd: driven.as_ref().map(|d| &d.1),
+            })?;
+        }
         world.step(a_quad);
     }
     Ok(report(&world, arm_side.joints.ik_failures))
@@ -102,83 +158,5 @@ pub fn report(world: &SimWorld, ik_failures: u64) -> EpisodeReport {
         ik_failures,
         tcp_at_end: world.ee_to_world().translation.vector.into(),
         toy_at_end: world.toy.position.coords.into(),
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::task::TaskDef;
-
-    #[test]
-    #[ignore = "diagnostic: prints one expert episode per task"]
-    fn one_expert_episode_each() {
-        falcon_common::cli::init_logging("error");
-        let config = FalconConfig::default();
-        for task in ["t1", "t2"] {
-            for seed in 0..3 {
-                let spec = EpisodeSpec { task: TaskDef::load(task).unwrap(), region: "center".into(), seed };
-                let r = run_experts(&spec, &config).unwrap();
-                eprintln!(
-                    "{task} seed {seed}: {} {} in {:.1}s ik_fail {} tcp {:?} toy {:?}",
-                    r.success, r.reason, r.duration_s, r.ik_failures, r.tcp_at_end, r.toy_at_end
-                );
-            }
-        }
-    }
-}
-
-#[cfg(test)]
-mod diag {
-    use super::*;
-    use crate::task::TaskDef;
-    use falcon_agent_arm::kinematics::iso_to_pose;
-
-    #[test]
-    #[ignore = "diagnostic"]
-    fn reachability_of_key_targets() {
-        let config = FalconConfig::default();
-        let spec = EpisodeSpec { task: TaskDef::load("t1").unwrap(), region: "center".into(), seed: 0 };
-        let mut w = SimWorld::new(&spec, config.limits.base.clone()).unwrap();
-        // Park the base.
-        let mut b = BaseExpert::new();
-        while w.stage() == Some(crate::stages::Stage::Navigation) {
-            let a = b.act(&w);
-            w.step(a);
-        }
-        let ab = w.arm_base_to_world();
-        eprintln!(
-            "base {:?} arm_base {:?} ee {:?}",
-            w.base_pose(),
-            ab.translation.vector,
-            w.ee_to_world().translation.vector
-        );
-        let k = w.kinematics();
-        let h = w.cabinet.top().handle();
-        for (name, rot) in [
-            ("handle grip", nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Vector3::x_axis(), 1.5708)),
-            ("forward", nalgebra::UnitQuaternion::identity()),
-        ] {
-            for dx in [-0.18f32, -0.20, -0.22, -0.24] {
-                let t = crate::geom::Iso::from_parts(nalgebra::Translation3::new(h.x + dx, h.y, h.z), rot);
-                let rel = ab.inverse() * t;
-                let r = k.ik(&iso_to_pose(&rel), &w.arm_joints());
-                eprintln!(
-                    "{name} dx {dx}: rel {:?} -> {:?}",
-                    rel.translation.vector,
-                    r.map(|q| q.map(|v| (v * 100.0).round() / 100.0))
-                );
-            }
-        }
-        let t = &w.toy.position;
-        for deg in [0.0f32, 20.0, 30.0, 45.0] {
-            for dz in [0.0f32, 0.04] {
-                let rot = nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Vector3::y_axis(), deg.to_radians());
-                let tt = crate::geom::Iso::from_parts(nalgebra::Translation3::new(t.x, t.y, t.z - dz), rot);
-                let rel = ab.inverse() * tt;
-                let r = k.ik(&iso_to_pose(&rel), &w.arm_joints());
-                eprintln!("toy pitch {deg} body+{dz}: rel {:?} -> {:?}", rel.translation.vector, r.is_ok());
-            }
-        }
     }
 }

@@ -1,9 +1,13 @@
 //! The simulator: FALCON's embedded default robot and the paper's two tasks.
 
 pub mod base;
+pub mod bench;
+pub mod bridge;
+pub mod collect;
 pub mod episode;
 pub mod experts;
 pub mod geom;
+pub mod picture;
 pub mod render;
 pub mod robot;
 pub mod scene;

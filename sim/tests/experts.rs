@@ -18,13 +18,11 @@ fn task2_experts_succeed_from_the_center_region() {
 }
 
 #[test]
-fn navigation_succeeds_in_task1_from_the_center_region() {
+fn task1_experts_succeed_from_the_center_region() {
     let config = FalconConfig::default();
-    for seed in 0..5 {
-        let r = run_experts(&spec("t1", seed), &config).unwrap();
-        assert!(r.reached("Navigation"), "seed {seed}: {r:?}");
-        assert!(r.reached("Open Drawer"), "seed {seed}: {r:?}");
-    }
+    let n = 20;
+    let ok = (0..n).filter(|&seed| run_experts(&spec("t1", seed), &config).unwrap().success).count();
+    assert!(ok * 100 >= n as usize * 95, "Task 1 experts: {ok}/{n}");
 }
 
 #[test]

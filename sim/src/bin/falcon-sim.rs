@@ -49,6 +49,60 @@ enum Command {
         #[arg(long, default_value_t = 10)]
         episodes: u64,
     },
+    /// Simulator steps per second (single thread), with the three cameras rendering at their rates and without.
+    Bench {
+        #[arg(long, default_value = "t2")]
+        task: String,
+        #[arg(long, default_value = "center")]
+        region: String,
+        #[arg(long, default_value_t = 5)]
+        episodes: u64,
+        #[arg(long, default_value_t = 96)]
+        image_size: u32,
+        /// Skip timing the recording path (encode + MCAP write).
+        #[arg(long)]
+        no_record: bool,
+    },
+    /// The simulator on Zenoh: states and cameras at the drivers' rates and episode control out, `base/cmd` and
+    /// `arm/joint_cmd` in (see `falcon_sim::bridge`). Zenoh's own `--mode` goes before `run`.
+    Run {
+        #[arg(long, default_value = "t1")]
+        task: String,
+        #[arg(long, default_value = "center")]
+        region: String,
+        /// Episode i uses seed + i.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = 1)]
+        episodes: u64,
+        /// realtime (100 Hz of wall time) or lockstep (sim time on `clock`, waits for --wait-for each tick).
+        #[arg(long, default_value = "realtime")]
+        mode: falcon_sim::bridge::SimMode,
+        #[arg(long, default_value_t = 96)]
+        image_size: u32,
+        /// Publish no camera frames (states, episode and clock only).
+        #[arg(long)]
+        no_cameras: bool,
+        /// Lockstep: the controllers each tick waits for, comma-separated: base, arm, or none.
+        #[arg(long, default_value = "base,arm")]
+        wait_for: String,
+        /// Lockstep: how long to wait for a controller's answer before stepping without it.
+        #[arg(long, default_value_t = 1000)]
+        answer_timeout_ms: u64,
+    },
+    /// Top-down PNG of the room, start regions, Navigation box and expert trunk trajectories (paper Fig. 4).
+    Picture {
+        #[arg(long, default_value = "t1")]
+        task: String,
+        /// Expert episodes per start region.
+        #[arg(long, default_value_t = 10)]
+        episodes: u64,
+        #[arg(long, default_value = "top-down.png")]
+        out: PathBuf,
+        /// Picture side in pixels.
+        #[arg(long, default_value_t = falcon_sim::picture::DEFAULT_SIZE)]
+        size: u32,
+    },
 }
 
 fn main() -> ExitCode {
@@ -94,6 +148,29 @@ fn run(args: Args) -> anyhow::Result<()> {
                 );
             }
             println!("{task} {region}: {successes}/{episodes} episodes succeeded");
+            Ok(())
+        }
+        Command::Bench { task, region, episodes, image_size, no_record } => {
+            let options = falcon_sim::bench::BenchOptions { task, region, episodes, image_size, record: !no_record };
+            print!("{}", falcon_sim::bench::run(&options, &config)?);
+            Ok(())
+        }
+        Command::Run { task, region, seed, episodes, mode, image_size, no_cameras, wait_for, answer_timeout_ms } => {
+            let mut options = falcon_sim::bridge::BridgeOptions::new(TaskDef::load(&task)?, mode);
+            options.region = region;
+            options.seed = seed;
+            options.episodes = episodes;
+            options.image_size = image_size;
+            options.cameras = !no_cameras;
+            options.wait_for = falcon_sim::bridge::Controller::parse_list(&wait_for).map_err(anyhow::Error::msg)?;
+            options.answer_timeout = std::time::Duration::from_millis(answer_timeout_ms);
+            falcon_sim::bridge::run_command(&config, &options)
+        }
+        Command::Picture { task, episodes, out, size } => {
+            let def = TaskDef::load(&task)?;
+            let summary = falcon_sim::picture::picture(&def, episodes, &out, size, &config)?;
+            print!("{summary}");
+            println!("colour key:\n{}", falcon_sim::picture::colour_key(&def));
             Ok(())
         }
     }

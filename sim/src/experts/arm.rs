@@ -28,7 +28,15 @@ struct Waypoint {
     gripper: f32,
     /// Extra time to hold once reached (gripper closing/opening).
     dwell_s: f32,
+    /// Cartesian speed limit of the approach, m/s (None: the arm driver's own limit). Slow final approaches
+    /// keep the tool on a straight line near the edge of the workspace, where joint rates saturate.
+    speed: Option<f32>,
 }
+
+/// Slow final approach to a grasp, m/s.
+const APPROACH_SPEED: f32 = 0.06;
+/// Attempts per stage before the expert gives up (a missed grasp is retried from the start of the plan).
+const MAX_ATTEMPTS: u32 = 3;
 
 #[derive(Debug, Clone)]
 pub struct ArmExpert {
@@ -38,6 +46,9 @@ pub struct ArmExpert {
     since_s: f32,
     reached_at: Option<f32>,
     home: Option<Iso>,
+    /// The target sent last (moves towards slow waypoints at their speed).
+    commanded: Option<Iso>,
+    attempts: u32,
     seq: u64,
 }
 
@@ -47,9 +58,11 @@ impl Default for ArmExpert {
     }
 }
 
-/// Tool axis forward (+x), fingers opening along world z: grips a horizontal handle bar.
-fn handle_grip() -> UnitQuaternion<f32> {
-    UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f32::consts::FRAC_PI_2)
+/// Tool axis forward and pitched `deg` down, fingers closing across a horizontal handle bar. The grasp is
+/// nearly level (the handle is far), the pull ends pitched 45 degrees so the wrist rides above the handle and
+/// the arm can fold far enough to open the drawer.
+fn handle_grip(deg: f32) -> UnitQuaternion<f32> {
+    pitched(deg) * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f32::consts::FRAC_PI_2)
 }
 
 /// Tool axis forward, pitched down by `deg`.
@@ -70,12 +83,18 @@ impl ArmExpert {
             since_s: 0.0,
             reached_at: None,
             home: None,
+            commanded: None,
+            attempts: 0,
             seq: 0,
         }
     }
 
     fn wp(tcp: Iso, gripper: f32, dwell_s: f32) -> Waypoint {
-        Waypoint { tcp, gripper, dwell_s }
+        Waypoint { tcp, gripper, dwell_s, speed: None }
+    }
+
+    fn slow(tcp: Iso, gripper: f32, dwell_s: f32) -> Waypoint {
+        Waypoint { tcp, gripper, dwell_s, speed: Some(APPROACH_SPEED) }
     }
 
     fn plan_stage(&mut self, stage: Stage, world: &SimWorld) {
@@ -88,12 +107,12 @@ impl ArmExpert {
             Stage::Navigation => {}
             Stage::OpenDrawer => {
                 let h = d.handle();
-                let g = handle_grip();
+                let g = handle_grip(10.0);
                 plan.push(Self::wp(at(h.x - 0.10, h.y, h.z, g), OPEN, 0.0));
-                plan.push(Self::wp(at(h.x + 0.005, h.y, h.z, g), OPEN, 0.0));
+                plan.push(Self::slow(at(h.x + 0.005, h.y, h.z, g), OPEN, 0.0));
                 plan.push(Self::wp(at(h.x + 0.005, h.y, h.z, g), CLOSED, 0.6));
-                // The base steps back while the drawer comes out (see the base expert), so the pull fits the reach.
-                let pulled = h.x + 0.005 - (0.24 - d.opening).max(0.0);
+                let g = handle_grip(45.0);
+                let pulled = h.x + 0.005 - (0.21 - d.opening).max(0.0);
                 plan.push(Self::wp(at(pulled, h.y, h.z, g), CLOSED, 0.2));
                 plan.push(Self::wp(at(pulled, h.y, h.z, g), OPEN, 0.6));
             }
@@ -101,7 +120,7 @@ impl ArmExpert {
                 // A horizontal approach from the front: the toy sits at the edge of the arm's reach.
                 let r = pitched(0.0);
                 plan.push(Self::wp(at(toy.x - 0.09, toy.y, toy.z + 0.02, r), OPEN, 0.0));
-                plan.push(Self::wp(at(toy.x, toy.y, toy.z + 0.01, r), OPEN, 0.0));
+                plan.push(Self::slow(at(toy.x, toy.y, toy.z + 0.01, r), OPEN, 0.0));
                 plan.push(Self::wp(at(toy.x, toy.y, toy.z + 0.01, r), CLOSED, 0.6));
                 plan.push(Self::wp(at(toy.x - 0.03, toy.y, toy.z + 0.09, r), CLOSED, 0.0));
             }
@@ -141,6 +160,11 @@ impl ArmExpert {
         if self.current.is_none() && self.plan.is_empty() {
             if let Some(stage) = world.stage() {
                 if self.planned_for != Some(stage) {
+                    self.attempts = 1;
+                    self.plan_stage(stage, world);
+                } else if self.attempts < MAX_ATTEMPTS && stage != Stage::Navigation {
+                    // The plan ran out but the stage is not done (a missed grasp): try again.
+                    self.attempts += 1;
                     self.plan_stage(stage, world);
                 }
             }
@@ -162,7 +186,12 @@ impl ArmExpert {
             self.current = None;
         }
         self.seq += 1;
-        let in_arm = world.arm_base_to_world().inverse() * wp.tcp;
+        let goal = match (wp.speed, self.commanded) {
+            (Some(v), Some(last)) => step_towards(&last, &wp.tcp, v * 0.1),
+            _ => wp.tcp,
+        };
+        self.commanded = Some(goal);
+        let in_arm = world.arm_base_to_world().inverse() * goal;
         Some(ArmTarget {
             seq: self.seq,
             stamp_ns: 0,
@@ -171,4 +200,13 @@ impl ArmExpert {
             gripper: wp.gripper,
         })
     }
+}
+
+/// Moves `from` towards `to` by at most `max_step` metres (rotation interpolated by the same fraction).
+fn step_towards(from: &Iso, to: &Iso, max_step: f32) -> Iso {
+    let d = (to.translation.vector - from.translation.vector).norm();
+    if d <= max_step || d < 1e-6 {
+        return *to;
+    }
+    from.lerp_slerp(to, max_step / d)
 }

@@ -28,10 +28,9 @@ impl BaseExpert {
             _ => (0.30, 0.0),
         };
         if stage != Some(Stage::Navigation) {
-            // Pose-assisted manipulation: step back while the drawer opens (the arm cannot fold further),
-            // step in to reach the toy at the back of the cabinet top.
+            // Pose-assisted manipulation: step in to reach the toy on the cabinet top (the open drawer is
+            // above the trunk, so the body fits under it).
             let target_x = match stage {
-                Some(Stage::OpenDrawer) => PARK[0] - 0.6 * world.cabinet.top().opening,
                 Some(Stage::PickToy) => PARK[0] + 0.07,
                 _ => PARK[0],
             };

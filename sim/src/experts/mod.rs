@@ -4,6 +4,8 @@
 
 pub mod arm;
 pub mod base;
+pub mod operator;
 
 pub use arm::ArmExpert;
 pub use base::BaseExpert;
+pub use operator::{Operator, OperatorProfile};
