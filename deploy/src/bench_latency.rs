@@ -94,7 +94,8 @@ fn drive(n: usize, pacing: &Pacing, sink: &Sink, mut send: impl FnMut(u64)) -> (
             Pacing::ClosedLoop => {
                 let deadline = Instant::now() + Duration::from_secs(1);
                 while sink.arrived.load(Ordering::Acquire) == before && Instant::now() < deadline {
-                    std::hint::spin_loop();
+                    // Yield rather than spin: on a 2-core machine a spinning thread starves Zenoh's own threads.
+                    std::thread::yield_now();
                 }
             }
         }

@@ -10,7 +10,7 @@ use falcon_common::config::FalconConfig;
 use falcon_common::msg::{ArmJointCommand, ArmTarget, StageResult};
 use falcon_common::safety::SafetyState;
 
-use crate::experts::{ArmExpert, BaseExpert};
+use crate::experts::{ArmExpert, BaseExpert, Operator, OperatorProfile};
 use crate::sim::{EpisodeSpec, SimWorld, DT};
 
 /// Control rates of the in-process loop, as multiples of the 100 Hz world step.
@@ -106,9 +106,29 @@ pub fn run_experts(spec: &EpisodeSpec, config: &FalconConfig) -> anyhow::Result<
 pub fn run_experts_observed(
     spec: &EpisodeSpec,
     config: &FalconConfig,
+    observer: Option<Observer>,
+) -> anyhow::Result<EpisodeReport> {
+    run_with_operators(spec, config, Operators::default(), observer)
+}
+
+/// Which sides a simulated human drives (the expert's commands through an operator profile), for the
+/// mixed-autonomy experiments; `None` leaves the side to the scripted expert.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Operators {
+    pub base: Option<OperatorProfile>,
+    pub arm: Option<OperatorProfile>,
+}
+
+/// [`run_experts_observed`] with simulated operators on the chosen sides.
+pub fn run_with_operators(
+    spec: &EpisodeSpec,
+    config: &FalconConfig,
+    operators: Operators,
     mut observer: Option<Observer>,
 ) -> anyhow::Result<EpisodeReport> {
     let mut world = SimWorld::new(spec, config.limits.base.clone())?;
+    let mut base_operator = operators.base.map(|p| Operator::<5>::new(p, spec.seed ^ 0xBA5E));
+    let mut arm_operator = operators.arm.map(|p| Operator::<8>::new(p, spec.seed ^ 0xA2A));
     let mut base = BaseExpert::new();
     let mut arm = ArmExpert::new();
     let mut arm_side = ArmSide::new(config, &world)?;
@@ -117,12 +137,26 @@ pub fn run_experts_observed(
         let stamp_ns = step_ns(world.steps);
         let mut base_cmd = None;
         if world.steps % BASE_EVERY == 0 {
-            a_quad = base.act(&world);
+            let expert = base.act(&world);
+            a_quad = match base_operator.as_mut() {
+                Some(op) => {
+                    op.filter(world.time_s, expert, DT * BASE_EVERY as f32).unwrap_or([0.0, 0.0, 0.0, 0.0, 0.30])
+                }
+                None => expert,
+            };
             base_cmd = Some(a_quad);
         }
         let mut arm_goal = None;
         if world.steps % POLICY_EVERY == 0 {
-            if let Some(mut target) = arm.act(&world) {
+            let expert = arm.act(&world);
+            let operated = match (arm_operator.as_mut(), expert) {
+                (Some(op), Some(t)) => {
+                    op.filter(world.time_s, target_channels(&t), DT * POLICY_EVERY as f32).map(|c| with_channels(&t, c))
+                }
+                (Some(_), None) => None,
+                (None, t) => t,
+            };
+            if let Some(mut target) = operated {
                 target.stamp_ns = stamp_ns;
                 arm_side.set_goal(&target);
                 arm_goal = Some(target);
@@ -142,6 +176,22 @@ pub fn run_experts_observed(
         world.step(a_quad);
     }
     Ok(report(&world, arm_side.joints.ik_failures))
+}
+
+/// An end-effector target as operator channels: position, quaternion, gripper.
+fn target_channels(t: &ArmTarget) -> [f32; 8] {
+    let [x, y, z] = t.pose.position;
+    let [qx, qy, qz, qw] = t.pose.orientation;
+    [x, y, z, qx, qy, qz, qw, t.gripper]
+}
+
+fn with_channels(t: &ArmTarget, c: [f32; 8]) -> ArmTarget {
+    let n = (c[3] * c[3] + c[4] * c[4] + c[5] * c[5] + c[6] * c[6]).sqrt().max(1e-6);
+    let mut out = *t;
+    out.pose.position = [c[0], c[1], c[2]];
+    out.pose.orientation = [c[3] / n, c[4] / n, c[5] / n, c[6] / n];
+    out.gripper = c[7];
+    out
 }
 
 pub fn report(world: &SimWorld, ik_failures: u64) -> EpisodeReport {

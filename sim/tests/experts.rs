@@ -34,3 +34,18 @@ fn the_same_seed_gives_the_same_episode() {
     let c = run_experts(&spec("t2", 8), &config).unwrap();
     assert_ne!(a.tcp_at_end, c.tcp_at_end, "different seeds start differently");
 }
+
+#[test]
+fn simulated_operators_change_the_outcome_by_profile() {
+    use falcon_sim::episode::{run_with_operators, Operators};
+    use falcon_sim::experts::OperatorProfile;
+    let config = FalconConfig::default();
+    let skilled = Operators { base: Some(OperatorProfile::SKILLED), arm: None };
+    for seed in 0..3 {
+        let r = run_with_operators(&spec("t2", seed), &config, skilled, None).unwrap();
+        assert!(r.success, "a skilled tele-base operator completes Task 2: {r:?}");
+    }
+    let expert = run_experts(&spec("t2", 0), &config).unwrap();
+    let operated = run_with_operators(&spec("t2", 0), &config, skilled, None).unwrap();
+    assert!(operated.duration_s > expert.duration_s, "reaction latency slows the episode down");
+}

@@ -6,7 +6,8 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use falcon_common::cli::{config_or_print, exit_status, init_logging, CommonArgs};
 use falcon_common::msg::Camera;
-use falcon_sim::episode::run_experts;
+use falcon_sim::episode::{run_with_operators, Operators};
+use falcon_sim::experts::OperatorProfile;
 use falcon_sim::render::write_png;
 use falcon_sim::scene::WorldScene;
 use falcon_sim::sim::{EpisodeSpec, SimWorld};
@@ -48,6 +49,12 @@ enum Command {
         region: String,
         #[arg(long, default_value_t = 10)]
         episodes: u64,
+        /// A simulated human drives the base side (mixed autonomy): skilled, novice or distracted.
+        #[arg(long)]
+        tele_base: Option<String>,
+        /// A simulated human drives the arm side: skilled, novice or distracted.
+        #[arg(long)]
+        tele_arm: Option<String>,
     },
     /// Simulator steps per second (single thread), with the three cameras rendering at their rates and without.
     Bench {
@@ -127,12 +134,22 @@ fn run(args: Args) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Command::Experts { task, region, episodes } => {
+        Command::Experts { task, region, episodes, tele_base, tele_arm } => {
             let def = TaskDef::load(&task)?;
+            let profile = |name: &Option<String>| -> anyhow::Result<Option<OperatorProfile>> {
+                name.as_ref()
+                    .map(|n| {
+                        OperatorProfile::named(n).ok_or_else(|| {
+                            anyhow::anyhow!("unknown operator profile `{n}` (skilled, novice, distracted)")
+                        })
+                    })
+                    .transpose()
+            };
+            let operators = Operators { base: profile(&tele_base)?, arm: profile(&tele_arm)? };
             let mut successes = 0;
             for seed in 0..episodes {
                 let spec = EpisodeSpec { task: def.clone(), region: region.clone(), seed };
-                let r = run_experts(&spec, &config)?;
+                let r = run_with_operators(&spec, &config, operators, None)?;
                 successes += r.success as u64;
                 let stages: Vec<String> = r
                     .stages
