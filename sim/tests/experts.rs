@@ -49,3 +49,21 @@ fn simulated_operators_change_the_outcome_by_profile() {
     let operated = run_with_operators(&spec("t2", 0), &config, skilled, None).unwrap();
     assert!(operated.duration_s > expert.duration_s, "reaction latency slows the episode down");
 }
+
+#[test]
+fn walking_into_the_cabinet_ends_the_trial_with_a_collision() {
+    use falcon_sim::sim::SimWorld;
+    let config = FalconConfig::default();
+    let mut world = SimWorld::new(&spec("t1", 0), config.limits.base.clone()).unwrap();
+    // Straight ahead at full speed, steering onto the cabinet's centre line.
+    while !world.done() && world.time_s < 20.0 {
+        let p = world.base_pose();
+        let heading = (-p.y).atan2(2.2 - p.x);
+        let wz = (2.0 * (heading - p.yaw)).clamp(-1.0, 1.0);
+        world.step([0.6, 0.0, wz, 0.0, 0.30]);
+    }
+    let outcome = world.outcome.clone().unwrap_or_else(|| panic!("the trial did not end: {:?}", world.base_pose()));
+    assert!(!outcome.success);
+    assert!(outcome.reason.contains("collision"), "{}", outcome.reason);
+    assert!(world.base_pose().x < 2.0, "stopped at the cabinet front, not through it");
+}
