@@ -1,0 +1,1 @@
+//! The diffusion policy shared by the arm agent, the base agent and the baselines.
