@@ -1,0 +1,325 @@
+//! Model tests on tiny CPU configs (seconds), plus an ignored release timing of the default config.
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use rand::{rngs::StdRng, SeedableRng};
+
+use super::*;
+use crate::model::ops::randn;
+
+fn tiny_config(latent_dim: usize) -> PolicyConfig {
+    PolicyConfig {
+        action_dim: 2,
+        proprio_dim: 3,
+        proprio_embed_dim: 8,
+        cameras: vec![CameraConfig::new("wrist", 20, 16)],
+        obs_horizon: 2,
+        pred_horizon: 8,
+        n_action_steps: 4,
+        latent_dim,
+        latent_embed_dim: 8,
+        unet: UnetConfig { down_dims: vec![16, 32], kernel_size: 3, n_groups: 4, diffusion_step_embed_dim: 16 },
+        vision: VisionConfig {
+            channels: vec![8, 8],
+            n_groups: 4,
+            pooling: VisionPooling::SpatialSoftmax,
+            num_keypoints: 4,
+            feature_dim: 8,
+            random_crop: true,
+        },
+        ..Default::default()
+    }
+}
+
+fn fixed_obs(cfg: &PolicyConfig, b: usize, seed: u64, with_latent: bool) -> PolicyObs {
+    let dev = Device::Cpu;
+    let mut rng = StdRng::seed_from_u64(seed);
+    let to = cfg.obs_horizon;
+    let images = cfg
+        .cameras
+        .iter()
+        .map(|c| {
+            let n = randn(&mut rng, (b, to, 3, c.image_side, c.image_side), &dev).unwrap();
+            ((n * 0.2).unwrap() + 0.5).unwrap().clamp(0f32, 1f32).unwrap()
+        })
+        .collect();
+    let proprio = randn(&mut rng, (b, to, cfg.proprio_dim), &dev).unwrap();
+    let latent = (with_latent && cfg.latent_dim > 0).then(|| randn(&mut rng, (b, to, cfg.latent_dim), &dev).unwrap());
+    PolicyObs { images, proprio, latent }
+}
+
+fn fixed_batch(cfg: &PolicyConfig, b: usize, seed: u64) -> PolicyBatch {
+    let obs = fixed_obs(cfg, b, seed, true);
+    // Smooth, per-sample-distinct trajectories in [-1, 1].
+    let mut v = Vec::with_capacity(b * cfg.pred_horizon * cfg.action_dim);
+    for i in 0..b {
+        for t in 0..cfg.pred_horizon {
+            for a in 0..cfg.action_dim {
+                v.push((0.3 * t as f32 + i as f32 + 1.7 * a as f32).sin() * 0.8);
+            }
+        }
+    }
+    let actions = Tensor::from_vec(v, (b, cfg.pred_horizon, cfg.action_dim), &Device::Cpu).unwrap();
+    PolicyBatch { obs, actions }
+}
+
+fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
+    (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
+}
+
+#[test]
+fn model_output_shapes() -> anyhow::Result<()> {
+    let cfg = tiny_config(5);
+    let (_vm, policy) = DiffusionPolicy::init(&cfg, &Device::Cpu)?;
+    let obs = fixed_obs(&cfg, 3, 1, true);
+    let cond = policy.encoder.forward(&obs, None)?;
+    assert_eq!(cond.dims(), &[3, cfg.global_cond_dim()]);
+    assert_eq!(cfg.global_cond_dim(), 2 * (8 + 8 + 8));
+    let x = Tensor::zeros((3, cfg.pred_horizon, cfg.action_dim), DType::F32, &Device::Cpu)?;
+    let ts = Tensor::new(&[0f32, 10., 99.], &Device::Cpu)?;
+    let eps = policy.unet.forward(&x, &ts, &cond)?;
+    assert_eq!(eps.dims(), &[3, 8, 2]);
+    let chunk = policy.sample_seeded(&obs, 0)?;
+    assert_eq!(chunk.dims(), &[3, 8, 2]);
+    assert_eq!(policy.executable_actions(&chunk)?.dims(), &[3, 4, 2]);
+    let loss = policy.compute_loss(&fixed_batch(&cfg, 3, 2), &mut StdRng::seed_from_u64(0))?;
+    assert_eq!(loss.dims(), &[] as &[usize]);
+    // Wrong shapes are errors, not panics.
+    let bad = PolicyObs { proprio: Tensor::zeros((3, 1, 3), DType::F32, &Device::Cpu)?, ..obs.clone() };
+    assert!(policy.encoder.forward(&bad, None).is_err());
+    Ok(())
+}
+
+#[test]
+fn model_average_pooling_and_no_camera_variants() -> anyhow::Result<()> {
+    let mut cfg = tiny_config(0);
+    cfg.vision.pooling = VisionPooling::Average;
+    cfg.cameras.push(CameraConfig::new("head", 16, 16));
+    let (_vm, policy) = DiffusionPolicy::init(&cfg, &Device::Cpu)?;
+    assert_eq!(policy.sample_seeded(&fixed_obs(&cfg, 2, 3, false), 1)?.dims(), &[2, 8, 2]);
+    let mut cfg = tiny_config(0);
+    cfg.cameras.clear();
+    let (_vm, policy) = DiffusionPolicy::init(&cfg, &Device::Cpu)?;
+    assert_eq!(policy.sample_seeded(&fixed_obs(&cfg, 2, 3, false), 1)?.dims(), &[2, 8, 2]);
+    Ok(())
+}
+
+#[test]
+fn model_film_conditions_the_unet() -> anyhow::Result<()> {
+    let dev = Device::Cpu;
+    let cfg = tiny_config(0);
+    let vm = VarMap::new();
+    let unet = ConditionalUnet1d::new(VarBuilder::from_varmap(&vm, DType::F32, &dev), &cfg.unet, 2, 6)?;
+    let mut rng = StdRng::seed_from_u64(4);
+    let x = randn(&mut rng, (2, 8, 2), &dev)?;
+    let ts = Tensor::new(&[5f32, 5.], &dev)?;
+    let c1 = randn(&mut rng, (2, 6), &dev)?;
+    let c2 = randn(&mut rng, (2, 6), &dev)?;
+    let y1 = unet.forward(&x, &ts, &c1)?;
+    let y1b = unet.forward(&x, &ts, &c1)?;
+    let y2 = unet.forward(&x, &ts, &c2)?;
+    assert_eq!(max_abs_diff(&y1, &y1b), 0.0);
+    assert!(max_abs_diff(&y1, &y2) > 1e-3, "global cond has no effect");
+    // The diffusion step conditions too.
+    let y3 = unet.forward(&x, &Tensor::new(&[60f32, 60.], &dev)?, &c1)?;
+    assert!(max_abs_diff(&y1, &y3) > 1e-3, "timestep has no effect");
+    // A single residual block: cond changes the output through scale and bias.
+    let block = ConditionalResidualBlock1d::new(VarBuilder::from_varmap(&vm, DType::F32, &dev).pp("b"), 4, 8, 6, 3, 4)?;
+    let h = randn(&mut rng, (2, 4, 8), &dev)?;
+    let d = max_abs_diff(&block.forward(&h, &c1)?, &block.forward(&h, &c2)?);
+    assert!(d > 1e-3, "FiLM has no effect ({d})");
+    Ok(())
+}
+
+#[test]
+fn model_loss_decreases_when_overfitting_a_tiny_batch() -> anyhow::Result<()> {
+    let mut cfg = tiny_config(5);
+    cfg.vision.random_crop = false;
+    let (vm, policy) = DiffusionPolicy::init(&cfg, &Device::Cpu)?;
+    let batch = fixed_batch(&cfg, 8, 7);
+    let eval = |p: &DiffusionPolicy| -> anyhow::Result<f32> {
+        let mut total = 0.0;
+        for seed in 0..4 {
+            total += p.compute_loss(&batch, &mut StdRng::seed_from_u64(1000 + seed))?.to_scalar::<f32>()?;
+        }
+        Ok(total / 4.0)
+    };
+    let before = eval(&policy)?;
+    let mut opt = AdamW::new(vm.all_vars(), ParamsAdamW { lr: 3e-3, weight_decay: 1e-6, ..Default::default() })?;
+    let mut ema = Ema::new(&vm, cfg.ema.clone())?;
+    let mut rng = StdRng::seed_from_u64(11);
+    for _ in 0..30 {
+        let loss = policy.compute_loss(&batch, &mut rng)?;
+        opt.backward_step(&loss)?;
+        ema.update(&vm)?;
+    }
+    let after = eval(&policy)?;
+    println!("tiny overfit: loss {before:.4} -> {after:.4}");
+    assert!(after.is_finite());
+    assert!(after < 0.7 * before, "loss did not decrease enough: {before} -> {after}");
+    // The EMA weights build a working inference model.
+    let ema_policy = DiffusionPolicy::new(ema.var_builder(DType::F32, &Device::Cpu), &cfg)?;
+    assert_eq!(ema_policy.sample_seeded(&batch.obs, 0)?.dims(), &[8, 8, 2]);
+    Ok(())
+}
+
+#[test]
+fn model_sampling_is_deterministic_for_a_seed() -> anyhow::Result<()> {
+    let cfg = tiny_config(5);
+    let (_vm, policy) = DiffusionPolicy::init(&cfg, &Device::Cpu)?;
+    let obs = fixed_obs(&cfg, 2, 9, true);
+    let a = policy.sample_seeded(&obs, 42)?;
+    let b = policy.sample_seeded(&obs, 42)?;
+    let c = policy.sample_seeded(&obs, 43)?;
+    assert_eq!(max_abs_diff(&a, &b), 0.0);
+    assert!(max_abs_diff(&a, &c) > 0.0);
+    let vals = a.flatten_all()?.to_vec1::<f32>()?;
+    assert!(vals.iter().all(|v| v.is_finite() && v.abs() <= 1.0 + 1e-5), "clip_sample bounds the chunk");
+    Ok(())
+}
+
+#[test]
+fn model_runs_with_and_without_latent() -> anyhow::Result<()> {
+    // latent_dim = 0: no z_t anywhere.
+    let cfg0 = tiny_config(0);
+    let (vm0, p0) = DiffusionPolicy::init(&cfg0, &Device::Cpu)?;
+    assert!(!vm0.data().lock().unwrap().keys().any(|k| k.contains("latent")));
+    assert_eq!(cfg0.global_cond_dim(), 2 * (8 + 8));
+    let obs = fixed_obs(&cfg0, 2, 5, false);
+    assert_eq!(p0.sample_seeded(&obs, 0)?.dims(), &[2, 8, 2]);
+    assert!(p0.compute_loss(&fixed_batch(&cfg0, 2, 5), &mut StdRng::seed_from_u64(0))?.to_scalar::<f32>()?.is_finite());
+    // latent_dim = 512 + K + 1 with K = 3: with z_t, and without it (zero embedding).
+    let cfg = tiny_config(512 + 3 + 1);
+    let (_vm, p) = DiffusionPolicy::init(&cfg, &Device::Cpu)?;
+    let with = fixed_obs(&cfg, 2, 5, true);
+    let without = PolicyObs { latent: None, ..with.clone() };
+    let a = p.sample_seeded(&with, 0)?;
+    let b = p.sample_seeded(&without, 0)?;
+    assert_eq!(b.dims(), &[2, 8, 2]);
+    assert!(max_abs_diff(&a, &b) > 0.0, "z_t must condition the sample");
+    Ok(())
+}
+
+#[test]
+fn model_bad_configs_are_refused_naming_the_field() {
+    let cases: Vec<(&str, Box<dyn Fn(&mut PolicyConfig)>)> = vec![
+        ("action_dim", Box::new(|c| c.action_dim = 0)),
+        ("proprio_dim", Box::new(|c| c.proprio_dim = 0)),
+        ("n_action_steps", Box::new(|c| c.n_action_steps = 20)),
+        ("pred_horizon", Box::new(|c| c.pred_horizon = 10)),
+        ("unet.down_dims", Box::new(|c| c.unet.down_dims = vec![64, 100])),
+        ("unet.down_dims", Box::new(|c| c.unet.down_dims.clear())),
+        ("unet.kernel_size", Box::new(|c| c.unet.kernel_size = 4)),
+        ("cameras[1].name", Box::new(|c| c.cameras[1].name = "wrist".into())),
+        ("cameras[0].crop_side", Box::new(|c| c.cameras[0].crop_side = 100)),
+        ("vision.channels", Box::new(|c| c.vision.channels = vec![16, 30])),
+        ("num_inference_steps", Box::new(|c| c.num_inference_steps = 0)),
+        ("num_inference_steps", Box::new(|c| c.num_inference_steps = 101)),
+        ("ema.max_decay", Box::new(|c| c.ema.max_decay = 1.5)),
+        ("latent_embed_dim", Box::new(|c| (c.latent_dim, c.latent_embed_dim) = (516, 0))),
+    ];
+    assert_eq!(PolicyConfig::default().validate(), Ok(()));
+    for (field, mutate) in cases {
+        let mut cfg = PolicyConfig::default();
+        mutate(&mut cfg);
+        let err = cfg.validate().expect_err(field);
+        assert_eq!(err.field, field, "{err}");
+        assert!(err.to_string().contains(field));
+        assert!(DiffusionPolicy::init(&cfg, &Device::Cpu).is_err());
+    }
+    // Unknown fields are refused at any depth; defaults fill what is missing.
+    assert!(PolicyConfig::from_json(r#"{"action_dim": 4, "bogus": 1}"#).is_err());
+    assert!(PolicyConfig::from_json(r#"{"unet": {"down_dim": [8]}}"#).is_err());
+    let cfg =
+        PolicyConfig::from_json(r#"{"action_dim": 4, "latent_dim": 516, "unet": {"down_dims": [32, 64]}}"#).unwrap();
+    assert_eq!((cfg.action_dim, cfg.latent_dim, cfg.unet.kernel_size), (4, 516, 5));
+    let round = serde_json::to_string(&cfg).unwrap();
+    assert_eq!(PolicyConfig::from_json(&round).unwrap(), cfg);
+    let e = PolicyConfig::from_json(r#"{"pred_horizon": 18}"#).unwrap_err();
+    assert!(e.to_string().contains("pred_horizon"), "{e}");
+}
+
+fn default_with_latent() -> PolicyConfig {
+    PolicyConfig { latent_dim: falcon_common::msg::LATENT_DIM + 8 + 1, ..Default::default() }
+}
+
+#[test]
+fn model_default_parameter_count() -> anyhow::Result<()> {
+    for (name, cfg) in [("default (no z_t)", PolicyConfig::default()), ("default + z_t (K = 8)", default_with_latent())]
+    {
+        let (vm, _p) = DiffusionPolicy::init(&cfg, &Device::Cpu)?;
+        let total = param_count(&vm);
+        let group = |prefix: &str| -> usize {
+            vm.data().lock().unwrap().iter().filter(|(k, _)| k.starts_with(prefix)).map(|(_, v)| v.elem_count()).sum()
+        };
+        println!(
+            "{name}: {total} parameters ({:.2} M): unet {}, vision {}, proprio {}, latent {}; global cond {}",
+            total as f64 / 1e6,
+            group("unet."),
+            group("obs_encoder.camera."),
+            group("obs_encoder.proprio."),
+            group("obs_encoder.latent."),
+            cfg.global_cond_dim()
+        );
+        assert!(total < 10_000_000, "{name}: {total} parameters");
+    }
+    Ok(())
+}
+
+/// `cargo test --release -p falcon-policy model_timing -- --ignored --nocapture`
+#[test]
+#[ignore]
+fn model_timing_default_config() -> anyhow::Result<()> {
+    use std::time::Instant;
+    let cfg = default_with_latent();
+    let (vm, policy) = DiffusionPolicy::init(&cfg, &Device::Cpu)?;
+    println!("parameters: {}", param_count(&vm));
+    let mut opt = AdamW::new(vm.all_vars(), ParamsAdamW { lr: 1e-4, weight_decay: 1e-6, ..Default::default() })?;
+    let mut rng = StdRng::seed_from_u64(0);
+    for &b in &[32usize, 64] {
+        let batch = fixed_batch(&cfg, b, 1);
+        let loss = policy.compute_loss(&batch, &mut rng)?;
+        opt.backward_step(&loss)?; // warm-up
+        let mut times = Vec::new();
+        for _ in 0..3 {
+            let t0 = Instant::now();
+            let loss = policy.compute_loss(&batch, &mut rng)?;
+            let t1 = Instant::now();
+            opt.backward_step(&loss)?;
+            times.push(((t1 - t0).as_secs_f64(), t0.elapsed().as_secs_f64()));
+        }
+        times.sort_by(|a, b| a.1.total_cmp(&b.1));
+        let (fwd, all) = times[1];
+        println!(
+            "train step batch {b}: {:.0} ms (forward {:.0} ms), {:.1} samples/s",
+            all * 1e3,
+            fwd * 1e3,
+            b as f64 / all
+        );
+    }
+    let obs = fixed_obs(&cfg, 1, 2, true);
+    policy.sample_seeded(&obs, 0)?;
+    let mut times: Vec<f64> = (0..5)
+        .map(|s| {
+            let t0 = Instant::now();
+            policy.sample_seeded(&obs, s).unwrap();
+            t0.elapsed().as_secs_f64()
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    println!("DDIM-{} sample, batch 1: {:.1} ms (median of 5)", cfg.num_inference_steps, times[2] * 1e3);
+    let cond = policy.encoder.forward(&obs, None)?;
+    let t0 = Instant::now();
+    for _ in 0..10 {
+        policy.encoder.forward(&obs, None)?;
+    }
+    println!("  of which obs encoding: {:.1} ms", t0.elapsed().as_secs_f64() * 1e2);
+    let x = Tensor::zeros((1, cfg.pred_horizon, cfg.action_dim), DType::F32, &Device::Cpu)?;
+    let ts = Tensor::new(&[10f32], &Device::Cpu)?;
+    let t0 = Instant::now();
+    for _ in 0..10 {
+        policy.unet.forward(&x, &ts, &cond)?;
+    }
+    println!("  one U-Net forward: {:.1} ms", t0.elapsed().as_secs_f64() * 1e2);
+    Ok(())
+}

@@ -1,0 +1,244 @@
+//! Observation encoders: a small ResNet-style image encoder per camera (GroupNorm, no BatchNorm) with
+//! spatial-softmax keypoints or average pooling, a proprio MLP, an optional `z_t` projection, and the
+//! [`ObsEncoder`] that concatenates them over the observation horizon into the U-Net's global conditioning.
+
+use candle_core::{self as candle, Module, Tensor};
+use candle_nn::{conv2d, conv2d_no_bias, group_norm, linear, Conv2d, Conv2dConfig, GroupNorm, Linear, VarBuilder};
+use rand::{Rng, RngCore};
+
+use super::config::{CameraConfig, PolicyConfig, VisionConfig, VisionPooling};
+use super::ops::mish;
+use super::policy::PolicyObs;
+
+fn conv3x3(vb: VarBuilder, c_in: usize, c_out: usize, stride: usize) -> candle::Result<Conv2d> {
+    conv2d(c_in, c_out, 3, Conv2dConfig { padding: 1, stride, ..Default::default() }, vb)
+}
+
+/// Basic residual block with a stride-2 first conv: `relu(GN(conv(relu(GN(conv_s2(x))))) + GN(conv1x1_s2(x)))`.
+#[derive(Debug, Clone)]
+struct DownResBlock {
+    conv0: Conv2d,
+    norm0: GroupNorm,
+    conv1: Conv2d,
+    norm1: GroupNorm,
+    shortcut: Conv2d,
+    norm_sc: GroupNorm,
+}
+
+impl DownResBlock {
+    fn new(vb: VarBuilder, c_in: usize, c_out: usize, groups: usize) -> candle::Result<Self> {
+        Ok(Self {
+            conv0: conv3x3(vb.pp("conv0"), c_in, c_out, 2)?,
+            norm0: group_norm(groups, c_out, 1e-5, vb.pp("norm0"))?,
+            conv1: conv3x3(vb.pp("conv1"), c_out, c_out, 1)?,
+            norm1: group_norm(groups, c_out, 1e-5, vb.pp("norm1"))?,
+            shortcut: conv2d_no_bias(
+                c_in,
+                c_out,
+                1,
+                Conv2dConfig { stride: 2, ..Default::default() },
+                vb.pp("shortcut"),
+            )?,
+            norm_sc: group_norm(groups, c_out, 1e-5, vb.pp("norm_sc"))?,
+        })
+    }
+
+    fn forward(&self, x: &Tensor) -> candle::Result<Tensor> {
+        let h = self.norm0.forward(&self.conv0.forward(x)?)?.relu()?;
+        let h = self.norm1.forward(&self.conv1.forward(&h)?)?;
+        let s = self.norm_sc.forward(&self.shortcut.forward(x)?)?;
+        (h + s)?.relu()
+    }
+}
+
+/// Image encoder for one camera: `[N, 3, S, S]` in `[0, 1]` (already cropped) -> `[N, feature_dim]`.
+#[derive(Debug, Clone)]
+pub struct VisionEncoder {
+    stem: Conv2d,
+    stem_norm: GroupNorm,
+    blocks: Vec<DownResBlock>,
+    keypoints: Option<Conv2d>,
+    out: Linear,
+    pooling: VisionPooling,
+}
+
+/// Side of the feature map after the stem and `n_blocks` stride-2 stages (kernel 3, padding 1).
+fn out_side(side: usize, n_blocks: usize) -> usize {
+    (0..=n_blocks).fold(side, |s, _| (s - 1) / 2 + 1)
+}
+
+impl VisionEncoder {
+    pub fn new(vb: VarBuilder, cfg: &VisionConfig) -> candle::Result<Self> {
+        let c0 = cfg.channels[0];
+        let stem = conv3x3(vb.pp("stem"), 3, c0, 2)?;
+        let stem_norm = group_norm(cfg.n_groups, c0, 1e-5, vb.pp("stem_norm"))?;
+        let blocks = cfg
+            .channels
+            .windows(2)
+            .enumerate()
+            .map(|(i, w)| DownResBlock::new(vb.pp(format!("block{i}")), w[0], w[1], cfg.n_groups))
+            .collect::<candle::Result<Vec<_>>>()?;
+        let c_last = *cfg.channels.last().expect("validated: channels not empty");
+        let (keypoints, out) = match cfg.pooling {
+            VisionPooling::SpatialSoftmax => (
+                Some(conv2d(c_last, cfg.num_keypoints, 1, Default::default(), vb.pp("keypoints"))?),
+                linear(2 * cfg.num_keypoints, cfg.feature_dim, vb.pp("out"))?,
+            ),
+            VisionPooling::Average => (None, linear(c_last, cfg.feature_dim, vb.pp("out"))?),
+        };
+        Ok(Self { stem, stem_norm, blocks, keypoints, out, pooling: cfg.pooling })
+    }
+
+    pub fn forward(&self, images: &Tensor) -> candle::Result<Tensor> {
+        let x = ((images * 2.0)? - 1.0)?; // [0, 1] -> [-1, 1]
+        let mut x = self.stem_norm.forward(&self.stem.forward(&x)?)?.relu()?;
+        for b in &self.blocks {
+            x = b.forward(&x)?;
+        }
+        let pooled = match (self.pooling, &self.keypoints) {
+            (VisionPooling::SpatialSoftmax, Some(kp)) => spatial_softmax(&kp.forward(&x)?)?,
+            _ => x.mean((2, 3))?,
+        };
+        self.out.forward(&pooled)?.relu()
+    }
+
+    /// Feature-map side for a given crop (for documentation and checks).
+    pub fn feature_side(&self, crop_side: usize) -> usize {
+        out_side(crop_side, self.blocks.len())
+    }
+}
+
+/// `[N, K, H, W]` -> `[N, 2K]`: expected `(x, y)` in `[-1, 1]` under a softmax over each map.
+pub fn spatial_softmax(maps: &Tensor) -> candle::Result<Tensor> {
+    let (n, k, h, w) = maps.dims4()?;
+    let flat = maps.reshape((n * k, h * w))?;
+    let probs = candle_nn::ops::softmax_last_dim(&flat)?;
+    let lin = |i: usize, len: usize| if len > 1 { -1.0 + 2.0 * i as f32 / (len - 1) as f32 } else { 0.0 };
+    let mut pos = Vec::with_capacity(h * w * 2);
+    for r in 0..h {
+        for c in 0..w {
+            pos.push(lin(c, w));
+            pos.push(lin(r, h));
+        }
+    }
+    let pos = Tensor::from_vec(pos, (h * w, 2), maps.device())?;
+    probs.matmul(&pos)?.reshape((n, 2 * k))
+}
+
+/// Two-layer MLP `Linear -> Mish -> Linear`.
+#[derive(Debug, Clone)]
+pub struct Mlp {
+    fc0: Linear,
+    fc1: Linear,
+}
+
+impl Mlp {
+    pub fn new(vb: VarBuilder, d_in: usize, d_hidden: usize, d_out: usize) -> candle::Result<Self> {
+        Ok(Self { fc0: linear(d_in, d_hidden, vb.pp("fc0"))?, fc1: linear(d_hidden, d_out, vb.pp("fc1"))? })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> candle::Result<Tensor> {
+        self.fc1.forward(&mish(&self.fc0.forward(x)?)?)
+    }
+}
+
+/// Per-camera vision encoders, the proprio MLP and the optional `z_t` projection.
+#[derive(Debug, Clone)]
+pub struct ObsEncoder {
+    cameras: Vec<(CameraConfig, VisionEncoder)>,
+    proprio: Mlp,
+    latent: Option<Mlp>,
+    cfg: PolicyConfig,
+}
+
+impl ObsEncoder {
+    pub fn new(vb: VarBuilder, cfg: &PolicyConfig) -> candle::Result<Self> {
+        let cameras = cfg
+            .cameras
+            .iter()
+            .map(|c| Ok((c.clone(), VisionEncoder::new(vb.pp(format!("camera.{}", c.name)), &cfg.vision)?)))
+            .collect::<candle::Result<Vec<_>>>()?;
+        let proprio = Mlp::new(vb.pp("proprio"), cfg.proprio_dim, cfg.proprio_embed_dim, cfg.proprio_embed_dim)?;
+        let latent = if cfg.latent_dim > 0 {
+            Some(Mlp::new(vb.pp("latent"), cfg.latent_dim, cfg.latent_embed_dim, cfg.latent_embed_dim)?)
+        } else {
+            None
+        };
+        Ok(Self { cameras, proprio, latent, cfg: cfg.clone() })
+    }
+
+    /// Width of the returned conditioning vector.
+    pub fn output_dim(&self) -> usize {
+        self.cfg.global_cond_dim()
+    }
+
+    /// Observations -> `[B, obs_horizon * obs_feature_dim]`. Per step the features are ordered cameras (config
+    /// order), proprio, `z_t`. With `crop_rng` each image gets a random crop (training), otherwise a centre crop.
+    /// A policy built with `latent_dim > 0` given no `z_t` uses a zero `z_t` embedding.
+    pub fn forward(&self, obs: &PolicyObs, mut crop_rng: Option<&mut dyn RngCore>) -> candle::Result<Tensor> {
+        let to = self.cfg.obs_horizon;
+        let (b, pt, pd) = obs.proprio.dims3()?;
+        if pt != to || pd != self.cfg.proprio_dim {
+            candle::bail!("proprio is [{b}, {pt}, {pd}], expected [B, {to}, {}]", self.cfg.proprio_dim);
+        }
+        if obs.images.len() != self.cameras.len() {
+            candle::bail!("{} image tensors for {} cameras", obs.images.len(), self.cameras.len());
+        }
+        let mut feats = Vec::with_capacity(self.cameras.len() + 2);
+        for ((cam, enc), img) in self.cameras.iter().zip(&obs.images) {
+            let (ib, it, c, h, w) = img.dims5()?;
+            if ib != b || it != to || c != 3 || h != cam.image_side || w != cam.image_side {
+                candle::bail!(
+                    "camera `{}` images are [{ib}, {it}, {c}, {h}, {w}], expected [{b}, {to}, 3, {s}, {s}]",
+                    cam.name,
+                    s = cam.image_side
+                );
+            }
+            let flat = img.reshape((b * to, 3, h, w))?;
+            let cropped = crop(&flat, cam.crop_side, crop_rng.as_deref_mut().filter(|_| self.cfg.vision.random_crop))?;
+            feats.push(enc.forward(&cropped)?.reshape((b, to, self.cfg.vision.feature_dim))?);
+        }
+        feats.push(self.proprio.forward(&obs.proprio)?);
+        if let Some(mlp) = &self.latent {
+            match &obs.latent {
+                Some(z) => {
+                    let (zb, zt, zd) = z.dims3()?;
+                    if zb != b || zt != to || zd != self.cfg.latent_dim {
+                        candle::bail!("latent is [{zb}, {zt}, {zd}], expected [{b}, {to}, {}]", self.cfg.latent_dim);
+                    }
+                    feats.push(mlp.forward(z)?);
+                }
+                None => feats.push(Tensor::zeros(
+                    (b, to, self.cfg.latent_embed_dim),
+                    obs.proprio.dtype(),
+                    obs.proprio.device(),
+                )?),
+            }
+        }
+        Tensor::cat(&feats, 2)?.reshape((b, to * self.cfg.obs_feature_dim()))
+    }
+}
+
+/// Crop `[N, C, H, W]` to `side x side`: random offsets per image with `rng`, centred otherwise.
+pub fn crop<R: RngCore + ?Sized>(images: &Tensor, side: usize, rng: Option<&mut R>) -> candle::Result<Tensor> {
+    let (n, _c, h, w) = images.dims4()?;
+    if side > h || side > w {
+        candle::bail!("crop {side} larger than image {h}x{w}");
+    }
+    if side == h && side == w {
+        return Ok(images.clone());
+    }
+    match rng {
+        None => images.narrow(2, (h - side) / 2, side)?.narrow(3, (w - side) / 2, side),
+        Some(rng) => {
+            let parts = (0..n)
+                .map(|i| {
+                    let y = rng.random_range(0..=h - side);
+                    let x = rng.random_range(0..=w - side);
+                    images.narrow(0, i, 1)?.narrow(2, y, side)?.narrow(3, x, side)
+                })
+                .collect::<candle::Result<Vec<_>>>()?;
+            Tensor::cat(&parts, 0)
+        }
+    }
+}
