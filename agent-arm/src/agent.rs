@@ -3,7 +3,7 @@
 
 use std::time::{Duration, Instant};
 
-use falcon_common::agent::{AgentInputs, Policy, PolicyRunner, PolicyTicker, TeleopSession};
+use falcon_common::agent::{AgentInputs, Policy, PolicyRunner, PolicyStep, PolicyTicker, TeleopSession};
 use falcon_common::cli::Runtime;
 use falcon_common::msg::{ArmJointCommand, ArmState, ArmTarget, Camera, CommandSource};
 use falcon_common::rate::RateLoop;
@@ -77,18 +77,10 @@ pub fn run(rt: Runtime, control: Control) -> anyhow::Result<()> {
         }
 
         if let Some(runner) = runner.as_mut() {
-            if let Some(tick) = ticker.due(now) {
-                if reasons.is_empty() {
-                    if let Some(obs) = observe(&inputs, tick, now) {
-                        match runner.tick(tick, obs) {
-                            Some(action) => driver.set_goal(action, CommandSource::Policy),
-                            None => driver.clear_goal(),
-                        }
-                    }
-                } else {
-                    runner.reset();
-                    driver.clear_goal();
-                }
+            match runner.step(&mut ticker, now, reasons.is_empty(), |tick| observe(&inputs, tick, now)) {
+                PolicyStep::Act(action) => driver.set_goal(action, CommandSource::Policy),
+                PolicyStep::Hold => driver.clear_goal(),
+                PolicyStep::NotDue => {}
             }
         }
         if !driver.has_goal() {

@@ -99,6 +99,17 @@ struct Response<A> {
     millis: f64,
 }
 
+/// What the driver should do after [`PolicyRunner::step`].
+#[derive(Debug, Clone, PartialEq)]
+pub enum PolicyStep<A> {
+    /// Not a policy tick (or no observation yet): keep the current goal.
+    NotDue,
+    /// Follow this action.
+    Act(A),
+    /// No action for this tick (stopped, or the chunk ran out): drop the goal and hold.
+    Hold,
+}
+
 /// Runs a policy on a worker thread and hands out one action per policy tick.
 pub struct PolicyRunner<O, A> {
     requests: mpsc::Sender<Request<O>>,
@@ -178,6 +189,27 @@ impl<O: Clone + Send + 'static, A: Clone + Send + 'static> PolicyRunner<O, A> {
             }
         }
         action
+    }
+
+    /// One control-loop pass of a policy-driven side: on each policy tick, runs the policy when nothing stops the
+    /// side (`clear`) and an observation exists, and forgets the plan while the side is stopped, so it never
+    /// resumes from a plan made before the stop.
+    pub fn step(
+        &mut self,
+        ticker: &mut PolicyTicker,
+        now_ns: u64,
+        clear: bool,
+        observe: impl FnOnce(u64) -> Option<O>,
+    ) -> PolicyStep<A> {
+        let Some(tick) = ticker.due(now_ns) else { return PolicyStep::NotDue };
+        if !clear {
+            self.reset();
+            return PolicyStep::Hold;
+        }
+        match observe(tick) {
+            Some(obs) => self.tick(tick, obs).map_or(PolicyStep::Hold, PolicyStep::Act),
+            None => PolicyStep::NotDue,
+        }
     }
 
     /// Forgets the queued chunk and history (after a safe-stop or an episode reset), so stale plans never run.
