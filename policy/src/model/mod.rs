@@ -4,7 +4,6 @@
 
 pub mod config;
 pub mod ema;
-pub mod ops;
 pub mod policy;
 pub mod scheduler;
 pub mod unet;

@@ -5,10 +5,10 @@ use candle_nn::{VarBuilder, VarMap};
 use rand::{rngs::StdRng, Rng, RngCore, SeedableRng};
 
 use super::config::PolicyConfig;
-use super::ops::randn;
 use super::scheduler::DdpmScheduler;
 use super::unet::ConditionalUnet1d;
 use super::vision::ObsEncoder;
+use falcon_kernels::randn;
 
 /// One batch of observations over the observation horizon.
 #[derive(Debug, Clone)]

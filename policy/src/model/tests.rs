@@ -5,7 +5,7 @@ use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
 use rand::{rngs::StdRng, SeedableRng};
 
 use super::*;
-use crate::model::ops::randn;
+use falcon_kernels::randn;
 
 fn tiny_config(latent_dim: usize) -> PolicyConfig {
     PolicyConfig {
@@ -132,8 +132,6 @@ fn model_film_conditions_the_unet() -> anyhow::Result<()> {
 }
 
 #[test]
-#[ignore = "known problem for the policy issue: on a fixed batch and draw the loss does not fall reliably \
-            (over 100 AdamW steps at lr 3e-3 it rose in 7 of 8 runs); run with --ignored while investigating"]
 fn model_loss_decreases_when_overfitting_a_tiny_batch() -> anyhow::Result<()> {
     let mut cfg = tiny_config(5);
     cfg.vision.random_crop = false;
@@ -155,9 +153,9 @@ fn model_loss_decreases_when_overfitting_a_tiny_batch() -> anyhow::Result<()> {
     let after = eval(&policy)?;
     println!("tiny overfit: loss {before:.4} -> {after:.4}");
     assert!(after.is_finite());
-    // Only a decrease is asserted: how far a tiny model gets in 100 steps varies with its initialisation
-    // (0.7x-0.98x of the start in 8 runs here). Investigating the slow overfit belongs to the policy issue.
-    assert!(after < before, "loss did not decrease: {before} -> {after}");
+    // With correct gradients a tiny model memorises one draw almost exactly (1.01 -> 0.0000 here); before the
+    // conv1d fix the loss rose in 7 of 8 runs.
+    assert!(after < 0.2 * before, "loss did not fall enough: {before} -> {after}");
     // The EMA weights build a working inference model.
     let ema_policy = DiffusionPolicy::new(ema.var_builder(DType::F32, &Device::Cpu), &cfg)?;
     assert_eq!(ema_policy.sample_seeded(&batch.obs, 0)?.dims(), &[8, 8, 2]);
@@ -322,5 +320,64 @@ fn model_timing_default_config() -> anyhow::Result<()> {
         policy.unet.forward(&x, &ts, &cond)?;
     }
     println!("  one U-Net forward: {:.1} ms", t0.elapsed().as_secs_f64() * 1e2);
+    Ok(())
+}
+
+fn to_f64(b: &PolicyBatch) -> candle_core::Result<PolicyBatch> {
+    let f = |t: &Tensor| t.to_dtype(DType::F64);
+    Ok(PolicyBatch {
+        obs: PolicyObs {
+            images: b.obs.images.iter().map(f).collect::<candle_core::Result<_>>()?,
+            proprio: f(&b.obs.proprio)?,
+            latent: b.obs.latent.as_ref().map(f).transpose()?,
+        },
+        actions: f(&b.actions)?,
+    })
+}
+
+/// Every parameter's gradient against central differences along a random direction. (This is what caught
+/// candle 0.11's wrong conv1d kernel gradient for batches > 1.)
+#[test]
+fn model_gradients_match_finite_differences() -> anyhow::Result<()> {
+    let mut cfg = tiny_config(5);
+    cfg.vision.random_crop = false;
+    // In f64 (the composed reference path; the fused f32 kernels have their own gradient tests) so central
+    // differences are exact enough to compare tightly.
+    let vm = VarMap::new();
+    let policy = DiffusionPolicy::new(VarBuilder::from_varmap(&vm, DType::F64, &Device::Cpu), &cfg)?;
+    let batch = to_f64(&fixed_batch(&cfg, 4, 7))?;
+    let loss_at = |p: &DiffusionPolicy| -> anyhow::Result<f64> {
+        Ok(p.compute_loss(&batch, &mut StdRng::seed_from_u64(1000))?.to_dtype(DType::F64)?.to_scalar::<f64>()?)
+    };
+    let loss = policy.compute_loss(&batch, &mut StdRng::seed_from_u64(1000))?;
+    let grads = loss.backward()?;
+    let mut rng = StdRng::seed_from_u64(3);
+    let data = vm.data().lock().unwrap().clone();
+    let mut names: Vec<_> = data.keys().cloned().collect();
+    names.sort();
+    let mut bad = Vec::new();
+    for name in names {
+        let var = &data[&name];
+        let Some(g) = grads.get(var.as_tensor()) else {
+            bad.push(format!("{name}: no gradient"));
+            continue;
+        };
+        let dir = randn(&mut rng, var.shape(), &Device::Cpu)?.to_dtype(DType::F64)?;
+        let dir = (&dir / dir.sqr()?.sum_all()?.sqrt()?.to_scalar::<f64>()?)?;
+        let analytic = (g * &dir)?.sum_all()?.to_scalar::<f64>()?;
+        let orig = var.as_tensor().copy()?;
+        let eps = 1e-5;
+        var.set(&(&orig + (&dir * eps)?)?)?;
+        let up = loss_at(&policy)?;
+        var.set(&(&orig - (&dir * eps)?)?)?;
+        let down = loss_at(&policy)?;
+        var.set(&orig)?;
+        let numeric = (up - down) / (2.0 * eps);
+        let tolerance = 1e-7 + 1e-3 * numeric.abs().max(analytic.abs());
+        if (numeric - analytic).abs() > tolerance {
+            bad.push(format!("{name}: analytic {analytic} numeric {numeric}"));
+        }
+    }
+    assert!(bad.is_empty(), "gradient mismatches:\n{}", bad.join("\n"));
     Ok(())
 }

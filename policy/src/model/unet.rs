@@ -2,11 +2,12 @@
 //!
 //! Sequence tensors are `[B, C, T]` inside; the public `forward` takes and returns `[B, T, action_dim]`.
 
-use candle_core::{self as candle, DType, Module, Tensor, D};
-use candle_nn::{conv1d, group_norm, linear, Conv1d, Conv1dConfig, GroupNorm, Linear, VarBuilder};
+use candle_core::{self as candle, DType, Module, Tensor};
+use candle_nn::{linear, Linear, VarBuilder};
+use falcon_kernels::nn::{Conv1d, GroupNorm};
+use falcon_kernels::{film, mish};
 
 use super::config::UnetConfig;
-use super::ops::mish;
 
 /// `conv1d -> GroupNorm -> Mish`, length preserving.
 #[derive(Debug, Clone)]
@@ -17,9 +18,8 @@ pub struct Conv1dBlock {
 
 impl Conv1dBlock {
     pub fn new(vb: VarBuilder, c_in: usize, c_out: usize, kernel: usize, n_groups: usize) -> candle::Result<Self> {
-        let cfg = Conv1dConfig { padding: kernel / 2, ..Default::default() };
-        let conv = conv1d(c_in, c_out, kernel, cfg, vb.pp("conv"))?;
-        let norm = group_norm(n_groups, c_out, 1e-5, vb.pp("norm"))?;
+        let conv = Conv1d::new(vb.pp("conv"), c_in, c_out, kernel, kernel / 2, 1)?;
+        let norm = GroupNorm::new(vb.pp("norm"), n_groups, c_out, 1e-5)?;
         Ok(Self { conv, norm })
     }
 
@@ -51,18 +51,17 @@ impl ConditionalResidualBlock1d {
         let block0 = Conv1dBlock::new(vb.pp("block0"), c_in, c_out, kernel, n_groups)?;
         let block1 = Conv1dBlock::new(vb.pp("block1"), c_out, c_out, kernel, n_groups)?;
         let film = linear(cond_dim, 2 * c_out, vb.pp("film"))?;
-        let residual =
-            if c_in != c_out { Some(conv1d(c_in, c_out, 1, Default::default(), vb.pp("residual"))?) } else { None };
+        let residual = if c_in != c_out { Some(Conv1d::new(vb.pp("residual"), c_in, c_out, 1, 0, 1)?) } else { None };
         Ok(Self { block0, block1, film, residual, c_out })
     }
 
     /// `x [B, c_in, T]`, `cond [B, cond_dim]` (already Mish-activated) -> `[B, c_out, T]`.
     pub fn forward(&self, x: &Tensor, cond_act: &Tensor) -> candle::Result<Tensor> {
         let h = self.block0.forward(x)?;
-        let film = self.film.forward(cond_act)?.unsqueeze(D::Minus1)?; // [B, 2 c_out, 1]
-        let scale = film.narrow(1, 0, self.c_out)?;
-        let bias = film.narrow(1, self.c_out, self.c_out)?;
-        let h = h.broadcast_mul(&scale)?.broadcast_add(&bias)?;
+        let scale_bias = self.film.forward(cond_act)?; // [B, 2 c_out]
+        let scale = scale_bias.narrow(1, 0, self.c_out)?;
+        let bias = scale_bias.narrow(1, self.c_out, self.c_out)?;
+        let h = film(&h, &scale, &bias)?;
         let h = self.block1.forward(&h)?;
         match &self.residual {
             Some(r) => h + r.forward(x)?,
@@ -105,8 +104,7 @@ pub struct Upsample1d {
 
 impl Upsample1d {
     pub fn new(vb: VarBuilder, channels: usize) -> candle::Result<Self> {
-        let cfg = Conv1dConfig { padding: 1, ..Default::default() };
-        Ok(Self { conv: conv1d(channels, channels, 3, cfg, vb)? })
+        Ok(Self { conv: Conv1d::new(vb, channels, channels, 3, 1, 1)? })
     }
 
     pub fn forward(&self, x: &Tensor) -> candle::Result<Tensor> {
@@ -145,11 +143,10 @@ impl ConditionalUnet1d {
             let (c_in, c_out) = (dims[i], dims[i + 1]);
             let vb = vb.pp(format!("down.{i}"));
             let last = i + 1 == n;
-            let down_cfg = Conv1dConfig { padding: 1, stride: 2, ..Default::default() };
             downs.push(DownLevel {
                 res0: ConditionalResidualBlock1d::new(vb.pp("res0"), c_in, c_out, cond_dim, k, g)?,
                 res1: ConditionalResidualBlock1d::new(vb.pp("res1"), c_out, c_out, cond_dim, k, g)?,
-                down: if last { None } else { Some(conv1d(c_out, c_out, 3, down_cfg, vb.pp("downsample"))?) },
+                down: if last { None } else { Some(Conv1d::new(vb.pp("downsample"), c_out, c_out, 3, 1, 2)?) },
             });
         }
         let mid_dim = *cfg.down_dims.last().expect("validated: down_dims not empty");
@@ -169,7 +166,7 @@ impl ConditionalUnet1d {
         }
         let start = cfg.down_dims[0];
         let final_block = Conv1dBlock::new(vb.pp("final_block"), start, start, k, g)?;
-        let final_conv = conv1d(start, action_dim, 1, Default::default(), vb.pp("final_conv"))?;
+        let final_conv = Conv1d::new(vb.pp("final_conv"), start, action_dim, 1, 0, 1)?;
         Ok(Self { step_dim: dsed, step_fc0, step_fc1, downs, mids, ups, final_block, final_conv, global_cond_dim })
     }
 
@@ -188,7 +185,7 @@ impl ConditionalUnet1d {
         if timestep.dims1()? != b {
             candle::bail!("timestep has {} entries for a batch of {b}", timestep.dims1()?);
         }
-        let emb = sinusoidal_embedding(timestep, self.step_dim)?;
+        let emb = sinusoidal_embedding(timestep, self.step_dim)?.to_dtype(sample.dtype())?;
         let emb = self.step_fc1.forward(&mish(&self.step_fc0.forward(&emb)?)?)?;
         let cond = Tensor::cat(&[emb, global_cond.clone()], 1)?;
         // Every FiLM layer starts with Mish on the same cond: compute it once.

@@ -3,15 +3,16 @@
 //! [`ObsEncoder`] that concatenates them over the observation horizon into the U-Net's global conditioning.
 
 use candle_core::{self as candle, Module, Tensor};
-use candle_nn::{conv2d, conv2d_no_bias, group_norm, linear, Conv2d, Conv2dConfig, GroupNorm, Linear, VarBuilder};
+use candle_nn::{linear, Linear, VarBuilder};
+use falcon_kernels::mish;
+use falcon_kernels::nn::{Conv2d, GroupNorm};
 use rand::{Rng, RngCore};
 
 use super::config::{CameraConfig, PolicyConfig, VisionConfig, VisionPooling};
-use super::ops::mish;
 use super::policy::PolicyObs;
 
 fn conv3x3(vb: VarBuilder, c_in: usize, c_out: usize, stride: usize) -> candle::Result<Conv2d> {
-    conv2d(c_in, c_out, 3, Conv2dConfig { padding: 1, stride, ..Default::default() }, vb)
+    Conv2d::new(vb, c_in, c_out, 3, 1, stride, true)
 }
 
 /// Basic residual block with a stride-2 first conv: `relu(GN(conv(relu(GN(conv_s2(x))))) + GN(conv1x1_s2(x)))`.
@@ -29,17 +30,11 @@ impl DownResBlock {
     fn new(vb: VarBuilder, c_in: usize, c_out: usize, groups: usize) -> candle::Result<Self> {
         Ok(Self {
             conv0: conv3x3(vb.pp("conv0"), c_in, c_out, 2)?,
-            norm0: group_norm(groups, c_out, 1e-5, vb.pp("norm0"))?,
+            norm0: GroupNorm::new(vb.pp("norm0"), groups, c_out, 1e-5)?,
             conv1: conv3x3(vb.pp("conv1"), c_out, c_out, 1)?,
-            norm1: group_norm(groups, c_out, 1e-5, vb.pp("norm1"))?,
-            shortcut: conv2d_no_bias(
-                c_in,
-                c_out,
-                1,
-                Conv2dConfig { stride: 2, ..Default::default() },
-                vb.pp("shortcut"),
-            )?,
-            norm_sc: group_norm(groups, c_out, 1e-5, vb.pp("norm_sc"))?,
+            norm1: GroupNorm::new(vb.pp("norm1"), groups, c_out, 1e-5)?,
+            shortcut: Conv2d::new(vb.pp("shortcut"), c_in, c_out, 1, 0, 2, false)?,
+            norm_sc: GroupNorm::new(vb.pp("norm_sc"), groups, c_out, 1e-5)?,
         })
     }
 
@@ -71,7 +66,7 @@ impl VisionEncoder {
     pub fn new(vb: VarBuilder, cfg: &VisionConfig) -> candle::Result<Self> {
         let c0 = cfg.channels[0];
         let stem = conv3x3(vb.pp("stem"), 3, c0, 2)?;
-        let stem_norm = group_norm(cfg.n_groups, c0, 1e-5, vb.pp("stem_norm"))?;
+        let stem_norm = GroupNorm::new(vb.pp("stem_norm"), cfg.n_groups, c0, 1e-5)?;
         let blocks = cfg
             .channels
             .windows(2)
@@ -81,7 +76,7 @@ impl VisionEncoder {
         let c_last = *cfg.channels.last().expect("validated: channels not empty");
         let (keypoints, out) = match cfg.pooling {
             VisionPooling::SpatialSoftmax => (
-                Some(conv2d(c_last, cfg.num_keypoints, 1, Default::default(), vb.pp("keypoints"))?),
+                Some(Conv2d::new(vb.pp("keypoints"), c_last, cfg.num_keypoints, 1, 0, 1, true)?),
                 linear(2 * cfg.num_keypoints, cfg.feature_dim, vb.pp("out"))?,
             ),
             VisionPooling::Average => (None, linear(c_last, cfg.feature_dim, vb.pp("out"))?),
@@ -112,7 +107,7 @@ impl VisionEncoder {
 pub fn spatial_softmax(maps: &Tensor) -> candle::Result<Tensor> {
     let (n, k, h, w) = maps.dims4()?;
     let flat = maps.reshape((n * k, h * w))?;
-    let probs = candle_nn::ops::softmax_last_dim(&flat)?;
+    let probs = falcon_kernels::softmax_last_dim(&flat)?;
     let lin = |i: usize, len: usize| if len > 1 { -1.0 + 2.0 * i as f32 / (len - 1) as f32 } else { 0.0 };
     let mut pos = Vec::with_capacity(h * w * 2);
     for r in 0..h {
@@ -121,7 +116,7 @@ pub fn spatial_softmax(maps: &Tensor) -> candle::Result<Tensor> {
             pos.push(lin(r, h));
         }
     }
-    let pos = Tensor::from_vec(pos, (h * w, 2), maps.device())?;
+    let pos = Tensor::from_vec(pos, (h * w, 2), maps.device())?.to_dtype(maps.dtype())?;
     probs.matmul(&pos)?.reshape((n, 2 * k))
 }
 

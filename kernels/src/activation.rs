@@ -1,12 +1,12 @@
-//! Fused CPU kernels and small helpers shared by the model files.
+//! Activations: Mish, GELU (erf), quick GELU (CLIP's `x * sigmoid(1.702 x)`), SiLU.
 //!
-//! candle's `ops::mish` is four element-wise ops (and its backward is `NaN` once `exp` overflows); this
-//! one is a single pass forward and a single pass backward, split over threads for large tensors.
+//! candle's composed activations are several element-wise passes each (and `ops::mish`'s backward is `NaN`
+//! once `exp` overflows); the fused ones are a single pass forward and a single pass backward.
 
-use candle_core::{self as candle, CpuStorage, CustomOp1, CustomOp2, DType, Device, Layout, Shape, Tensor};
-use rand::Rng;
+use candle_core::{self as candle, CpuStorage, CustomOp1, CustomOp2, Layout, Shape, Tensor};
 
-const PAR_MIN: usize = 1 << 15;
+use crate::cpu::{contiguous_f32, par_map};
+use crate::use_fused;
 
 #[inline]
 fn softplus(x: f32) -> f32 {
@@ -27,32 +27,6 @@ fn mish_grad_f(x: f32) -> f32 {
     let t = softplus(x).tanh();
     let sig = 1.0 / (1.0 + (-x).exp());
     t + x * (1.0 - t * t) * sig
-}
-
-fn par_map(out: &mut [f32], f: impl Fn(&mut [f32], usize) + Sync) {
-    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-    if out.len() < PAR_MIN || threads < 2 {
-        f(out, 0);
-        return;
-    }
-    let chunk = out.len().div_ceil(threads);
-    std::thread::scope(|s| {
-        for (i, part) in out.chunks_mut(chunk).enumerate() {
-            let f = &f;
-            s.spawn(move || f(part, i * chunk));
-        }
-    });
-}
-
-fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> candle::Result<&'a [f32]> {
-    let data = match s {
-        CpuStorage::F32(d) => d,
-        _ => candle::bail!("{op}: only f32 is supported"),
-    };
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&data[a..b]),
-        None => candle::bail!("{op}: input must be contiguous"),
-    }
 }
 
 struct Mish;
@@ -110,34 +84,52 @@ impl CustomOp2 for MishGrad {
 
 /// Mish, `x * tanh(softplus(x))`: fused kernel for contiguous f32 on CPU, candle's composed op otherwise.
 pub fn mish(xs: &Tensor) -> candle::Result<Tensor> {
-    if xs.device().is_cpu() && xs.dtype() == DType::F32 {
+    if use_fused(xs) {
         xs.contiguous()?.apply_op1(Mish)
     } else {
-        candle_nn::ops::mish(xs)
+        mish_reference(xs)
     }
 }
 
-/// Standard-normal tensor drawn from `rng` (candle's CPU generator cannot be seeded).
-pub fn randn<R: Rng + ?Sized, S: Into<Shape>>(rng: &mut R, shape: S, device: &Device) -> candle::Result<Tensor> {
-    let shape = shape.into();
-    let n = shape.elem_count();
-    let mut v = Vec::with_capacity(n + 1);
-    while v.len() < n {
-        // Box-Muller: two normals from two uniforms in (0, 1].
-        let u1: f32 = 1.0 - rng.random::<f32>();
-        let u2: f32 = rng.random::<f32>();
-        let r = (-2.0 * u1.ln()).sqrt();
-        let a = std::f32::consts::TAU * u2;
-        v.push(r * a.cos());
-        v.push(r * a.sin());
-    }
-    v.truncate(n);
-    Tensor::from_vec(v, shape, device)
+/// The composed candle Mish.
+pub fn mish_reference(xs: &Tensor) -> candle::Result<Tensor> {
+    candle_nn::ops::mish(xs)
+}
+
+/// GELU with the exact erf form (what `torch.nn.GELU()` computes).
+pub fn gelu(xs: &Tensor) -> candle::Result<Tensor> {
+    gelu_reference(xs)
+}
+
+/// The composed candle GELU (erf).
+pub fn gelu_reference(xs: &Tensor) -> candle::Result<Tensor> {
+    xs.gelu_erf()
+}
+
+/// CLIP's activation, `x * sigmoid(1.702 x)`.
+pub fn quick_gelu(xs: &Tensor) -> candle::Result<Tensor> {
+    quick_gelu_reference(xs)
+}
+
+/// The composed candle quick GELU.
+pub fn quick_gelu_reference(xs: &Tensor) -> candle::Result<Tensor> {
+    xs * candle_nn::ops::sigmoid(&(xs * 1.702f64)?)?
+}
+
+/// SiLU, `x * sigmoid(x)`.
+pub fn silu(xs: &Tensor) -> candle::Result<Tensor> {
+    silu_reference(xs)
+}
+
+/// The composed candle SiLU.
+pub fn silu_reference(xs: &Tensor) -> candle::Result<Tensor> {
+    xs * candle_nn::ops::sigmoid(xs)?
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use candle_core::Device;
 
     #[test]
     fn fused_mish_matches_candle_forward_and_backward() -> candle::Result<()> {
