@@ -31,7 +31,16 @@ pub struct Args {
 }
 
 pub fn main() -> ExitCode {
-    let args = Args::parse();
+    main_from(std::env::args_os())
+}
+
+/// [`main`] with explicit arguments (the first is the program name), for launchers such as `falcon demo`.
+pub fn main_from<I, T>(argv: I) -> ExitCode
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    let args = Args::parse_from(argv);
     init_logging(&args.common.log);
     exit_status("falcon-agent-arm", start(args))
 }
@@ -65,10 +74,6 @@ pub fn load_policy(path: Option<PathBuf>) -> anyhow::Result<Box<dyn Policy<ArmOb
             "no arm policy: pass --policy DIR or set agent_arm.policy; checkpoints are written by \
              `falcon train-policy --side arm`"
         ),
-        Some(path) => anyhow::bail!(
-            "cannot load arm policy {}: this build has no diffusion-policy runtime yet (the policy crate of \
-             issue #4 provides it, together with `falcon train-policy --side arm`)",
-            path.display()
-        ),
+        Some(path) => Ok(Box::new(crate::diffusion::ArmDiffusionPolicy::load(&path)?)),
     }
 }

@@ -27,7 +27,16 @@ pub struct Args {
 }
 
 pub fn main() -> ExitCode {
-    let args = Args::parse();
+    main_from(std::env::args_os())
+}
+
+/// [`main`] with explicit arguments (the first is the program name), for launchers such as `falcon demo`.
+pub fn main_from<I, T>(argv: I) -> ExitCode
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    let args = Args::parse_from(argv);
     init_logging(&args.common.log);
     exit_status("falcon-agent-base", start(args))
 }
@@ -61,10 +70,6 @@ pub fn load_policy(path: Option<PathBuf>) -> anyhow::Result<Box<dyn Policy<BaseO
             "no base policy: pass --policy DIR or set agent_base.policy; checkpoints are written by \
              `falcon train-policy --side base`"
         ),
-        Some(path) => anyhow::bail!(
-            "cannot load base policy {}: this build has no diffusion-policy runtime yet (the policy crate of \
-             issue #4 provides it, together with `falcon train-policy --side base`)",
-            path.display()
-        ),
+        Some(path) => Ok(Box::new(crate::diffusion::BaseDiffusionPolicy::load(&path)?)),
     }
 }

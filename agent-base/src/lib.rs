@@ -3,6 +3,7 @@
 
 pub mod agent;
 pub mod cli;
+pub mod diffusion;
 #[cfg(feature = "test-doubles")]
 pub mod doubles;
 pub mod driver;

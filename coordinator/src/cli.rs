@@ -28,7 +28,16 @@ pub struct Args {
 }
 
 pub fn main() -> ExitCode {
-    let args = Args::parse();
+    main_from(std::env::args_os())
+}
+
+/// [`main`] with explicit arguments (the first is the program name), for launchers such as `falcon demo`.
+pub fn main_from<I, T>(argv: I) -> ExitCode
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    let args = Args::parse_from(argv);
     init_logging(&args.common.log);
     exit_status("falcon-coordinator", start(args))
 }

@@ -9,7 +9,12 @@ use falcon_common::config::FalconConfig;
 use falcon_common::Role;
 
 #[derive(Debug, Parser)]
-#[command(name = "falcon", version, about = "FALCON operator and deployment tools")]
+#[command(
+    name = "falcon",
+    version,
+    about = "FALCON operator and deployment tools",
+    after_help = "Also runs each program: `falcon sim|agent-arm|agent-base|coordinator ARGS` (see `falcon sim --help`)."
+)]
 pub struct Args {
     #[command(flatten)]
     pub common: CommonArgs,
@@ -56,6 +61,13 @@ pub enum Command {
         #[arg(long, default_value_t = 96)]
         image_size: u32,
     },
+    /// Train one side's diffusion policy on recorded episodes (progress bar, loss CSV and PNG, resumable).
+    TrainPolicy(crate::policy_cmds::TrainPolicyArgs),
+    /// Run policies (or experts) on the simulator in-process and print the stage-wise success table.
+    EvalPolicy(crate::policy_cmds::EvalPolicyArgs),
+    /// The demo: simulator, arm agent and base agent as separate processes over Zenoh with the shipped
+    /// checkpoints, Task 1 and Task 2 from the center region, stage-wise results.
+    Demo(crate::demo::DemoArgs),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(Bench),
@@ -65,6 +77,8 @@ pub enum Command {
 pub enum Bench {
     /// z_t latency through the FALCON path against raw Zenoh pub/sub of the same bytes.
     Latency(crate::bench_latency::LatencyArgs),
+    /// Diffusion-policy chunk inference (DDIM / DDPM) and training throughput, composed vs fused kernels.
+    Policy(crate::bench_policy::PolicyBenchArgs),
 }
 
 pub fn main() -> ExitCode {
@@ -86,7 +100,11 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
             print!("{summary}");
             Ok(())
         }
+        Command::Demo(a) => crate::demo::run(&a, &config),
+        Command::TrainPolicy(a) => crate::policy_cmds::train_policy(&a),
+        Command::EvalPolicy(a) => crate::policy_cmds::eval_policy(&a, &config),
         Command::Bench(Bench::Latency(a)) => crate::bench_latency::run(&a),
+        Command::Bench(Bench::Policy(a)) => crate::bench_policy::run(&a),
     }
 }
 

@@ -1,6 +1,10 @@
 //! The `falcon` command: operator and deployment tools around the three programs.
 
 pub mod bench_latency;
+pub mod bench_policy;
 pub mod cli;
+pub mod demo;
 pub mod machine;
+pub mod policy_cmds;
+pub mod roles;
 pub mod tools;

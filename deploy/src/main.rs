@@ -1,3 +1,3 @@
 fn main() -> std::process::ExitCode {
-    falcon_deploy::cli::main()
+    falcon_deploy::roles::main()
 }

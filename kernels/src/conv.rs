@@ -1,13 +1,39 @@
-//! Convolutions as im2col + matmul, forward and backward.
+//! Convolutions as im2col + one 2-D matmul, forward and backward.
 //!
 //! Why not candle's own conv1d: in candle 0.11 its kernel gradient is wrong for batches larger than one (the
 //! backward runs conv1d on transposed, non-contiguous views); see the test `candle_conv1d_weight_grad_is_wrong`.
+//!
+//! The fused path is a single graph node (`Conv`, a `CustomOp2` over `x` and `w`): candle's backward allocates
+//! and adds a zero gradient for every node, so a chain of reshape/transpose/matmul nodes costs several full
+//! passes over the activations. `Conv` unfolds `x` into `cols [C_in*KH*KW, B*H_out*W_out]` (channel-major like
+//! `w`), multiplies `w [C_out, C_in*KH*KW] @ cols` as one 2-D gemm and swaps the result to `[B, C_out, ...]`.
+//! When `x` or `w` tracks gradients the forward keeps `cols` for the backward (taken, so freed, there); else the
+//! backward would recompute it. The backward uses two more 2-D gemms:
+//! `dw = gy @ cols^T` and `dcols = w^T @ gy`, then folds `dcols` back onto `x` (col2im, summing overlaps).
+//! conv1d is the same code with `H = KH = 1`.
 
-use candle_core::{self as candle, Tensor};
+use candle_core::{self as candle, CpuStorage, CustomOp2, Device, Layout, Shape, Storage, Tensor};
+
+use crate::cpu::{contiguous_f32, par_chunks};
+use crate::use_fused;
+use std::sync::Mutex;
 
 /// 1-D convolution without bias: `x [B, C_in, T]`, `w [C_out, C_in, K]` -> `[B, C_out, T_out]`.
 pub fn conv1d(x: &Tensor, w: &Tensor, padding: usize, stride: usize) -> candle::Result<Tensor> {
-    conv1d_reference(x, w, padding, stride)
+    crate::profile::record("conv1d", &[x.dims(), w.dims()], &[padding, stride]);
+    if use_fused(x) {
+        conv1d_fused(x, w, padding, stride)
+    } else {
+        conv1d_reference(x, w, padding, stride)
+    }
+}
+
+/// The fused path regardless of `use_fused` (tests call it directly: `set_fused` is process-wide).
+fn conv1d_fused(x: &Tensor, w: &Tensor, padding: usize, stride: usize) -> candle::Result<Tensor> {
+    let (b, c, t) = x.dims3()?;
+    let (c_out, c_in, k) = w.dims3()?;
+    let g = Geom::new("conv1d", [b, c, 1, t], [c_out, c_in, 1, k], [0, padding], [1, stride])?;
+    apply_conv(x, w, g)
 }
 
 /// Correct composed reference: im2col from shifted views (pad, narrow, stack), then one batched matmul.
@@ -41,10 +67,296 @@ pub fn conv1d_reference(x: &Tensor, w: &Tensor, padding: usize, stride: usize) -
 
 /// 2-D convolution without bias: `x [B, C_in, H, W]`, `w [C_out, C_in, KH, KW]` -> `[B, C_out, H_out, W_out]`.
 pub fn conv2d(x: &Tensor, w: &Tensor, padding: usize, stride: usize) -> candle::Result<Tensor> {
-    conv2d_reference(x, w, padding, stride)
+    crate::profile::record("conv2d", &[x.dims(), w.dims()], &[padding, stride]);
+    // Inference through a 1x1 kernel: candle's forward is measurably faster there (one copy fewer), and
+    // without gradients its backward bugs do not matter.
+    let one_by_one = w.dims().get(2..) == Some(&[1, 1][..]);
+    if use_fused(x) && !(one_by_one && !x.track_op() && !w.track_op()) {
+        conv2d_fused(x, w, padding, stride)
+    } else {
+        conv2d_reference(x, w, padding, stride)
+    }
+}
+
+/// The fused path regardless of `use_fused`.
+fn conv2d_fused(x: &Tensor, w: &Tensor, padding: usize, stride: usize) -> candle::Result<Tensor> {
+    let (b, c, h, wd) = x.dims4()?;
+    let (c_out, c_in, kh, kw) = w.dims4()?;
+    let g = Geom::new("conv2d", [b, c, h, wd], [c_out, c_in, kh, kw], [padding; 2], [stride; 2])?;
+    apply_conv(x, w, g)
+}
+
+fn apply_conv(x: &Tensor, w: &Tensor, g: Geom) -> candle::Result<Tensor> {
+    let keep_cols = x.track_op() || w.track_op();
+    x.contiguous()?.apply_op2(&w.contiguous()?, Conv { g, keep_cols, cols: Mutex::new(None) })
 }
 
 /// candle's conv2d.
 pub fn conv2d_reference(x: &Tensor, w: &Tensor, padding: usize, stride: usize) -> candle::Result<Tensor> {
     x.conv2d(w, padding, stride, 1, 1)
 }
+
+/// Sizes of one convolution, seen as 2-D (conv1d has `h = kh = 1`, no padding or stride on that axis).
+#[derive(Debug, Clone, Copy)]
+struct Geom {
+    b: usize,
+    c: usize,
+    h: usize,
+    w: usize,
+    c_out: usize,
+    kh: usize,
+    kw: usize,
+    ph: usize,
+    pw: usize,
+    sh: usize,
+    sw: usize,
+    ho: usize,
+    wo: usize,
+    /// conv1d inputs and outputs are 3-D.
+    one_d: bool,
+}
+
+impl Geom {
+    fn new(
+        op: &str,
+        [b, c, h, w]: [usize; 4],
+        [c_out, c_in, kh, kw]: [usize; 4],
+        [ph, pw]: [usize; 2],
+        [sh, sw]: [usize; 2],
+    ) -> candle::Result<Self> {
+        if c_in != c {
+            candle::bail!("{op}: input has {c} channels, kernel expects {c_in}");
+        }
+        if sh == 0 || sw == 0 || h + 2 * ph < kh || w + 2 * pw < kw {
+            candle::bail!(
+                "{op}: padded input {}x{} is smaller than kernel {kh}x{kw} (or stride is 0)",
+                h + 2 * ph,
+                w + 2 * pw
+            );
+        }
+        let (ho, wo) = ((h + 2 * ph - kh) / sh + 1, (w + 2 * pw - kw) / sw + 1);
+        Ok(Self { b, c, h, w, c_out, kh, kw, ph, pw, sh, sw, ho, wo, one_d: op == "conv1d" })
+    }
+
+    /// Rows of `cols` (and columns of the flattened kernel).
+    fn ckk(&self) -> usize {
+        self.c * self.kh * self.kw
+    }
+
+    /// Output positions per image.
+    fn hw_out(&self) -> usize {
+        self.ho * self.wo
+    }
+
+    /// Columns of `cols`: every output position of every image.
+    fn n(&self) -> usize {
+        self.b * self.hw_out()
+    }
+
+    fn out_shape(&self) -> Shape {
+        if self.one_d {
+            Shape::from((self.b, self.c_out, self.wo))
+        } else {
+            Shape::from((self.b, self.c_out, self.ho, self.wo))
+        }
+    }
+
+    fn in_shape(&self) -> Shape {
+        if self.one_d {
+            Shape::from((self.b, self.c, self.w))
+        } else {
+            Shape::from((self.b, self.c, self.h, self.w))
+        }
+    }
+
+    /// Output positions `lo..hi` along one axis whose input index `o * s + j - p` lies inside `0..len`.
+    fn valid(out: usize, len: usize, j: usize, p: usize, s: usize) -> (usize, usize) {
+        let lo = if j >= p { 0 } else { (p - j).div_ceil(s) };
+        let hi = if len + p <= j { 0 } else { ((len + p - j - 1) / s + 1).min(out) };
+        (lo.min(hi), hi)
+    }
+}
+
+/// Unfold `x [B, C, H, W]` into `cols [C*KH*KW, B*H_out*W_out]`; padded positions stay zero.
+fn im2col(x: &[f32], g: &Geom) -> Vec<f32> {
+    let (n, hw, plane) = (g.n(), g.hw_out(), g.h * g.w);
+    let mut cols = vec![0f32; g.ckk() * n];
+    par_rows(&mut cols, n, |part, off| {
+        for (ri, row) in part.chunks_exact_mut(n).enumerate() {
+            let r = off / n + ri;
+            let (c, i, j) = (r / (g.kh * g.kw), (r / g.kw) % g.kh, r % g.kw);
+            let (w_lo, w_hi) = Geom::valid(g.wo, g.w, j, g.pw, g.sw);
+            let (h_lo, h_hi) = Geom::valid(g.ho, g.h, i, g.ph, g.sh);
+            if w_lo == w_hi {
+                continue;
+            }
+            for b in 0..g.b {
+                let xs = &x[(b * g.c + c) * plane..][..plane];
+                let dst = &mut row[b * hw..][..hw];
+                for oh in h_lo..h_hi {
+                    let x_row = &xs[(oh * g.sh + i - g.ph) * g.w..][..g.w];
+                    let d = &mut dst[oh * g.wo + w_lo..oh * g.wo + w_hi];
+                    let start = w_lo * g.sw + j - g.pw;
+                    if g.sw == 1 {
+                        d.copy_from_slice(&x_row[start..start + d.len()]);
+                    } else {
+                        for (v, s) in d.iter_mut().zip(x_row[start..].iter().step_by(g.sw)) {
+                            *v = *s;
+                        }
+                    }
+                }
+            }
+        }
+    });
+    cols
+}
+
+/// Fold `cols [C*KH*KW, B*H_out*W_out]` back onto `[B, C, H, W]`, summing where windows overlap.
+fn col2im(cols: &[f32], g: &Geom) -> Vec<f32> {
+    let (n, hw, plane) = (g.n(), g.hw_out(), g.h * g.w);
+    let mut x = vec![0f32; g.b * g.c * plane];
+    par_rows(&mut x, plane, |part, off| {
+        for (pi, xs) in part.chunks_exact_mut(plane).enumerate() {
+            let p = off / plane + pi;
+            let (b, c) = (p / g.c, p % g.c);
+            for i in 0..g.kh {
+                let (h_lo, h_hi) = Geom::valid(g.ho, g.h, i, g.ph, g.sh);
+                for j in 0..g.kw {
+                    let (w_lo, w_hi) = Geom::valid(g.wo, g.w, j, g.pw, g.sw);
+                    if w_lo == w_hi {
+                        continue;
+                    }
+                    let src = &cols[((c * g.kh + i) * g.kw + j) * n + b * hw..][..hw];
+                    for oh in h_lo..h_hi {
+                        let s = &src[oh * g.wo + w_lo..oh * g.wo + w_hi];
+                        let x_row = &mut xs[(oh * g.sh + i - g.ph) * g.w..][..g.w];
+                        let start = w_lo * g.sw + j - g.pw;
+                        if g.sw == 1 {
+                            for (d, v) in x_row[start..start + s.len()].iter_mut().zip(s) {
+                                *d += *v;
+                            }
+                        } else {
+                            for (d, v) in x_row[start..].iter_mut().step_by(g.sw).zip(s) {
+                                *d += *v;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    });
+    x
+}
+
+/// `[d0, d1, inner]` -> `[d1, d0, inner]` (between the gemm layout `[C_out, B, HW]` and `[B, C_out, HW]`).
+fn swap01(src: &[f32], d0: usize, d1: usize, inner: usize) -> Vec<f32> {
+    let mut out = vec![0f32; src.len()];
+    par_rows(&mut out, inner, |part, off| {
+        for (ri, row) in part.chunks_exact_mut(inner).enumerate() {
+            let r = off / inner + ri;
+            let (j, i) = (r / d0, r % d0);
+            row.copy_from_slice(&src[(i * d1 + j) * inner..][..inner]);
+        }
+    });
+    out
+}
+
+/// Run `f` on the f32 values of a contiguous CPU tensor.
+fn with_f32<R>(t: &Tensor, op: &str, f: impl FnOnce(&[f32]) -> R) -> candle::Result<R> {
+    let (storage, layout) = t.storage_and_layout();
+    match &*storage {
+        Storage::Cpu(s) => Ok(f(contiguous_f32(s, layout, op)?)),
+        _ => candle::bail!("{op}: only CPU tensors are supported"),
+    }
+}
+
+/// Memory-bound loops (copies, gathers) below this many output values stay on one thread: spawning costs more.
+const PAR_COPY_MIN: usize = 1 << 18;
+
+/// [`par_chunks`] for memory-bound loops.
+fn par_rows(out: &mut [f32], unit: usize, f: impl Fn(&mut [f32], usize) + Sync) {
+    if out.len() < PAR_COPY_MIN {
+        f(out, 0)
+    } else {
+        par_chunks(out, unit, f)
+    }
+}
+
+/// One convolution as a single graph node over `(x, w)`.
+struct Conv {
+    g: Geom,
+    /// Keep the forward's `cols` for the backward (only when something tracks gradients).
+    keep_cols: bool,
+    cols: Mutex<Option<Tensor>>,
+}
+
+impl CustomOp2 for Conv {
+    fn name(&self) -> &'static str {
+        "falcon-conv"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle::Result<(CpuStorage, Shape)> {
+        let g = &self.g;
+        let x = contiguous_f32(s1, l1, "conv")?;
+        let w = contiguous_f32(s2, l2, "conv")?;
+        if x.len() != g.b * g.c * g.h * g.w || w.len() != g.c_out * g.ckk() {
+            candle::bail!("conv: storage sizes do not match {g:?}");
+        }
+        let cols = Tensor::from_vec(im2col(x, g), (g.ckk(), g.n()), &Device::Cpu)?;
+        let w2 = Tensor::from_slice(w, (g.c_out, g.ckk()), &Device::Cpu)?;
+        let y2 = w2.matmul(&cols)?; // [C_out, B*HW]
+        if self.keep_cols {
+            *self.cols.lock().unwrap_or_else(|e| e.into_inner()) = Some(cols);
+        }
+        let y = if g.b == 1 {
+            y2.flatten_all()?.to_vec1()?
+        } else {
+            with_f32(&y2, "conv", |y2| swap01(y2, g.c_out, g.b, g.hw_out()))?
+        };
+        Ok((CpuStorage::F32(y), g.out_shape()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _y: &Tensor,
+        gy: &Tensor,
+    ) -> candle::Result<(Option<Tensor>, Option<Tensor>)> {
+        let g = &self.g;
+        let dev = &Device::Cpu;
+        let kept = self.cols.lock().unwrap_or_else(|e| e.into_inner()).take();
+        let cols = match kept {
+            Some(cols) => cols,
+            None => Tensor::from_vec(
+                with_f32(&x.detach().contiguous()?, "conv-bwd", |x| im2col(x, g))?,
+                (g.ckk(), g.n()),
+                dev,
+            )?,
+        };
+        let gy = gy.detach().contiguous()?;
+        let gy2 = if g.b == 1 {
+            gy.reshape((g.c_out, g.n()))?
+        } else {
+            Tensor::from_vec(
+                with_f32(&gy, "conv-bwd", |gy| swap01(gy, g.b, g.c_out, g.hw_out()))?,
+                (g.c_out, g.n()),
+                dev,
+            )?
+        };
+        let w2 = w.detach().reshape((g.c_out, g.ckk()))?;
+        let dw = gy2.matmul(&cols.t()?)?.reshape(w.shape())?;
+        let dcols = w2.t()?.matmul(&gy2)?; // [CKK, B*HW], contiguous
+        let dx = Tensor::from_vec(with_f32(&dcols, "conv-bwd", |d| col2im(d, g))?, g.in_shape(), dev)?;
+        Ok((Some(dx), Some(dw)))
+    }
+}
+
+#[cfg(test)]
+mod tests;

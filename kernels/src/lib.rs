@@ -8,6 +8,7 @@
 //! against them.
 
 pub mod activation;
+pub mod bench;
 pub mod conv;
 mod cpu;
 pub mod film;
@@ -36,4 +37,9 @@ pub fn set_fused(on: bool) {
 /// Whether `t` takes the fused path: f32 on the CPU with fused kernels enabled.
 pub fn use_fused(t: &candle_core::Tensor) -> bool {
     FUSED.load(Ordering::Relaxed) && t.device().is_cpu() && t.dtype() == candle_core::DType::F32
+}
+
+/// Whether fused kernels are switched on (they still apply only to f32 CPU tensors).
+pub fn fused_enabled() -> bool {
+    FUSED.load(Ordering::Relaxed)
 }

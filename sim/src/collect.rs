@@ -179,13 +179,7 @@ pub fn collect(
     let stages: Vec<String> = task.stages().iter().map(|s| s.name().to_string()).collect();
     let mut reached = vec![0u64; stages.len()];
     let mut collected = Vec::new();
-    let bar = indicatif::ProgressBar::new(episodes);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} episodes, {msg} ({eta} left)")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
-    bar.set_prefix(format!("collect {} {region}", task.id));
+    let bar = progress_bar(episodes, &format!("collect {} {region}", task.id));
     for index in 0..episodes {
         let seed = first_seed + index;
         let spec = EpisodeSpec { task: task.clone(), region: region.to_string(), seed };
@@ -216,6 +210,18 @@ pub fn collect(
 fn put<T: WireMessage>(writer: &mut EpisodeWriter, topic: &str, log_time_ns: u64, msg: &T) -> anyhow::Result<()> {
     let bytes = encode(msg).with_context(|| format!("encoding a message for {topic}"))?;
     writer.write(topic, T::KIND, log_time_ns, &bytes)
+}
+
+/// The episode progress bar of collection and evaluation.
+pub fn progress_bar(episodes: u64, prefix: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(episodes);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} episodes, {msg} ({eta} left)")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    bar.set_prefix(prefix.to_string());
+    bar
 }
 
 /// The tri-camera rig on the world clock: renders the cameras due on each step at their rates.

@@ -3,6 +3,7 @@
 pub mod base;
 pub mod bench;
 pub mod bridge;
+pub mod cli;
 pub mod collect;
 pub mod episode;
 pub mod experts;

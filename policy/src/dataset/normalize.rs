@@ -74,6 +74,11 @@ impl Normalizer {
         );
         for row in values.chunks_mut(dim) {
             for (i, v) in row.iter_mut().enumerate() {
+                if self.max[i] - self.min[i] < RANGE_EPS {
+                    // A dimension that never varied in the data: predict its value, whatever the model says.
+                    *v = 0.5 * (self.min[i] + self.max[i]);
+                    continue;
+                }
                 let (scale, offset) = self.scale_offset(i);
                 *v = (*v - offset) / scale;
             }

@@ -156,6 +156,12 @@ impl Default for PolicyConfig {
     }
 }
 
+/// The configuration the shipped checkpoints are trained with (sized for a 2-core CPU: see the README's
+/// training figures). Side-specific fields are filled in from the data by `train::policy_config_for`.
+pub fn shipped_config() -> PolicyConfig {
+    PolicyConfig::default()
+}
+
 impl PolicyConfig {
     /// Parse from JSON (unknown fields refused) and validate.
     pub fn from_json(text: &str) -> anyhow::Result<Self> {

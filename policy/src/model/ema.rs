@@ -58,6 +58,17 @@ impl Ema {
         self.optimization_step
     }
 
+    /// Continue from saved averages after `optimization_step` updates (a resumed training run).
+    pub fn restore(&mut self, tensors: &HashMap<String, Tensor>, optimization_step: usize) -> anyhow::Result<()> {
+        for (name, shadow) in self.shadow.iter_mut() {
+            let t = tensors.get(name).ok_or_else(|| anyhow::anyhow!("EMA state lacks `{name}`"))?;
+            anyhow::ensure!(t.dims() == shadow.dims(), "EMA state `{name}` has shape {:?}", t.dims());
+            *shadow = t.clone();
+        }
+        self.optimization_step = optimization_step;
+        Ok(())
+    }
+
     /// The averaged weights by variable name.
     pub fn tensors(&self) -> HashMap<String, Tensor> {
         self.shadow.iter().cloned().collect()

@@ -12,7 +12,9 @@ pub mod vision;
 #[cfg(test)]
 mod tests;
 
-pub use config::{CameraConfig, ConfigError, EmaConfig, PolicyConfig, UnetConfig, VisionConfig, VisionPooling};
+pub use config::{
+    shipped_config, CameraConfig, ConfigError, EmaConfig, PolicyConfig, UnetConfig, VisionConfig, VisionPooling,
+};
 pub use ema::Ema;
 pub use policy::{param_count, DiffusionPolicy, PolicyBatch, PolicyObs};
 pub use scheduler::DdpmScheduler;

@@ -168,7 +168,8 @@ impl ObsEncoder {
     }
 
     /// Observations -> `[B, obs_horizon * obs_feature_dim]`. Per step the features are ordered cameras (config
-    /// order), proprio, `z_t`. With `crop_rng` each image gets a random crop (training), otherwise a centre crop.
+    /// order), proprio, `z_t`. Full-size images are cropped here: with `crop_rng` randomly (training), otherwise
+    /// centred; images already at the crop side (the dataset's per-sample crops) are used as they are.
     /// A policy built with `latent_dim > 0` given no `z_t` uses a zero `z_t` embedding.
     pub fn forward(&self, obs: &PolicyObs, mut crop_rng: Option<&mut dyn RngCore>) -> candle::Result<Tensor> {
         let to = self.cfg.obs_horizon;
@@ -182,15 +183,22 @@ impl ObsEncoder {
         let mut feats = Vec::with_capacity(self.cameras.len() + 2);
         for ((cam, enc), img) in self.cameras.iter().zip(&obs.images) {
             let (ib, it, c, h, w) = img.dims5()?;
-            if ib != b || it != to || c != 3 || h != cam.image_side || w != cam.image_side {
+            let side_ok = h == w && (h == cam.image_side || h == cam.crop_side);
+            if ib != b || it != to || c != 3 || !side_ok {
                 candle::bail!(
-                    "camera `{}` images are [{ib}, {it}, {c}, {h}, {w}], expected [{b}, {to}, 3, {s}, {s}]",
+                    "camera `{}` images are [{ib}, {it}, {c}, {h}, {w}], expected [{b}, {to}, 3, S, S] with S = {} \
+                     (full) or {} (already cropped)",
                     cam.name,
-                    s = cam.image_side
+                    cam.image_side,
+                    cam.crop_side
                 );
             }
             let flat = img.reshape((b * to, 3, h, w))?;
-            let cropped = crop(&flat, cam.crop_side, crop_rng.as_deref_mut().filter(|_| self.cfg.vision.random_crop))?;
+            let cropped = if h == cam.crop_side {
+                flat // the dataset already cropped (per sample)
+            } else {
+                crop(&flat, cam.crop_side, crop_rng.as_deref_mut().filter(|_| self.cfg.vision.random_crop))?
+            };
             feats.push(enc.forward(&cropped)?.reshape((b, to, self.cfg.vision.feature_dim))?);
         }
         feats.push(self.proprio.forward(&obs.proprio)?);

@@ -1,0 +1,106 @@
+//! ViT-B/32 image-feature timing, ours against candle-transformers' CLIP on the same random weights, for
+//! `falcon bench kernels` and the `clip_timing` test.
+
+use std::time::Instant;
+
+use anyhow::{bail, Result};
+use candle_core::{DType, Device, Module, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use candle_transformers::models::clip as ct;
+
+use crate::config::{Activation, ClipConfig, EncoderConfig};
+use crate::encoder::Linear;
+use crate::vision::ClipVisionTransformer;
+
+/// candle-transformers' config for `cfg`. It hard-codes quick GELU and LayerNorm eps 1e-5, so other configs
+/// are refused.
+pub fn candle_transformers_config(cfg: &ClipConfig) -> Result<ct::ClipConfig> {
+    for (name, e) in [("text", &cfg.text.encoder), ("vision", &cfg.vision.encoder)] {
+        if e.hidden_act != Activation::QuickGelu || e.layer_norm_eps != 1e-5 {
+            bail!("candle-transformers' CLIP only does quick_gelu with eps 1e-5 ({name} config differs)");
+        }
+    }
+    let act = ct::text_model::Activation::QuickGelu;
+    let e = |e: &EncoderConfig| (e.hidden_size, e.intermediate_size, e.num_hidden_layers, e.num_attention_heads);
+    let (td, ti, tl, th) = e(&cfg.text.encoder);
+    let (vd, vi, vl, vh) = e(&cfg.vision.encoder);
+    Ok(ct::ClipConfig {
+        text_config: ct::text_model::ClipTextConfig {
+            vocab_size: cfg.text.vocab_size,
+            embed_dim: td,
+            activation: act,
+            intermediate_size: ti,
+            max_position_embeddings: cfg.text.max_position_embeddings,
+            pad_with: None,
+            num_hidden_layers: tl,
+            num_attention_heads: th,
+            projection_dim: cfg.projection_dim,
+        },
+        vision_config: ct::vision_model::ClipVisionConfig {
+            embed_dim: vd,
+            activation: act,
+            intermediate_size: vi,
+            num_hidden_layers: vl,
+            num_attention_heads: vh,
+            projection_dim: cfg.projection_dim,
+            num_channels: cfg.vision.num_channels,
+            image_size: cfg.vision.image_size,
+            patch_size: cfg.vision.patch_size,
+        },
+        logit_scale_init_value: cfg.logit_scale_init as f32,
+        image_size: cfg.vision.image_size,
+    })
+}
+
+fn median(mut ms: Vec<f64>) -> f64 {
+    ms.sort_by(f64::total_cmp);
+    ms[ms.len() / 2]
+}
+
+/// Median milliseconds of `a` and `b` over `runs` runs each, after one warm-up each (first-touch allocations,
+/// thread-pool start). The runs alternate so that load from other processes hits both alike.
+fn median_ms_interleaved(
+    runs: usize,
+    mut a: impl FnMut() -> Result<()>,
+    mut b: impl FnMut() -> Result<()>,
+) -> Result<(f64, f64)> {
+    a()?;
+    b()?;
+    let (mut ta, mut tb) = (Vec::new(), Vec::new());
+    for _ in 0..runs.max(1) {
+        for (f, times) in [(&mut a as &mut dyn FnMut() -> Result<()>, &mut ta), (&mut b, &mut tb)] {
+            let t = Instant::now();
+            f()?;
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    Ok((median(ta), median(tb)))
+}
+
+/// Median milliseconds (after one warm-up, runs alternating) of ViT-B/32 image features for three 224x224 views on the CPU:
+/// `(ours, candle_transformers)`. Only the vision tower and its projection are built (random weights).
+pub fn vit_b32_three_view_forward_ms(runs: usize) -> Result<(f64, f64)> {
+    let dev = Device::Cpu;
+    let cfg = ClipConfig::vit_b_32();
+    let varmap = VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
+    let (d, p) = (cfg.vision.encoder.hidden_size, cfg.projection_dim);
+    let ours = ClipVisionTransformer::new(vb.pp("vision_model"), &cfg.vision)?;
+    let ours_proj = Linear::new(vb.pp("visual_projection"), d, p, false)?;
+    let ct_cfg = candle_transformers_config(&cfg)?;
+    let theirs = ct::vision_model::ClipVisionTransformer::new(vb.pp("vision_model"), &ct_cfg.vision_config)?;
+    let theirs_proj = candle_nn::linear_no_bias(d, p, vb.pp("visual_projection"))?;
+    let s = cfg.vision.image_size;
+    let pixels = Tensor::randn(0f32, 1f32, (3, 3, s, s), &dev)?;
+    median_ms_interleaved(
+        runs,
+        || {
+            ours_proj.forward(&ours.forward(&pixels)?.pooled)?;
+            Ok(())
+        },
+        || {
+            theirs_proj.forward(&theirs.forward(&pixels)?)?;
+            Ok(())
+        },
+    )
+}

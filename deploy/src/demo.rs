@@ -1,0 +1,220 @@
+//! `falcon demo`: the simulator, the arm agent and the base agent as separate processes on Zenoh (through a
+//! local router on 127.0.0.1), driven by the shipped policy checkpoints, for each task from the chosen
+//! region; prints the stage-wise result as the simulator reports it on the `episode` key.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{ensure, Context};
+use clap::Args;
+use falcon_common::clock::Clock;
+use falcon_common::config::{FalconConfig, ZenohMode};
+use falcon_common::msg::EpisodeControl;
+use falcon_common::transport::Node;
+use falcon_common::Role;
+use falcon_eval::StageTable;
+use falcon_sim::episode::EpisodeReport;
+use falcon_sim::task::TaskDef;
+
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Tasks to run, comma-separated.
+    #[arg(long, default_value = "t1,t2")]
+    pub tasks: String,
+    #[arg(long, default_value = "center")]
+    pub region: String,
+    /// Episodes per task.
+    #[arg(long, default_value_t = 2)]
+    pub episodes: u64,
+    /// First seed (the demonstrations used seeds from 0).
+    #[arg(long, default_value_t = 1000)]
+    pub seed: u64,
+    /// Checkpoints: `<models>/<task>/arm` and `<models>/<task>/base`.
+    #[arg(long, default_value = "models")]
+    pub models: PathBuf,
+    /// Simulator mode: realtime (wall clock, inference competes with control) or lockstep.
+    #[arg(long, default_value = "realtime")]
+    pub sim_mode: String,
+    /// Router port on 127.0.0.1.
+    #[arg(long, default_value_t = 7460)]
+    pub port: u16,
+    /// Camera side the simulator renders (the checkpoints' image side).
+    #[arg(long, default_value_t = 64)]
+    pub image_size: u32,
+}
+
+/// Child processes killed (SIGTERM, then SIGKILL) when dropped.
+struct Procs(Vec<(String, Child)>);
+
+impl Drop for Procs {
+    fn drop(&mut self) {
+        for (_, child) in &mut self.0 {
+            let _ = Command::new("kill").arg("-TERM").arg(child.id().to_string()).status();
+        }
+        let deadline = Instant::now() + Duration::from_secs(3);
+        for (name, child) in &mut self.0 {
+            while Instant::now() < deadline {
+                if let Ok(Some(_)) = child.try_wait() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            if let Ok(None) = child.try_wait() {
+                tracing::warn!(%name, "did not stop on SIGTERM; killing");
+                let _ = child.kill();
+                let _ = child.wait();
+            }
+        }
+    }
+}
+
+pub fn run(args: &DemoArgs, base_config: &FalconConfig) -> anyhow::Result<()> {
+    let exe = std::env::current_exe().context("cannot find the falcon executable")?;
+    let endpoint = format!("tcp/127.0.0.1:{}", args.port);
+    let dir = std::env::temp_dir().join(format!("falcon-demo-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    // z_t is off until the coordinator exists: the agents must not wait for it.
+    let config_path = dir.join("falcon.toml");
+    std::fs::write(&config_path, format!("robot = \"{}\"\n\n[safety]\nrequire_latent = false\n", base_config.robot))?;
+    let mut tables = Vec::new();
+    for task_id in args.tasks.split(',').map(str::trim).filter(|t| !t.is_empty()) {
+        let task = TaskDef::load(task_id)?;
+        let models = args.models.join(task_id);
+        for side in ["arm", "base"] {
+            ensure!(
+                models.join(side).join(falcon_policy::checkpoint::META_FILE).is_file(),
+                "no {side} checkpoint for {task_id} in {} (train one with `falcon train-policy --side {side}`)",
+                models.join(side).display()
+            );
+        }
+        println!("== {task_id}: {} ({} episodes from {})", task.instruction, args.episodes, args.region);
+        let table = run_task(args, &exe, &endpoint, &config_path, &task, &models, base_config)?;
+        print!("{table}");
+        tables.push(table);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}
+
+fn spawn(exe: &Path, name: &str, args: &[String]) -> anyhow::Result<(String, Child)> {
+    let child = Command::new(exe)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .with_context(|| format!("cannot start {name}"))?;
+    Ok((name.to_string(), child))
+}
+
+fn run_task(
+    args: &DemoArgs,
+    exe: &Path,
+    endpoint: &str,
+    config_path: &Path,
+    task: &TaskDef,
+    models: &Path,
+    base_config: &FalconConfig,
+) -> anyhow::Result<StageTable> {
+    let cfg = config_path.display().to_string();
+    let client = |program: &str| -> Vec<String> {
+        [program, "--config", &cfg, "--mode", "client", "--connect", endpoint, "--log", "warn"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
+    };
+    let mut procs = Procs(Vec::new());
+    let router: Vec<String> =
+        ["--config", &cfg, "--listen", endpoint, "--log", "warn", "router"].iter().map(|s| s.to_string()).collect();
+    procs.0.push(spawn(exe, "router", &router)?);
+    std::thread::sleep(Duration::from_millis(500));
+
+    // The demo listens on `episode` for the simulator's results.
+    let mut config = base_config.clone();
+    config.zenoh.mode = ZenohMode::Client;
+    config.zenoh.connect = vec![endpoint.to_string()];
+    config.zenoh.listen.clear();
+    let node = Node::open(&config, Role::Tool, Clock::Wall)?;
+    let results: Arc<Mutex<Vec<EpisodeControl>>> = Arc::default();
+    let sink = results.clone();
+    let _sub = node.subscribe::<EpisodeControl, _>(node.keys().episode(), move |m| {
+        if matches!(m, EpisodeControl::Result { .. } | EpisodeControl::Reset { .. }) {
+            sink.lock().unwrap().push(m);
+        }
+    })?;
+
+    for (side, program) in [("arm", "agent-arm"), ("base", "agent-base")] {
+        let mut a = client(program);
+        a.extend(["--policy".to_string(), models.join(side).display().to_string()]);
+        procs.0.push(spawn(exe, program, &a)?);
+    }
+    std::thread::sleep(Duration::from_secs(2)); // agents load their checkpoints
+    let mut sim = client("sim");
+    sim.extend(
+        [
+            "run",
+            "--task",
+            &task.id,
+            "--region",
+            &args.region,
+            "--seed",
+            &args.seed.to_string(),
+            "--episodes",
+            &args.episodes.to_string(),
+            "--mode",
+            &args.sim_mode,
+            "--image-size",
+            &args.image_size.to_string(),
+        ]
+        .iter()
+        .map(|s| s.to_string()),
+    );
+    let mut sim_child = Command::new(exe).args(&sim).stdin(Stdio::null()).stdout(Stdio::null()).spawn()?;
+    let limit = Duration::from_secs_f32(task.time_limit_s * args.episodes as f32 * 4.0 + 60.0);
+    let started = Instant::now();
+    let status = loop {
+        if let Some(status) = sim_child.try_wait()? {
+            break status;
+        }
+        if started.elapsed() > limit {
+            let _ = sim_child.kill();
+            anyhow::bail!("the simulator did not finish within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    ensure!(status.success(), "the simulator exited with {status}");
+    std::thread::sleep(Duration::from_millis(300));
+    drop(procs);
+
+    let stages = task.stages().iter().map(|s| s.name().to_string()).collect();
+    let mut table =
+        StageTable::new(format!("{} from {} (simulator + two agents over Zenoh)", task.id, args.region), stages);
+    let mut seed = args.seed;
+    for m in results.lock().unwrap().iter() {
+        match m {
+            EpisodeControl::Reset { seed: s, .. } => seed = *s,
+            EpisodeControl::Result { success, reason, stages, duration_s, .. } => table.push(EpisodeReport {
+                task: task.id.clone(),
+                region: args.region.clone(),
+                seed,
+                success: *success,
+                reason: reason.clone(),
+                stages: stages.clone(),
+                duration_s: *duration_s,
+                ik_failures: 0,
+                tcp_at_end: [0.0; 3],
+                toy_at_end: [0.0; 3],
+            }),
+            _ => {}
+        }
+    }
+    ensure!(
+        table.episodes() as u64 == args.episodes,
+        "received {} of {} episode results",
+        table.episodes(),
+        args.episodes
+    );
+    Ok(table)
+}

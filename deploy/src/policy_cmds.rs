@@ -1,0 +1,183 @@
+//! `falcon train-policy`, `falcon eval-policy` and `falcon bench policy`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::Args;
+use falcon_agent_arm::diffusion::ArmDiffusionPolicy;
+use falcon_agent_base::diffusion::BaseDiffusionPolicy;
+use falcon_common::config::FalconConfig;
+use falcon_eval::{run_episode, SideControl, StageTable};
+use falcon_policy::dataset::{DatasetConfig, Side};
+use falcon_policy::model::PolicyConfig;
+use falcon_policy::train::{train, TrainConfig, TrainJob};
+use falcon_sim::sim::EpisodeSpec;
+use falcon_sim::task::TaskDef;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SideArg {
+    Arm,
+    Base,
+}
+
+impl From<SideArg> for Side {
+    fn from(s: SideArg) -> Side {
+        match s {
+            SideArg::Arm => Side::Arm,
+            SideArg::Base => Side::Base,
+        }
+    }
+}
+
+#[derive(Debug, Args)]
+pub struct TrainPolicyArgs {
+    #[arg(long, value_enum)]
+    pub side: SideArg,
+    /// Episode files or directories of them (`falcon collect`, `falcon record`).
+    #[arg(long, required = true, num_args = 1..)]
+    pub data: Vec<PathBuf>,
+    /// Checkpoint directory (created; with --resume, continued).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Model sizes as JSON (a `PolicyConfig`; side-specific fields are filled from the data). Default: the
+    /// shipped CPU configuration.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    #[arg(long, default_value_t = TrainConfig::default().steps)]
+    pub steps: usize,
+    #[arg(long, default_value_t = TrainConfig::default().batch_size)]
+    pub batch_size: usize,
+    #[arg(long, default_value_t = TrainConfig::default().lr)]
+    pub lr: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Continue the run in --out from its training state.
+    #[arg(long)]
+    pub resume: bool,
+    /// Stop after this many total steps (continue later with --resume).
+    #[arg(long)]
+    pub stop_after: Option<usize>,
+    /// Condition on `z_t` where the episodes recorded it.
+    #[arg(long)]
+    pub use_latent: bool,
+    /// Composed candle ops instead of the fused CPU kernels (for comparisons).
+    #[arg(long)]
+    pub no_fused: bool,
+}
+
+pub fn train_policy(args: &TrainPolicyArgs) -> anyhow::Result<()> {
+    falcon_kernels::set_fused(!args.no_fused);
+    let model = match &args.model {
+        Some(path) => PolicyConfig::from_json(
+            &std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?,
+        )
+        .with_context(|| format!("{} refused", path.display()))?,
+        None => falcon_policy::model::shipped_config(),
+    };
+    let job = TrainJob {
+        side: args.side.into(),
+        data: args.data.clone(),
+        out: args.out.clone(),
+        train: TrainConfig {
+            steps: args.steps,
+            batch_size: args.batch_size,
+            lr: args.lr,
+            seed: args.seed,
+            ..TrainConfig::default()
+        },
+        dataset: DatasetConfig { use_latent: args.use_latent, ..DatasetConfig::default() },
+        model,
+        resume: args.resume,
+        stop_after: args.stop_after,
+        progress: true,
+        command: std::env::args().collect::<Vec<_>>().join(" "),
+    };
+    let s = train(&job)?;
+    print!("{}", s.load);
+    println!(
+        "{} policy: {} parameters, {} steps, train loss {:.4}, val loss {}, {:.0} s ({:.1} samples/s)",
+        job.side.name(),
+        s.params,
+        s.steps,
+        s.train_loss,
+        s.val_loss.map_or("-".into(), |v| format!("{v:.4}")),
+        s.train_s,
+        s.samples_per_s
+    );
+    println!("checkpoint {} (hash {})", args.out.display(), &s.hash[..16]);
+    Ok(())
+}
+
+#[derive(Debug, Args)]
+pub struct EvalPolicyArgs {
+    /// t1, t2 or a task file.
+    #[arg(long, default_value = "t2")]
+    pub task: String,
+    #[arg(long, default_value = "center")]
+    pub region: String,
+    #[arg(long, default_value_t = 20)]
+    pub episodes: u64,
+    /// First seed (episode i uses seed + i). Expert demonstrations use seeds from 0: evaluate on others.
+    #[arg(long, default_value_t = 1000)]
+    pub seed: u64,
+    /// Base policy checkpoint, or `expert`.
+    #[arg(long)]
+    pub base: String,
+    /// Arm policy checkpoint, or `expert`.
+    #[arg(long)]
+    pub arm: String,
+    /// Camera side; default: the checkpoints' image side.
+    #[arg(long)]
+    pub image_size: Option<u32>,
+}
+
+pub fn eval_policy(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<()> {
+    let table = evaluate(args, config)?;
+    print!("{table}");
+    Ok(())
+}
+
+/// Runs the episodes and returns the stage-wise table.
+pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<StageTable> {
+    let task = TaskDef::load(&args.task)?;
+    task.region(&args.region)?;
+    let mut base = (args.base != "expert").then(|| BaseDiffusionPolicy::load(Path::new(&args.base))).transpose()?;
+    let mut arm = (args.arm != "expert").then(|| ArmDiffusionPolicy::load(Path::new(&args.arm))).transpose()?;
+    let image_size = match args.image_size {
+        Some(s) => s,
+        None => checkpoint_image_side(&args.base).or_else(|| checkpoint_image_side(&args.arm)).unwrap_or(96),
+    };
+    let title = format!("{} from {} (base: {}, arm: {})", task.id, args.region, args.base, args.arm);
+    let mut table = StageTable::new(title, task.stages().iter().map(|s| s.name().to_string()).collect());
+    let bar = falcon_sim::collect::progress_bar(args.episodes, &format!("eval {} {}", task.id, args.region));
+    let started = Instant::now();
+    for i in 0..args.episodes {
+        let spec = EpisodeSpec { task: task.clone(), region: args.region.clone(), seed: args.seed + i };
+        let base_ctl = match base.as_mut() {
+            Some(p) => SideControl::Policy(p),
+            None => SideControl::Expert,
+        };
+        let arm_ctl = match arm.as_mut() {
+            Some(p) => SideControl::Policy(p),
+            None => SideControl::Expert,
+        };
+        let report = run_episode(&spec, config, image_size, base_ctl, arm_ctl)?;
+        tracing::debug!(seed = spec.seed, success = report.success, reason = %report.reason, "episode");
+        table.push(report);
+        bar.set_message(format!("{} ok", table.successes()));
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    tracing::info!(wall_s = started.elapsed().as_secs_f64(), "evaluation done");
+    Ok(table)
+}
+
+fn checkpoint_image_side(path: &str) -> Option<u32> {
+    if path == "expert" {
+        return None;
+    }
+    let text = std::fs::read_to_string(Path::new(path).join(falcon_policy::checkpoint::META_FILE)).ok()?;
+    let meta: serde_json::Value = serde_json::from_str(&text).ok()?;
+    meta["policy"]["cameras"][0]["image_side"].as_u64().map(|v| v as u32)
+}

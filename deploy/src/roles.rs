@@ -1,0 +1,23 @@
+//! `falcon <program> ARGS`: the one `falcon` binary also runs each FALCON program (the same code as the
+//! `falcon-sim`, `falcon-agent-arm`, `falcon-agent-base` and `falcon-coordinator` binaries), so a single
+//! `cargo run --bin falcon` build can launch the whole system as separate processes (`falcon demo`).
+
+use std::ffi::OsString;
+use std::process::ExitCode;
+
+/// Program names `falcon` accepts as its first argument.
+pub const PROGRAMS: [&str; 4] = ["sim", "agent-arm", "agent-base", "coordinator"];
+
+pub fn main() -> ExitCode {
+    let argv: Vec<OsString> = std::env::args_os().collect();
+    let program = argv.get(1).and_then(|a| a.to_str()).unwrap_or_default().to_string();
+    // The program sees itself as argv[0] so its --help names it.
+    let rest = || std::iter::once(OsString::from(format!("falcon {program}"))).chain(argv[2..].iter().cloned());
+    match program.as_str() {
+        "sim" => falcon_sim::cli::main_from(rest()),
+        "agent-arm" => falcon_agent_arm::cli::main_from(rest()),
+        "agent-base" => falcon_agent_base::cli::main_from(rest()),
+        "coordinator" => falcon_coordinator::cli::main_from(rest()),
+        _ => crate::cli::main(),
+    }
+}

@@ -1,0 +1,249 @@
+//! Op-level benchmark: each kernel call (recorded by [`crate::profile`] or from [`standard_shapes`]) timed
+//! forward + backward with the composed candle reference and with the fused kernel, and optionally in PyTorch
+//! through `scripts/bench_kernels_torch.py` (same op list, same labels).
+
+use std::path::Path;
+use std::time::Instant;
+
+use candle_core::{self as candle, Device, Tensor, Var};
+use rand::{rngs::StdRng, SeedableRng};
+
+use crate::profile::OpCall;
+
+/// Forward + backward time of one op call, composed against fused (median milliseconds).
+#[derive(Debug, Clone, PartialEq)]
+pub struct OpTiming {
+    pub op: String,
+    pub shapes: String,
+    pub composed_ms: f64,
+    pub fused_ms: f64,
+}
+
+impl OpTiming {
+    /// Speed-up of the fused kernel (composed / fused).
+    pub fn ratio(&self) -> f64 {
+        self.composed_ms / self.fused_ms
+    }
+}
+
+/// The label of a call: its input shapes and parameters, e.g. `[[32, 256, 8], [256], [256]] [8]`.
+/// `scripts/bench_kernels_torch.py` prints the same text (Python's `f"{shapes} {params}"`).
+pub fn shapes_label(call: &OpCall) -> String {
+    format!("{:?} {:?}", call.shapes, call.params)
+}
+
+/// Input shapes of a call, filling in the per-channel ones from `x` where only `x` was given.
+fn input_shapes(call: &OpCall) -> candle::Result<Vec<Vec<usize>>> {
+    let Some(x) = call.shapes.first() else { candle::bail!("{}: no input shape recorded", call.op) };
+    let given = |i: usize, default: Vec<usize>| call.shapes.get(i).cloned().unwrap_or(default);
+    let need =
+        |n: usize| if x.len() < n { candle::bail!("{}: input {x:?} has fewer than {n} axes", call.op) } else { Ok(()) };
+    Ok(match call.op {
+        "group_norm" => {
+            need(2)?;
+            vec![x.clone(), given(1, vec![x[1]]), given(2, vec![x[1]])]
+        }
+        "layer_norm" => {
+            need(1)?;
+            let d = vec![x[x.len() - 1]];
+            vec![x.clone(), given(1, d.clone()), given(2, d)]
+        }
+        "film" => {
+            need(2)?;
+            vec![x.clone(), given(1, x[..2].to_vec()), given(2, x[..2].to_vec())]
+        }
+        "conv1d" | "conv2d" => {
+            if call.shapes.len() < 2 {
+                candle::bail!("{}: needs input and kernel shapes", call.op);
+            }
+            call.shapes[..2].to_vec()
+        }
+        _ => vec![x.clone()],
+    })
+}
+
+fn param(call: &OpCall, i: usize, default: usize) -> usize {
+    call.params.get(i).copied().unwrap_or(default)
+}
+
+/// The op itself, through the public (fused-or-reference) entry points.
+fn forward(call: &OpCall, t: &[Tensor]) -> candle::Result<Tensor> {
+    match call.op {
+        "group_norm" => crate::group_norm(&t[0], param(call, 0, 1), &t[1], &t[2], 1e-5),
+        "layer_norm" => crate::layer_norm(&t[0], &t[1], &t[2], 1e-5),
+        "mish" => crate::mish(&t[0]),
+        "gelu" => crate::gelu(&t[0]),
+        "quick_gelu" => crate::quick_gelu(&t[0]),
+        "silu" => crate::silu(&t[0]),
+        "softmax" => crate::softmax_last_dim(&t[0]),
+        "film" => crate::film(&t[0], &t[1], &t[2]),
+        "conv1d" => crate::conv1d(&t[0], &t[1], param(call, 0, 0), param(call, 1, 1)),
+        "conv2d" => crate::conv2d(&t[0], &t[1], param(call, 0, 0), param(call, 1, 1)),
+        other => candle::bail!("bench: unknown op {other}"),
+    }
+}
+
+/// Median milliseconds of `runs` calls of `f` after one warm-up call, for the composed (`set_fused(false)`) and
+/// the fused path. The two alternate run by run so that load from other processes hits both alike.
+fn median_ms_both(runs: usize, mut f: impl FnMut() -> candle::Result<()>) -> candle::Result<(f64, f64)> {
+    let mut ms = [Vec::new(), Vec::new()];
+    for i in 0..=runs.max(1) {
+        for (fused, times) in ms.iter_mut().enumerate() {
+            crate::set_fused(fused == 1);
+            let t = Instant::now();
+            let r = f();
+            let elapsed = t.elapsed().as_secs_f64() * 1e3;
+            crate::set_fused(true);
+            r?;
+            if i > 0 {
+                times.push(elapsed);
+            }
+        }
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    Ok((median(&mut ms[0]), median(&mut ms[1])))
+}
+
+/// Time one call forward + backward (gradients for every input, of a random-weighted sum of the output),
+/// composed and fused, `runs` times each after a warm-up. Leaves fused kernels on.
+pub fn time_op_call(call: &OpCall, runs: usize) -> candle::Result<OpTiming> {
+    let mut rng = StdRng::seed_from_u64(0);
+    let inputs = input_shapes(call)?
+        .iter()
+        .map(|s| Var::from_tensor(&crate::randn(&mut rng, s.as_slice(), &Device::Cpu)?))
+        .collect::<candle::Result<Vec<_>>>()?;
+    let ts: Vec<Tensor> = inputs.iter().map(|v| v.as_tensor().clone()).collect();
+    let w = crate::randn(&mut rng, forward(call, &ts)?.shape(), &Device::Cpu)?;
+    let (composed_ms, fused_ms) = median_ms_both(runs, || {
+        let grads = (forward(call, &ts)? * &w)?.sum_all()?.backward()?;
+        std::hint::black_box(grads);
+        Ok(())
+    })?;
+    Ok(OpTiming { op: call.op.to_string(), shapes: shapes_label(call), composed_ms, fused_ms })
+}
+
+/// Representative calls from one training step: the diffusion-policy U-Net, the vision encoder and CLIP
+/// ViT-B/32 over 3 camera views.
+pub fn standard_shapes() -> Vec<OpCall> {
+    let call = |op, shapes: &[&[usize]], params: &[usize]| OpCall {
+        op,
+        shapes: shapes.iter().map(|s| s.to_vec()).collect(),
+        params: params.to_vec(),
+    };
+    vec![
+        call("group_norm", &[&[32, 256, 8], &[256], &[256]], &[8]),
+        call("group_norm", &[&[32, 512, 4], &[512], &[512]], &[8]),
+        call("mish", &[&[32, 256, 8]], &[]),
+        call("film", &[&[32, 256, 8], &[32, 256], &[32, 256]], &[]),
+        call("group_norm", &[&[64, 32, 42, 42], &[32], &[32]], &[8]),
+        call("layer_norm", &[&[3, 50, 768], &[768], &[768]], &[]),
+        call("quick_gelu", &[&[3, 50, 3072]], &[]),
+        call("softmax", &[&[36, 50, 50]], &[]),
+        call("gelu", &[&[9216, 512]], &[]),
+        call("silu", &[&[9216, 512]], &[]),
+    ]
+}
+
+/// CPU model (from `/proc/cpuinfo`) and the number of threads the kernels use.
+pub fn machine_description() -> String {
+    let model = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|m| m.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".to_string());
+    format!("{model}, {} threads", crate::cpu::threads())
+}
+
+/// One line of `scripts/bench_kernels_torch.py` output.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TorchTiming {
+    pub op: String,
+    pub shapes: String,
+    pub torch_ms: f64,
+}
+
+/// Run the PyTorch script at `script` (median of `runs`) if `python3` can import torch; `None` otherwise or
+/// when the script fails. Lines are matched to [`OpTiming`]s by `(op, shapes)`.
+pub fn torch_timings(script: &Path, runs: usize) -> Option<Vec<TorchTiming>> {
+    let has_torch = std::process::Command::new("python3").args(["-c", "import torch"]).output().ok()?.status.success();
+    if !has_torch {
+        return None;
+    }
+    let out = std::process::Command::new("python3").arg(script).args(["--runs", &runs.to_string()]).output().ok()?;
+    if !out.status.success() {
+        return None;
+    }
+    Some(String::from_utf8_lossy(&out.stdout).lines().filter_map(parse_torch_line).collect())
+}
+
+/// Parse `{"op": "..", "shapes": "..", "torch_ms": 1.5}` (the script's `json.dumps`; labels have no quotes).
+fn parse_torch_line(line: &str) -> Option<TorchTiming> {
+    let string_field = |key: &str| {
+        let rest = &line[line.find(&format!("\"{key}\""))? + key.len() + 2..];
+        let rest = &rest[rest.find('"')? + 1..];
+        Some(rest[..rest.find('"')?].to_string())
+    };
+    let ms = &line[line.find("\"torch_ms\"")? + 10..];
+    let ms = ms.trim_start_matches([' ', ':']);
+    let end = ms.find([',', '}']).unwrap_or(ms.len());
+    Some(TorchTiming {
+        op: string_field("op")?,
+        shapes: string_field("shapes")?,
+        torch_ms: ms[..end].trim().parse().ok()?,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_standard_call_and_conv_runs() -> candle::Result<()> {
+        // Tiny versions of every op, 1 run each: checks the dispatch and input shapes, not speed.
+        let mut calls: Vec<OpCall> = standard_shapes()
+            .into_iter()
+            .map(|mut c| {
+                c.shapes = vec![c.shapes[0].iter().map(|&d| d.min(8)).collect()];
+                c
+            })
+            .collect();
+        calls.push(OpCall { op: "conv1d", shapes: vec![vec![2, 3, 9], vec![4, 3, 3]], params: vec![1, 1] });
+        calls.push(OpCall { op: "conv2d", shapes: vec![vec![2, 3, 6, 6], vec![4, 3, 3, 3]], params: vec![1, 2] });
+        for call in &calls {
+            let t = time_op_call(call, 1)?;
+            assert!(t.composed_ms >= 0.0 && t.fused_ms >= 0.0, "{t:?}");
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn torch_lines_parse() {
+        let line = r#"{"op": "group_norm", "shapes": "[[32, 256, 8], [256], [256]] [8]", "torch_ms": 0.125}"#;
+        let t = parse_torch_line(line).unwrap();
+        assert_eq!(
+            (t.op.as_str(), t.shapes.as_str(), t.torch_ms),
+            ("group_norm", "[[32, 256, 8], [256], [256]] [8]", 0.125)
+        );
+        assert_eq!(t.shapes, shapes_label(&standard_shapes()[0]));
+    }
+
+    /// `cargo test -p falcon-kernels --release -- --ignored kernel_timing --nocapture`
+    #[test]
+    #[ignore]
+    fn kernel_timing() -> candle::Result<()> {
+        println!("{}", machine_description());
+        println!("{:<11} {:<36} {:>12} {:>10} {:>7}", "op", "shapes", "composed ms", "fused ms", "ratio");
+        for call in standard_shapes() {
+            let t = time_op_call(&call, 15)?;
+            println!("{:<11} {:<36} {:>12.3} {:>10.3} {:>6.2}x", t.op, t.shapes, t.composed_ms, t.fused_ms, t.ratio());
+        }
+        Ok(())
+    }
+}

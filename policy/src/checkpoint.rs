@@ -1,0 +1,233 @@
+//! Policy checkpoints: a directory with `policy.json` (side, model and dataset configs, normalisation
+//! statistics, training record, SHA-256 of the weights) and `model.safetensors` (the EMA weights).
+//!
+//! The content hash is the SHA-256 of `policy.json`, which itself carries the weights' digest, so it changes
+//! when either file does. Loading checks everything and names what does not match.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, ensure, Context};
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarBuilder;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::dataset::{DatasetConfig, Normalizers, Side};
+use crate::model::{DiffusionPolicy, PolicyConfig};
+
+pub const CHECKPOINT_FORMAT: u32 = 1;
+pub const META_FILE: &str = "policy.json";
+pub const WEIGHTS_FILE: &str = "model.safetensors";
+
+/// How a checkpoint was made (reported, and enough to reproduce it with the same command and seed).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainingRecord {
+    /// The command line that produced it.
+    pub command: String,
+    pub seed: u64,
+    pub steps: usize,
+    pub batch_size: usize,
+    pub episodes: usize,
+    pub train_samples: usize,
+    pub train_loss: f32,
+    pub val_loss: Option<f32>,
+    pub train_s: f64,
+    /// Whether the fused CPU kernels were on.
+    pub fused_kernels: bool,
+}
+
+/// `policy.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointMeta {
+    pub format: u32,
+    pub side: Side,
+    pub policy: PolicyConfig,
+    pub dataset: DatasetConfig,
+    pub stats: Normalizers,
+    pub training: TrainingRecord,
+    /// SHA-256 of `model.safetensors`, hex.
+    pub weights_sha256: String,
+}
+
+impl CheckpointMeta {
+    /// Every cross-field rule; errors name the field.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        ensure!(
+            self.format == CHECKPOINT_FORMAT,
+            "`format`: {} is not supported (this build reads {CHECKPOINT_FORMAT})",
+            self.format
+        );
+        self.policy.validate()?;
+        let side = self.side;
+        ensure!(self.stats.side == side, "`stats.side` is {:?} but `side` is {side:?}", self.stats.side);
+        ensure!(
+            self.policy.action_dim == side.action_dim(),
+            "`policy.action_dim` is {} but the {} side acts in {} dimensions",
+            self.policy.action_dim,
+            side.name(),
+            side.action_dim()
+        );
+        ensure!(
+            self.policy.proprio_dim == side.proprio_dim(),
+            "`policy.proprio_dim` is {} but the {} side observes {}",
+            self.policy.proprio_dim,
+            side.name(),
+            side.proprio_dim()
+        );
+        ensure!(
+            self.stats.action.dim() == side.action_dim(),
+            "`stats.action` has {} dimensions",
+            self.stats.action.dim()
+        );
+        ensure!(
+            self.stats.proprio.dim() == side.proprio_dim(),
+            "`stats.proprio` has {} dimensions",
+            self.stats.proprio.dim()
+        );
+        let expected: Vec<&str> = side.cameras().iter().map(|c| c.name()).collect();
+        let got: Vec<&str> = self.policy.cameras.iter().map(|c| c.name.as_str()).collect();
+        ensure!(got == expected, "`policy.cameras` are {got:?}, the {} side needs {expected:?}", side.name());
+        ensure!(
+            self.policy.obs_horizon == self.dataset.obs_horizon
+                && self.policy.pred_horizon == self.dataset.pred_horizon,
+            "`dataset.obs_horizon`/`pred_horizon` ({}/{}) differ from the policy's ({}/{})",
+            self.dataset.obs_horizon,
+            self.dataset.pred_horizon,
+            self.policy.obs_horizon,
+            self.policy.pred_horizon
+        );
+        ensure!(
+            self.weights_sha256.len() == 64 && self.weights_sha256.chars().all(|c| c.is_ascii_hexdigit()),
+            "`weights_sha256` is not a SHA-256 hex digest"
+        );
+        Ok(())
+    }
+}
+
+/// A loaded checkpoint: its metadata, hash and a ready inference model.
+pub struct Checkpoint {
+    pub dir: PathBuf,
+    pub meta: CheckpointMeta,
+    /// SHA-256 of `policy.json`, hex.
+    pub hash: String,
+    pub model: DiffusionPolicy,
+}
+
+impl Checkpoint {
+    /// Load and verify `dir`.
+    pub fn load(dir: &Path, device: &Device) -> anyhow::Result<Checkpoint> {
+        let meta_path = dir.join(META_FILE);
+        let meta_bytes = std::fs::read(&meta_path).with_context(|| {
+            format!("cannot read {} (is {} a policy checkpoint?)", meta_path.display(), dir.display())
+        })?;
+        let meta: CheckpointMeta = serde_json::from_slice(&meta_bytes)
+            .with_context(|| format!("{} is not a valid policy checkpoint", meta_path.display()))?;
+        meta.validate().with_context(|| format!("{} refused", meta_path.display()))?;
+        let weights_path = dir.join(WEIGHTS_FILE);
+        let weights =
+            std::fs::read(&weights_path).with_context(|| format!("cannot read {}", weights_path.display()))?;
+        let digest = sha256_hex(&weights);
+        if digest != meta.weights_sha256 {
+            bail!(
+                "{} does not match `weights_sha256` in {} ({} vs {}): the file was changed or is corrupt",
+                weights_path.display(),
+                META_FILE,
+                &digest[..12],
+                &meta.weights_sha256[..12.min(meta.weights_sha256.len())]
+            );
+        }
+        let tensors = candle_core::safetensors::load_buffer(&weights, device)
+            .with_context(|| format!("{} is not a safetensors file", weights_path.display()))?;
+        let model = build_checked(&meta.policy, tensors, device)
+            .with_context(|| format!("{} does not fit `policy` in {}", weights_path.display(), META_FILE))?;
+        Ok(Checkpoint { dir: dir.to_path_buf(), hash: sha256_hex(&meta_bytes), meta, model })
+    }
+
+    /// Write `weights` (variable name -> tensor) and `meta` (its `weights_sha256` is filled in) to `dir`,
+    /// atomically per file (write then rename). Returns the content hash.
+    pub fn save(dir: &Path, mut meta: CheckpointMeta, weights: &HashMap<String, Tensor>) -> anyhow::Result<String> {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let bytes = serialize_tensors(weights)?;
+        meta.weights_sha256 = sha256_hex(&bytes);
+        meta.format = CHECKPOINT_FORMAT;
+        meta.validate()?;
+        let json = serde_json::to_vec_pretty(&meta)?;
+        write_atomic(&dir.join(WEIGHTS_FILE), &bytes)?;
+        write_atomic(&dir.join(META_FILE), &json)?;
+        Ok(sha256_hex(&json))
+    }
+}
+
+/// Build the model from `tensors`, refusing missing, extra or mis-shaped variables by name.
+fn build_checked(
+    cfg: &PolicyConfig,
+    tensors: HashMap<String, Tensor>,
+    device: &Device,
+) -> anyhow::Result<DiffusionPolicy> {
+    // Shapes the config implies, from a throwaway initialisation.
+    let (expected, _) = DiffusionPolicy::init(cfg, device)?;
+    let expected = expected.data().lock().map_err(|_| anyhow::anyhow!("VarMap lock poisoned"))?.clone();
+    for (name, var) in &expected {
+        match tensors.get(name) {
+            None => bail!("tensor `{name}` is missing"),
+            Some(t) if t.dims() != var.dims() => {
+                bail!("tensor `{name}` has shape {:?}, the config needs {:?}", t.dims(), var.dims())
+            }
+            Some(_) => {}
+        }
+    }
+    if let Some(extra) = tensors.keys().find(|k| !expected.contains_key(*k)) {
+        bail!("unexpected tensor `{extra}` (trained with a different config?)");
+    }
+    DiffusionPolicy::new(VarBuilder::from_tensors(tensors, DType::F32, device), cfg)
+}
+
+/// safetensors bytes of `tensors` in name order (so equal weights give equal bytes and hashes).
+pub fn serialize_tensors(tensors: &HashMap<String, Tensor>) -> anyhow::Result<Vec<u8>> {
+    serialize_tensors_with(tensors, None)
+}
+
+/// [`serialize_tensors`] with string metadata in the safetensors header.
+pub fn serialize_tensors_with(
+    tensors: &HashMap<String, Tensor>,
+    metadata: Option<HashMap<String, String>>,
+) -> anyhow::Result<Vec<u8>> {
+    let mut names: Vec<&String> = tensors.keys().collect();
+    names.sort();
+    safetensors::serialize(names.iter().map(|n| (n.as_str(), TensorView(&tensors[*n]))), metadata)
+        .context("serialising tensors")
+}
+
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    hex::encode(Sha256::digest(bytes))
+}
+
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    let tmp = path.with_extension("partial");
+    std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot rename {} into place", tmp.display()))?;
+    Ok(())
+}
+
+/// A candle tensor as a safetensors view (f32 only: checkpoints are f32).
+struct TensorView<'a>(&'a Tensor);
+
+impl safetensors::View for TensorView<'_> {
+    fn dtype(&self) -> safetensors::Dtype {
+        safetensors::Dtype::F32
+    }
+    fn shape(&self) -> &[usize] {
+        self.0.dims()
+    }
+    fn data(&self) -> std::borrow::Cow<'_, [u8]> {
+        let v: Vec<f32> =
+            self.0.flatten_all().and_then(|t| t.to_dtype(DType::F32)).and_then(|t| t.to_vec1()).unwrap_or_default();
+        std::borrow::Cow::Owned(v.iter().flat_map(|x| x.to_le_bytes()).collect())
+    }
+    fn data_len(&self) -> usize {
+        self.0.elem_count() * 4
+    }
+}
