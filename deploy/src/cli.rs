@@ -79,6 +79,9 @@ pub enum Bench {
     Latency(crate::bench_latency::LatencyArgs),
     /// Diffusion-policy chunk inference (DDIM / DDPM) and training throughput, composed vs fused kernels.
     Policy(crate::bench_policy::PolicyBenchArgs),
+    /// Fused CPU kernels vs composed candle ops (and PyTorch if installed), per op and for the policy
+    /// training step and the CLIP ViT-B/32 forward, with per-op profiles.
+    Kernels(crate::bench_kernels::KernelBenchArgs),
 }
 
 pub fn main() -> ExitCode {
@@ -105,6 +108,7 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
         Command::EvalPolicy(a) => crate::policy_cmds::eval_policy(&a, &config),
         Command::Bench(Bench::Latency(a)) => crate::bench_latency::run(&a),
         Command::Bench(Bench::Policy(a)) => crate::bench_policy::run(&a),
+        Command::Bench(Bench::Kernels(a)) => crate::bench_kernels::run(&a),
     }
 }
 

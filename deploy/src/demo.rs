@@ -77,19 +77,25 @@ pub fn run(args: &DemoArgs, base_config: &FalconConfig) -> anyhow::Result<()> {
     std::fs::create_dir_all(&dir)?;
     // z_t is off until the coordinator exists: the agents must not wait for it.
     let config_path = dir.join("falcon.toml");
-    std::fs::write(&config_path, format!("robot = \"{}\"\n\n[safety]\nrequire_latent = false\n", base_config.robot))?;
+    // In lockstep the agents run on the simulator's clock.
+    let clock = if args.sim_mode == "lockstep" { "\n[clock]\nsource = \"sim\"\n" } else { "" };
+    std::fs::write(
+        &config_path,
+        format!("robot = \"{}\"\n\n[safety]\nrequire_latent = false\n{clock}", base_config.robot),
+    )?;
     let mut tables = Vec::new();
     for task_id in args.tasks.split(',').map(str::trim).filter(|t| !t.is_empty()) {
         let task = TaskDef::load(task_id)?;
-        let models = args.models.join(task_id);
+        let models = args.models.join(&task.id);
         for side in ["arm", "base"] {
             ensure!(
                 models.join(side).join(falcon_policy::checkpoint::META_FILE).is_file(),
-                "no {side} checkpoint for {task_id} in {} (train one with `falcon train-policy --side {side}`)",
+                "no {side} checkpoint for {} in {} (train one with `falcon train-policy --side {side}`)",
+                task.id,
                 models.join(side).display()
             );
         }
-        println!("== {task_id}: {} ({} episodes from {})", task.instruction, args.episodes, args.region);
+        println!("== {}: {} ({} episodes from {})", task.id, task.instruction, args.episodes, args.region);
         let table = run_task(args, &exe, &endpoint, &config_path, &task, &models, base_config)?;
         print!("{table}");
         tables.push(table);

@@ -52,7 +52,7 @@ fn input_shapes(call: &OpCall) -> candle::Result<Vec<Vec<usize>>> {
             need(2)?;
             vec![x.clone(), given(1, x[..2].to_vec()), given(2, x[..2].to_vec())]
         }
-        "conv1d" | "conv2d" => {
+        "conv1d" | "conv2d" | "matmul" => {
             if call.shapes.len() < 2 {
                 candle::bail!("{}: needs input and kernel shapes", call.op);
             }
@@ -79,6 +79,8 @@ fn forward(call: &OpCall, t: &[Tensor]) -> candle::Result<Tensor> {
         "film" => crate::film(&t[0], &t[1], &t[2]),
         "conv1d" => crate::conv1d(&t[0], &t[1], param(call, 0, 0), param(call, 1, 1)),
         "conv2d" => crate::conv2d(&t[0], &t[1], param(call, 0, 0), param(call, 1, 1)),
+        // Not a kernel of this crate (candle's matmul either way); timed so profiles account for it.
+        "matmul" => t[0].matmul(&t[1]),
         other => candle::bail!("bench: unknown op {other}"),
     }
 }
@@ -120,6 +122,20 @@ pub fn time_op_call(call: &OpCall, runs: usize) -> candle::Result<OpTiming> {
     let (composed_ms, fused_ms) = median_ms_both(runs, || {
         let grads = (forward(call, &ts)? * &w)?.sum_all()?.backward()?;
         std::hint::black_box(grads);
+        Ok(())
+    })?;
+    Ok(OpTiming { op: call.op.to_string(), shapes: shapes_label(call), composed_ms, fused_ms })
+}
+
+/// Time one call forward only (inference), composed and fused, like [`time_op_call`].
+pub fn time_op_forward(call: &OpCall, runs: usize) -> candle::Result<OpTiming> {
+    let mut rng = StdRng::seed_from_u64(0);
+    let ts = input_shapes(call)?
+        .iter()
+        .map(|s| crate::randn(&mut rng, s.as_slice(), &Device::Cpu))
+        .collect::<candle::Result<Vec<_>>>()?;
+    let (composed_ms, fused_ms) = median_ms_both(runs, || {
+        std::hint::black_box(forward(call, &ts)?);
         Ok(())
     })?;
     Ok(OpTiming { op: call.op.to_string(), shapes: shapes_label(call), composed_ms, fused_ms })

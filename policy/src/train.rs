@@ -241,6 +241,10 @@ pub fn train(job: &TrainJob) -> anyhow::Result<TrainSummary> {
             if let Some(b) = &bar {
                 b.set_message(format!("loss {train:.4}{}", last_val.map_or(String::new(), |v| format!(" val {v:.4}"))));
             }
+            if done % 100 == 0 {
+                // For runs whose stderr is not a terminal (the bar is hidden there).
+                tracing::info!(side = job.side.name(), step = done, of = job.train.steps, loss = train, val = ?last_val, "training");
+            }
         }
         if let Some(b) = &bar {
             b.inc(1);

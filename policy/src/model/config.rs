@@ -159,7 +159,13 @@ impl Default for PolicyConfig {
 /// The configuration the shipped checkpoints are trained with (sized for a 2-core CPU: see the README's
 /// training figures). Side-specific fields are filled in from the data by `train::policy_config_for`.
 pub fn shipped_config() -> PolicyConfig {
-    PolicyConfig::default()
+    // A narrower U-Net than Chi et al.'s (32-64-128 instead of 256-512-1024): the action spaces are 5-10
+    // dimensional and smooth, the checkpoints stay under 10 MB, and the image encoders are where the training
+    // time goes on a CPU.
+    PolicyConfig {
+        unet: UnetConfig { down_dims: vec![32, 64, 128], kernel_size: 5, n_groups: 8, diffusion_step_embed_dim: 64 },
+        ..PolicyConfig::default()
+    }
 }
 
 impl PolicyConfig {

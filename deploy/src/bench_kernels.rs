@@ -1,0 +1,235 @@
+//! `falcon bench kernels`: each fused kernel against its composed candle reference (and PyTorch when one is
+//! installed), then the two whole workloads the project lives with: one training step of the shipped
+//! diffusion policy and one CLIP ViT-B/32 forward over three 224x224 views, each with a per-op profile
+//! (every kernel call of one step replayed on its own, composed and fused), all measured in the same run.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use clap::Args;
+use falcon_kernels::bench::{shapes_label, standard_shapes, time_op_call, time_op_forward, torch_timings, OpTiming};
+use falcon_kernels::profile::{self, OpCall};
+use falcon_policy::model::{CameraConfig, DiffusionPolicy, PolicyBatch, PolicyConfig, PolicyObs};
+use rand::{rngs::StdRng, SeedableRng};
+
+#[derive(Debug, Args)]
+pub struct KernelBenchArgs {
+    /// Timed repetitions per measurement (median reported, after a warm-up).
+    #[arg(long, default_value_t = 5)]
+    pub runs: usize,
+    /// Skip the CLIP ViT-B/32 workload (it allocates ~600 MB of weights).
+    #[arg(long)]
+    pub skip_clip: bool,
+    /// The PyTorch comparison script (run only if `python3 -c 'import torch'` works).
+    #[arg(long, default_value = "scripts/bench_kernels_torch.py")]
+    pub torch_script: PathBuf,
+    /// Profile rows to print per workload (largest composed time first).
+    #[arg(long, default_value_t = 12)]
+    pub top: usize,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Median ms of `f` with fused kernels off and on, alternating run by run.
+fn both(runs: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow::Result<(f64, f64)> {
+    let mut t = [Vec::new(), Vec::new()];
+    for i in 0..=runs.max(1) {
+        for (fused, times) in t.iter_mut().enumerate() {
+            falcon_kernels::set_fused(fused == 1);
+            let start = Instant::now();
+            let r = f();
+            let ms = start.elapsed().as_secs_f64() * 1e3;
+            falcon_kernels::set_fused(true);
+            r?;
+            if i > 0 {
+                times.push(ms);
+            }
+        }
+    }
+    let [a, b] = t;
+    Ok((median(a), median(b)))
+}
+
+fn op_table(title: &str, rows: &[OpTiming], torch: Option<&[falcon_kernels::bench::TorchTiming]>) {
+    println!("\n{title}");
+    println!(
+        "  {:<11} {:<48} {:>11} {:>10} {:>7} {:>10}",
+        "op", "shapes [params]", "composed", "fused", "ratio", "torch"
+    );
+    for r in rows {
+        let t = torch.and_then(|t| t.iter().find(|t| t.op == r.op && t.shapes == r.shapes));
+        println!(
+            "  {:<11} {:<48} {:>8.2} ms {:>7.2} ms {:>6.2}x {:>10}",
+            r.op,
+            r.shapes,
+            r.composed_ms,
+            r.fused_ms,
+            r.ratio(),
+            t.map_or("-".to_string(), |t| format!("{:.2} ms", t.torch_ms))
+        );
+    }
+}
+
+/// Recorded calls grouped by op and shapes, with their count, in first-seen order.
+fn group(calls: Vec<OpCall>) -> Vec<(OpCall, usize)> {
+    let mut order: Vec<(OpCall, usize)> = Vec::new();
+    let mut index: BTreeMap<String, usize> = BTreeMap::new();
+    for c in calls {
+        let key = format!("{} {}", c.op, shapes_label(&c));
+        match index.get(&key) {
+            Some(&i) => order[i].1 += 1,
+            None => {
+                index.insert(key, order.len());
+                order.push((c, 1));
+            }
+        }
+    }
+    order
+}
+
+/// Per-op profile: each distinct call timed on its own, times its count; prints the largest and the totals
+/// against the measured whole (the rest is what no kernel covers: candle's matmuls, element-wise glue,
+/// the optimiser, allocation).
+fn profile_table(
+    title: &str,
+    grouped: &[(OpCall, usize)],
+    forward_only: bool,
+    runs: usize,
+    top: usize,
+    whole: (f64, f64),
+) -> anyhow::Result<()> {
+    let mut rows = Vec::new();
+    for (call, count) in grouped {
+        let t = if forward_only { time_op_forward(call, runs)? } else { time_op_call(call, runs)? };
+        rows.push((t, *count));
+    }
+    let mut by_op: BTreeMap<String, (f64, f64, usize)> = BTreeMap::new();
+    for (t, n) in &rows {
+        let e = by_op.entry(t.op.clone()).or_default();
+        e.0 += t.composed_ms * *n as f64;
+        e.1 += t.fused_ms * *n as f64;
+        e.2 += n;
+    }
+    println!(
+        "\n{title}: per op ({}), summed over one step",
+        if forward_only { "forward" } else { "forward + backward" }
+    );
+    println!("  {:<11} {:>6} {:>12} {:>11} {:>7}", "op", "calls", "composed", "fused", "ratio");
+    let mut ops: Vec<_> = by_op.into_iter().collect();
+    ops.sort_by(|a, b| b.1 .0.total_cmp(&a.1 .0));
+    let (mut sc, mut sf) = (0.0, 0.0);
+    for (op, (c, f, n)) in &ops {
+        println!("  {:<11} {:>6} {:>9.1} ms {:>8.1} ms {:>6.2}x", op, n, c, f, c / f);
+        sc += c;
+        sf += f;
+    }
+    println!("  {:<11} {:>6} {:>9.1} ms {:>8.1} ms", "sum", "", sc, sf);
+    println!(
+        "  {:<11} {:>6} {:>9.1} ms {:>8.1} ms   (measured whole minus the sum)",
+        "other",
+        "",
+        (whole.0 - sc).max(0.0),
+        (whole.1 - sf).max(0.0)
+    );
+    rows.sort_by(|a, b| (b.0.composed_ms * b.1 as f64).total_cmp(&(a.0.composed_ms * a.1 as f64)));
+    println!("  largest calls:");
+    for (t, n) in rows.iter().take(top) {
+        println!(
+            "    {n:>3}x {:<11} {:<46} {:>8.2} -> {:>7.2} ms ({:.2}x)",
+            t.op,
+            t.shapes,
+            t.composed_ms,
+            t.fused_ms,
+            t.ratio()
+        );
+    }
+    Ok(())
+}
+
+fn policy_workload(args: &KernelBenchArgs) -> anyhow::Result<()> {
+    let cfg = PolicyConfig {
+        cameras: vec![CameraConfig::new("wrist", 64, 56), CameraConfig::new("body", 64, 56)],
+        ..falcon_policy::model::shipped_config()
+    };
+    let dev = Device::Cpu;
+    let mut rng = StdRng::seed_from_u64(0);
+    let b = 32;
+    let (varmap, policy) = DiffusionPolicy::init(&cfg, &dev)?;
+    let to = cfg.obs_horizon;
+    let images = cfg
+        .cameras
+        .iter()
+        .map(|c| Ok(falcon_kernels::randn(&mut rng, (b, to, 3, c.crop_side, c.crop_side), &dev)?.affine(0.1, 0.5)?))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let proprio = falcon_kernels::randn(&mut rng, (b, to, cfg.proprio_dim), &dev)?;
+    let actions = Tensor::zeros((b, cfg.pred_horizon, cfg.action_dim), DType::F32, &dev)?;
+    let batch = PolicyBatch { obs: PolicyObs { images, proprio, latent: None }, actions };
+    let named: Vec<(String, candle_core::Var)> = varmap.data().lock().unwrap().clone().into_iter().collect();
+    let mut opt = falcon_policy::optim::AdamW::new(named, Default::default())?;
+    let whole = both(args.runs, || {
+        let loss = policy.compute_loss(&batch, &mut rng)?;
+        opt.step(&loss.backward()?, 1e-5)?;
+        Ok(())
+    })?;
+    println!(
+        "\ndiffusion policy train step ({:.2} M parameters, batch {b}, two 56 px cameras): composed {:.0} ms, fused {:.0} ms, {:.2}x; {:.1} vs {:.1} samples/s",
+        falcon_policy::model::param_count(&varmap) as f64 / 1e6,
+        whole.0,
+        whole.1,
+        whole.0 / whole.1,
+        b as f64 / whole.0 * 1e3,
+        b as f64 / whole.1 * 1e3
+    );
+    profile::start();
+    let _ = policy.compute_loss(&batch, &mut rng)?;
+    let calls = group(profile::stop());
+    profile_table("diffusion policy train step", &calls, false, args.runs, args.top, whole)
+}
+
+fn clip_workload(args: &KernelBenchArgs) -> anyhow::Result<()> {
+    let (ours_fused, theirs) = falcon_clip::bench::vit_b32_three_view_forward_ms(args.runs)?;
+    falcon_kernels::set_fused(false);
+    let composed = falcon_clip::bench::vit_b32_three_view_forward_ms(args.runs);
+    falcon_kernels::set_fused(true);
+    let (ours_composed, theirs2) = composed?;
+    let theirs = theirs.min(theirs2);
+    println!(
+        "\nCLIP ViT-B/32 image features, 3 x 224 x 224: candle-transformers {theirs:.0} ms, ours composed {ours_composed:.0} ms, ours fused {ours_fused:.0} ms ({:.2}x vs candle-transformers)",
+        theirs / ours_fused
+    );
+    let dev = Device::Cpu;
+    let varmap = VarMap::new();
+    let cfg = falcon_clip::ClipConfig::vit_b_32();
+    let model = falcon_clip::ClipModel::new(VarBuilder::from_varmap(&varmap, DType::F32, &dev), &cfg)?;
+    let s = cfg.vision.image_size;
+    let pixels = falcon_kernels::randn(&mut StdRng::seed_from_u64(1), (3, 3, s, s), &dev)?;
+    profile::start();
+    let _ = model.image_features(&pixels)?;
+    let calls = group(profile::stop());
+    profile_table("CLIP ViT-B/32, 3 views", &calls, true, args.runs, args.top, (ours_composed, ours_fused))
+}
+
+pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {
+    println!("machine: {}", crate::machine::describe());
+    println!("medians of {} runs; composed and fused alternate run by run", args.runs);
+    let mut rows = Vec::new();
+    for call in standard_shapes() {
+        rows.push(time_op_call(&call, args.runs)?);
+    }
+    let torch = torch_timings(&args.torch_script, args.runs);
+    if torch.is_none() {
+        println!("PyTorch: not installed here (python3 cannot import torch); the torch column stays empty");
+    }
+    op_table("ops, forward + backward", &rows, torch.as_deref());
+    policy_workload(args)?;
+    if !args.skip_clip {
+        clip_workload(args)?;
+    }
+    Ok(())
+}
