@@ -40,9 +40,9 @@ pub struct DemoArgs {
     /// Router port on 127.0.0.1.
     #[arg(long, default_value_t = 7460)]
     pub port: u16,
-    /// Camera side the simulator renders (the checkpoints' image side).
-    #[arg(long, default_value_t = 64)]
-    pub image_size: u32,
+    /// Camera side the simulator renders; default: the checkpoints' image side.
+    #[arg(long)]
+    pub image_size: Option<u32>,
 }
 
 /// Child processes killed (SIGTERM, then SIGKILL) when dropped.
@@ -157,6 +157,10 @@ fn run_task(
         procs.0.push(spawn(exe, program, &a)?);
     }
     std::thread::sleep(Duration::from_secs(2)); // agents load their checkpoints
+    let image_size = args
+        .image_size
+        .or_else(|| crate::policy_cmds::checkpoint_image_side(&models.join("base").display().to_string()))
+        .unwrap_or(96);
     let mut sim = client("sim");
     sim.extend(
         [
@@ -172,7 +176,7 @@ fn run_task(
             "--mode",
             &args.sim_mode,
             "--image-size",
-            &args.image_size.to_string(),
+            &image_size.to_string(),
         ]
         .iter()
         .map(|s| s.to_string()),

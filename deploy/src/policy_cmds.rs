@@ -173,7 +173,8 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
     Ok(table)
 }
 
-fn checkpoint_image_side(path: &str) -> Option<u32> {
+/// The image side a checkpoint was trained on (`None` for `expert` or an unreadable checkpoint).
+pub fn checkpoint_image_side(path: &str) -> Option<u32> {
     if path == "expert" {
         return None;
     }
