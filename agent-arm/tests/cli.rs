@@ -37,3 +37,10 @@ fn unknown_config_field_is_refused_by_name() {
     assert_eq!(code, 2);
     assert!(stderr.contains("latent_timeout"), "{stderr}");
 }
+
+#[test]
+fn a_missing_or_foreign_checkpoint_is_refused_by_name() {
+    let (code, _, stderr) = run(&["--policy", "/nonexistent/arm-policy"]);
+    assert_eq!(code, 2);
+    assert!(stderr.contains("policy.json") && stderr.contains("/nonexistent/arm-policy"), "{stderr}");
+}

@@ -58,6 +58,9 @@ pub struct TrainPolicyArgs {
     /// Stop after this many total steps (continue later with --resume).
     #[arg(long)]
     pub stop_after: Option<usize>,
+    /// Random-crop side in training (centre crop at inference); default: the whole image, no crop.
+    #[arg(long)]
+    pub crop: Option<u32>,
     /// Condition on `z_t` where the episodes recorded it.
     #[arg(long)]
     pub use_latent: bool,
@@ -86,7 +89,7 @@ pub fn train_policy(args: &TrainPolicyArgs) -> anyhow::Result<()> {
             seed: args.seed,
             ..TrainConfig::default()
         },
-        dataset: DatasetConfig { use_latent: args.use_latent, ..DatasetConfig::default() },
+        dataset: DatasetConfig { use_latent: args.use_latent, crop: args.crop, ..DatasetConfig::default() },
         model,
         resume: args.resume,
         stop_after: args.stop_after,

@@ -109,6 +109,8 @@ pub fn run_episode(
                     latent: None,
                 };
                 a_quad = base_h.act(&mut **p, obs)?;
+                let pose = world.base_pose();
+                tracing::trace!(tick, x = pose.x, y = pose.y, yaw = pose.yaw, ?a_quad, "base policy");
             }
             _ => {}
         }

@@ -48,7 +48,9 @@ pub struct DatasetConfig {
     pub use_latent: bool,
     /// Expected square image side; None: taken from the first loaded episode.
     pub image_size: Option<u32>,
-    /// Crop side; None: 7/8 of the image side (96 -> 84). Random in training, centred at evaluation.
+    /// Crop side, random in training and centred at evaluation (Chi et al. crop 84 of 96); None: the whole
+    /// image, no crop. The shipped policies use no crop: in the simulator's 64 px views the cue for heading
+    /// and lateral offset at 2 m is one or two pixels, which a random shift of several pixels would wash out.
     pub crop: Option<u32>,
     /// Fraction of episodes held out for validation.
     pub val_fraction: f64,
@@ -84,7 +86,7 @@ impl DatasetConfig {
 
     /// The crop side used for images of `image_side` pixels.
     pub fn crop_side(&self, image_side: usize) -> usize {
-        self.crop.map_or((image_side * 7).div_ceil(8), |c| c as usize).max(1)
+        self.crop.map_or(image_side, |c| c as usize).clamp(1, image_side.max(1))
     }
 }
 
