@@ -60,6 +60,10 @@ pub enum Command {
         /// Square side of every camera image, pixels.
         #[arg(long, default_value_t = 96)]
         image_size: u32,
+        /// Execute the base expert's commands with correlated noise while recording its clean commands as the
+        /// labels (DART): demonstrations that include recoveries from off-nominal poses.
+        #[arg(long)]
+        perturb_base: bool,
     },
     /// Train one side's diffusion policy on recorded episodes (progress bar, loss CSV and PNG, resumable).
     TrainPolicy(crate::policy_cmds::TrainPolicyArgs),
@@ -97,9 +101,15 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
         Command::Status => crate::tools::status(config),
         Command::Estop { release, reason } => crate::tools::estop(config, release, &reason),
         Command::Record { out } => record(config, &out),
-        Command::Collect { task, episodes, out, region, seed, image_size } => {
+        Command::Collect { task, episodes, out, region, seed, image_size, perturb_base } => {
             let task = falcon_sim::task::TaskDef::load(&task)?;
-            let summary = falcon_sim::collect::collect(&task, &region, episodes, seed, &out, image_size, &config)?;
+            let operators = falcon_sim::episode::Operators {
+                base_perturbation: perturb_base.then(Default::default),
+                ..Default::default()
+            };
+            let summary = falcon_sim::collect::collect_with(
+                &task, &region, episodes, seed, &out, image_size, &config, operators,
+            )?;
             print!("{summary}");
             Ok(())
         }

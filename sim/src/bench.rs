@@ -125,7 +125,7 @@ pub fn run(options: &BenchOptions, config: &FalconConfig) -> anyhow::Result<Benc
         let keys = Keys::new(&config.robot)?;
         let (mut steps, mut wall_s) = (0, 0.0);
         for (i, spec) in specs.iter().enumerate() {
-            let e = record_episode(spec, i as u64, &dir, size, &keys, config)?;
+            let e = record_episode(spec, i as u64, &dir, size, &keys, config, Default::default())?;
             steps += steps_of(e.report.duration_s);
             wall_s += e.wall_s;
         }

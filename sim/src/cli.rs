@@ -154,7 +154,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                     })
                     .transpose()
             };
-            let operators = Operators { base: profile(&tele_base)?, arm: profile(&tele_arm)? };
+            let operators = Operators { base: profile(&tele_base)?, arm: profile(&tele_arm)?, base_perturbation: None };
             let mut successes = 0;
             for seed in 0..episodes {
                 let spec = EpisodeSpec { task: def.clone(), region: region.clone(), seed };

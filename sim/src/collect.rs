@@ -29,7 +29,7 @@ use falcon_common::msg::{BaseCommand, Camera, CameraFrame, CommandSource, Episod
 use falcon_common::{encode, Keys};
 use falcon_record::{episode_file_name, EpisodeMeta, EpisodeWriter, WriteStats};
 
-use crate::episode::{self, step_ns, EpisodeReport, Tick};
+use crate::episode::{self, step_ns, EpisodeReport, Operators, Tick};
 use crate::scene::WorldScene;
 use crate::sim::{EpisodeSpec, SimWorld, DT};
 use crate::task::TaskDef;
@@ -167,6 +167,21 @@ pub fn collect(
     image_size: u32,
     config: &FalconConfig,
 ) -> anyhow::Result<CollectSummary> {
+    collect_with(task, region, episodes, first_seed, out_dir, image_size, config, Operators::default())
+}
+
+/// [`collect`] with simulated operators or a perturbed base execution (DART) in the loop.
+#[allow(clippy::too_many_arguments)]
+pub fn collect_with(
+    task: &TaskDef,
+    region: &str,
+    episodes: u64,
+    first_seed: u64,
+    out_dir: &Path,
+    image_size: u32,
+    config: &FalconConfig,
+    operators: Operators,
+) -> anyhow::Result<CollectSummary> {
     anyhow::ensure!(
         (1..=falcon_common::msg::MAX_IMAGE_SIDE).contains(&image_size),
         "image size {image_size} outside 1..={}",
@@ -183,7 +198,7 @@ pub fn collect(
     for index in 0..episodes {
         let seed = first_seed + index;
         let spec = EpisodeSpec { task: task.clone(), region: region.to_string(), seed };
-        let episode = record_episode(&spec, index, out_dir, image_size, &keys, config)?;
+        let episode = record_episode(&spec, index, out_dir, image_size, &keys, config, operators)?;
         for (i, stage) in stages.iter().enumerate() {
             reached[i] += episode.report.reached(stage) as u64;
         }
@@ -317,8 +332,9 @@ pub fn record_episode(
     image_size: u32,
     keys: &Keys,
     config: &FalconConfig,
+    operators: Operators,
 ) -> anyhow::Result<CollectedEpisode> {
-    let outcome = episode::run_experts(spec, config)?;
+    let outcome = episode::run_with_operators(spec, config, operators, None)?;
     let started = Instant::now();
     let task = &spec.task;
     let extra = [
@@ -328,6 +344,7 @@ pub fn record_episode(
         ("robot", config.robot.clone()),
         ("image_size", image_size.to_string()),
         ("recorder", "falcon-sim collect (scripted experts)".to_string()),
+        ("base_perturbation", serde_json::to_string(&operators.base_perturbation).unwrap_or_default()),
     ];
     let meta = EpisodeMeta {
         episode_id,
@@ -343,7 +360,7 @@ pub fn record_episode(
     put(&mut writer, &keys.episode(), 0, &reset)?;
     let mut recorder = EpisodeRecorder::new(keys, image_size);
     let mut observe = |tick: &Tick| recorder.observe(tick, &mut writer);
-    let report = episode::run_experts_observed(spec, config, Some(&mut observe))?;
+    let report = episode::run_with_operators(spec, config, operators, Some(&mut observe))?;
     anyhow::ensure!(
         report.success == outcome.success && report.reason == outcome.reason && report.stages == outcome.stages,
         "episode {} seed {} ran differently while recording ({} vs {}): the experts must be deterministic",

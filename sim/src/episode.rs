@@ -10,7 +10,7 @@ use falcon_common::config::FalconConfig;
 use falcon_common::msg::{ArmJointCommand, ArmTarget, StageResult};
 use falcon_common::safety::SafetyState;
 
-use crate::experts::{ArmExpert, BaseExpert, Operator, OperatorProfile};
+use crate::experts::{ArmExpert, BaseExpert, BasePerturbation, Operator, OperatorProfile, Perturber};
 use crate::sim::{EpisodeSpec, SimWorld, DT};
 
 /// Control rates of the in-process loop, as multiples of the 100 Hz world step.
@@ -117,6 +117,8 @@ pub fn run_experts_observed(
 pub struct Operators {
     pub base: Option<OperatorProfile>,
     pub arm: Option<OperatorProfile>,
+    /// Perturbed execution of the base side (DART); observers still see the expert's clean command.
+    pub base_perturbation: Option<BasePerturbation>,
 }
 
 /// [`run_experts_observed`] with simulated operators on the chosen sides.
@@ -129,22 +131,28 @@ pub fn run_with_operators(
     let mut world = SimWorld::new(spec, config.limits.base.clone())?;
     let mut base_operator = operators.base.map(|p| Operator::<5>::new(p, spec.seed ^ 0xBA5E));
     let mut arm_operator = operators.arm.map(|p| Operator::<8>::new(p, spec.seed ^ 0xA2A));
+    let mut perturber = operators.base_perturbation.map(|p| Perturber::new(p, spec.seed));
+    let mut executed = [0.0, 0.0, 0.0, 0.0, 0.30];
     let mut base = BaseExpert::new();
     let mut arm = ArmExpert::new();
     let mut arm_side = ArmSide::new(config, &world)?;
-    let mut a_quad = [0.0, 0.0, 0.0, 0.0, 0.30];
     while !world.done() {
         let stamp_ns = step_ns(world.steps);
         let mut base_cmd = None;
         if world.steps % BASE_EVERY == 0 {
             let expert = base.act(&world);
-            a_quad = match base_operator.as_mut() {
+            let a_quad = match base_operator.as_mut() {
                 Some(op) => {
                     op.filter(world.time_s, expert, DT * BASE_EVERY as f32).unwrap_or([0.0, 0.0, 0.0, 0.0, 0.30])
                 }
                 None => expert,
             };
             base_cmd = Some(a_quad);
+            let navigating = world.stage() == Some(crate::stages::Stage::Navigation);
+            executed = match perturber.as_mut() {
+                Some(p) => p.perturb(a_quad, DT * BASE_EVERY as f32, navigating),
+                None => a_quad,
+            };
         }
         let mut arm_goal = None;
         if world.steps % POLICY_EVERY == 0 {
@@ -173,7 +181,7 @@ pub fn run_with_operators(
                 arm_joint_cmd: driven.as_ref().map(|d| &d.1),
             })?;
         }
-        world.step(a_quad);
+        world.step(executed);
     }
     Ok(report(&world, arm_side.joints.ik_failures))
 }

@@ -5,7 +5,9 @@
 pub mod arm;
 pub mod base;
 pub mod operator;
+pub mod perturbation;
 
 pub use arm::ArmExpert;
 pub use base::BaseExpert;
 pub use operator::{Operator, OperatorProfile};
+pub use perturbation::{BasePerturbation, Perturber};
