@@ -49,7 +49,10 @@ pub fn loss_png(path: &Path, title: &str, series: &[Series]) -> anyhow::Result<(
         builder.build_cartesian_2d(0.0..x_max, (y_min..y_max).log_scale()).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut mesh = chart.configure_mesh();
     if text {
-        mesh.x_desc("step").y_desc("loss (epsilon MSE)");
+        mesh.x_desc("step")
+            .y_desc("loss (epsilon MSE)")
+            .x_label_formatter(&|v| format!("{v:.0}"))
+            .y_label_formatter(&|v| format!("{v:.3}"));
     } else {
         mesh.disable_x_axis().disable_y_axis();
     }

@@ -469,6 +469,13 @@ fn read_csv(path: &Path, step: usize) -> Vec<LossRow> {
         .collect()
 }
 
+/// Re-draw `loss.png` of a training directory from its `loss.csv`.
+pub fn replot(dir: &Path, side: Side) -> anyhow::Result<()> {
+    let rows = read_csv(&dir.join("loss.csv"), usize::MAX);
+    anyhow::ensure!(!rows.is_empty(), "{} has no loss rows", dir.join("loss.csv").display());
+    plot_losses(&dir.join("loss.png"), side, &rows)
+}
+
 fn plot_losses(path: &Path, side: Side, rows: &[LossRow]) -> anyhow::Result<()> {
     let train = rows.iter().map(|r| (r.step as f64, r.train as f64)).collect();
     let val = rows.iter().filter_map(|r| r.val.map(|v| (r.step as f64, v as f64))).collect();
