@@ -40,7 +40,7 @@ fn simulated_operators_change_the_outcome_by_profile() {
     use falcon_sim::episode::{run_with_operators, Operators};
     use falcon_sim::experts::OperatorProfile;
     let config = FalconConfig::default();
-    let skilled = Operators { base: Some(OperatorProfile::SKILLED), arm: None };
+    let skilled = Operators { base: Some(OperatorProfile::SKILLED), ..Operators::default() };
     for seed in 0..3 {
         let r = run_with_operators(&spec("t2", seed), &config, skilled, None).unwrap();
         assert!(r.success, "a skilled tele-base operator completes Task 2: {r:?}");
