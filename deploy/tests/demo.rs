@@ -8,7 +8,6 @@ use std::time::{Duration, Instant};
 
 use falcon_common::config::FalconConfig;
 use falcon_policy::dataset::{DatasetConfig, Side};
-use falcon_policy::model::{PolicyConfig, UnetConfig, VisionConfig, VisionPooling};
 use falcon_policy::train::{train, TrainConfig, TrainJob};
 use falcon_sim::task::TaskDef;
 
@@ -20,19 +19,7 @@ fn temp_dir(name: &str) -> PathBuf {
 }
 
 fn tiny_checkpoint(side: Side, data: &Path, out: &Path) {
-    let model = PolicyConfig {
-        proprio_embed_dim: 8,
-        unet: UnetConfig { down_dims: vec![16, 32], kernel_size: 3, n_groups: 4, diffusion_step_embed_dim: 16 },
-        vision: VisionConfig {
-            channels: vec![8, 8],
-            n_groups: 4,
-            pooling: VisionPooling::SpatialSoftmax,
-            num_keypoints: 4,
-            feature_dim: 8,
-            random_crop: true,
-        },
-        ..PolicyConfig::default()
-    };
+    let model = falcon_policy::model::tiny_config();
     let job = TrainJob {
         side,
         data: vec![data.to_path_buf()],

@@ -6,7 +6,7 @@ use std::sync::OnceLock;
 use falcon_common::config::FalconConfig;
 use falcon_policy::checkpoint::{Checkpoint, META_FILE, WEIGHTS_FILE};
 use falcon_policy::dataset::{DatasetConfig, Side};
-use falcon_policy::model::{PolicyConfig, UnetConfig, VisionConfig, VisionPooling};
+use falcon_policy::model::PolicyConfig;
 use falcon_policy::runtime::{Image, StepObs};
 use falcon_policy::train::{train, TrainConfig, TrainJob};
 use falcon_policy::PolicyRuntime;
@@ -33,19 +33,7 @@ fn episodes() -> &'static Path {
 }
 
 fn tiny_model() -> PolicyConfig {
-    PolicyConfig {
-        proprio_embed_dim: 8,
-        unet: UnetConfig { down_dims: vec![16, 32], kernel_size: 3, n_groups: 4, diffusion_step_embed_dim: 16 },
-        vision: VisionConfig {
-            channels: vec![8, 8],
-            n_groups: 4,
-            pooling: VisionPooling::SpatialSoftmax,
-            num_keypoints: 4,
-            feature_dim: 8,
-            random_crop: true,
-        },
-        ..PolicyConfig::default()
-    }
+    falcon_policy::model::tiny_config()
 }
 
 fn job(side: Side, out: &Path, steps: usize) -> TrainJob {

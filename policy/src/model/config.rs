@@ -168,6 +168,23 @@ pub fn shipped_config() -> PolicyConfig {
     }
 }
 
+/// A policy of a few thousand parameters for tests and smoke runs (trains in seconds; learns nothing useful).
+pub fn tiny_config() -> PolicyConfig {
+    PolicyConfig {
+        proprio_embed_dim: 8,
+        unet: UnetConfig { down_dims: vec![16, 32], kernel_size: 3, n_groups: 4, diffusion_step_embed_dim: 16 },
+        vision: VisionConfig {
+            channels: vec![8, 8],
+            n_groups: 4,
+            pooling: VisionPooling::SpatialSoftmax,
+            num_keypoints: 4,
+            feature_dim: 8,
+            random_crop: true,
+        },
+        ..PolicyConfig::default()
+    }
+}
+
 impl PolicyConfig {
     /// Parse from JSON (unknown fields refused) and validate.
     pub fn from_json(text: &str) -> anyhow::Result<Self> {

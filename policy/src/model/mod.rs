@@ -13,7 +13,8 @@ pub mod vision;
 mod tests;
 
 pub use config::{
-    shipped_config, CameraConfig, ConfigError, EmaConfig, PolicyConfig, UnetConfig, VisionConfig, VisionPooling,
+    shipped_config, tiny_config, CameraConfig, ConfigError, EmaConfig, PolicyConfig, UnetConfig, VisionConfig,
+    VisionPooling,
 };
 pub use ema::Ema;
 pub use policy::{param_count, DiffusionPolicy, PolicyBatch, PolicyObs};
