@@ -17,7 +17,9 @@ fn record_matmul(lhs: &Tensor, rhs: &Tensor) {
 /// `y = x W^T + b` over the last axis, `W` `[out, in]` as PyTorch stores it.
 #[derive(Debug, Clone)]
 pub struct Linear {
-    weight: Tensor,
+    /// `W^T`, `[in, out]`, contiguous: candle's matmul against a transposed view is up to 2x slower
+    /// (`kernels/examples/matmul_layout.rs`). The model is frozen, so the copy is made once at load.
+    weight_t: Tensor,
     bias: Option<Tensor>,
 }
 
@@ -28,20 +30,25 @@ impl Linear {
         let init = Init::Uniform { lo: -bound, up: bound };
         let weight = vb.get_with_hints((d_out, d_in), "weight", init)?;
         let bias = if bias { Some(vb.get_with_hints(d_out, "bias", init)?) } else { None };
-        Ok(Self { weight, bias })
+        Self::from_parts(weight, bias)
     }
 
-    pub fn from_parts(weight: Tensor, bias: Option<Tensor>) -> Self {
-        Self { weight, bias }
+    /// From a `[out, in]` weight (PyTorch's layout).
+    pub fn from_parts(weight: Tensor, bias: Option<Tensor>) -> Result<Self> {
+        Ok(Self { weight_t: weight.t()?.contiguous()?, bias })
+    }
+
+    /// The weight in PyTorch's `[out, in]` layout (a view).
+    pub fn weight(&self) -> Result<Tensor> {
+        Ok(self.weight_t.t()?)
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let dims = x.dims().to_vec();
         let d_in = *dims.last().unwrap_or(&0);
         let x2 = if dims.len() == 2 { x.clone() } else { x.reshape(((), d_in))? };
-        let w_t = self.weight.t()?;
-        record_matmul(&x2, &w_t);
-        let y = x2.matmul(&w_t)?;
+        record_matmul(&x2, &self.weight_t);
+        let y = x2.matmul(&self.weight_t)?;
         let y = match &self.bias {
             Some(b) => y.broadcast_add(b)?,
             None => y,
@@ -76,10 +83,10 @@ impl Attention {
         let k = Linear::new(vb.pp("k_proj"), d, d, true)?;
         let v = Linear::new(vb.pp("v_proj"), d, d, true)?;
         let bias = |l: &Linear| l.bias.clone().expect("q/k/v have biases");
-        let weight = Tensor::cat(&[(&q.weight * scale)?, k.weight.clone(), v.weight.clone()], 0)?;
+        let weight = Tensor::cat(&[(q.weight()? * scale)?, k.weight()?, v.weight()?], 0)?;
         let b = Tensor::cat(&[(bias(&q) * scale)?, bias(&k), bias(&v)], 0)?;
         let out_proj = Linear::new(vb.pp("out_proj"), d, d, true)?;
-        Ok(Self { qkv: Linear::from_parts(weight, Some(b)), out_proj, heads, head_dim })
+        Ok(Self { qkv: Linear::from_parts(weight, Some(b))?, out_proj, heads, head_dim })
     }
 
     /// `x [B*S, D]`, `mask` `[S, S]` added to the scores (the text tower's causal mask) -> `[B*S, D]`.
