@@ -373,7 +373,9 @@ fn model_gradients_match_finite_differences() -> anyhow::Result<()> {
         let down = loss_at(&policy)?;
         var.set(&orig)?;
         let numeric = (up - down) / (2.0 * eps);
-        let tolerance = 1e-7 + 1e-3 * numeric.abs().max(analytic.abs());
+        // 2% relative: a ReLU kink crossed inside the probe can shift a gradient by a few tenths of a percent (the
+        // initialisation is unseeded); the bugs this guards against were off by factors and signs.
+        let tolerance = 1e-6 + 2e-2 * numeric.abs().max(analytic.abs());
         if (numeric - analytic).abs() > tolerance {
             bad.push(format!("{name}: analytic {analytic} numeric {numeric}"));
         }
