@@ -80,6 +80,7 @@ fn median_ms_interleaved(
 /// Median milliseconds (after one warm-up, runs alternating) of ViT-B/32 image features for three 224x224 views on the CPU:
 /// `(ours, candle_transformers)`. Only the vision tower and its projection are built (random weights).
 pub fn vit_b32_three_view_forward_ms(runs: usize) -> Result<(f64, f64)> {
+    falcon_kernels::allocator::tune_for_tensors();
     let dev = Device::Cpu;
     let cfg = ClipConfig::vit_b_32();
     let varmap = VarMap::new();

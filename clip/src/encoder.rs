@@ -1,18 +1,14 @@
 //! The transformer encoder both CLIP towers share: pre-norm layers of self-attention and an MLP.
 //!
 //! Hidden states stay 2-D `[B*S, D]` between layers so every linear is one plain matmul (candle's 3-D
-//! broadcast matmul is slower); only attention reshapes to `[B*heads, S, head_dim]` for its batched matmuls.
+//! broadcast matmul is slower). Linears add their bias (and the residual) inside the gemm and attention works
+//! on strided views of the fused qkv projection (`falcon_kernels::{linear, self_attention}`).
 
 use candle_core::{Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 use falcon_kernels::nn::LayerNorm;
-use falcon_kernels::profile;
 
 use crate::config::{Activation, EncoderConfig};
-
-fn record_matmul(lhs: &Tensor, rhs: &Tensor) {
-    profile::record("matmul", &[lhs.dims(), rhs.dims()], &[]);
-}
 
 /// `y = x W^T + b` over the last axis, `W` `[out, in]` as PyTorch stores it.
 #[derive(Debug, Clone)]
@@ -44,15 +40,19 @@ impl Linear {
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_with_residual(x, None)
+    }
+
+    /// `x W^T + b + residual` (the transformer's skip connection folded into the matmul's output).
+    pub fn forward_with_residual(&self, x: &Tensor, residual: Option<&Tensor>) -> Result<Tensor> {
         let dims = x.dims().to_vec();
         let d_in = *dims.last().unwrap_or(&0);
         let x2 = if dims.len() == 2 { x.clone() } else { x.reshape(((), d_in))? };
-        record_matmul(&x2, &self.weight_t);
-        let y = x2.matmul(&self.weight_t)?;
-        let y = match &self.bias {
-            Some(b) => y.broadcast_add(b)?,
-            None => y,
+        let residual = match residual {
+            Some(r) => Some(r.reshape((x2.dim(0)?, self.weight_t.dim(1)?))?),
+            None => None,
         };
+        let y = falcon_kernels::linear(&x2, &self.weight_t, self.bias.as_ref(), residual.as_ref())?;
         if dims.len() == 2 {
             Ok(y)
         } else {
@@ -70,7 +70,6 @@ pub struct Attention {
     qkv: Linear,
     out_proj: Linear,
     heads: usize,
-    head_dim: usize,
 }
 
 impl Attention {
@@ -86,28 +85,14 @@ impl Attention {
         let weight = Tensor::cat(&[(q.weight()? * scale)?, k.weight()?, v.weight()?], 0)?;
         let b = Tensor::cat(&[(bias(&q) * scale)?, bias(&k), bias(&v)], 0)?;
         let out_proj = Linear::new(vb.pp("out_proj"), d, d, true)?;
-        Ok(Self { qkv: Linear::from_parts(weight, Some(b))?, out_proj, heads, head_dim })
+        Ok(Self { qkv: Linear::from_parts(weight, Some(b))?, out_proj, heads })
     }
 
-    /// `x [B*S, D]`, `mask` `[S, S]` added to the scores (the text tower's causal mask) -> `[B*S, D]`.
-    pub fn forward(&self, x: &Tensor, b: usize, s: usize, mask: Option<&Tensor>) -> Result<Tensor> {
-        let (h, dh) = (self.heads, self.head_dim);
-        // [B*S, 3D] -> [3, B, H, S, dh] in one copy, then q, k, v are contiguous [B*H, S, dh] slices.
-        let qkv = self.qkv.forward(x)?.reshape((b, s, 3, h, dh))?.permute((2, 0, 3, 1, 4))?.contiguous()?;
-        let q = qkv.get(0)?.reshape((b * h, s, dh))?;
-        let k_t = qkv.get(1)?.reshape((b * h, s, dh))?.t()?;
-        let v = qkv.get(2)?.reshape((b * h, s, dh))?;
-        record_matmul(&q, &k_t);
-        let scores = q.matmul(&k_t)?;
-        let scores = match mask {
-            Some(m) => scores.broadcast_add(m)?,
-            None => scores,
-        };
-        let probs = falcon_kernels::softmax_last_dim(&scores)?;
-        record_matmul(&probs, &v);
-        let ctx = probs.matmul(&v)?; // [B*H, S, dh]
-        let ctx = ctx.reshape((b, h, s, dh))?.transpose(1, 2)?.reshape((b * s, h * dh))?;
-        self.out_proj.forward(&ctx)
+    /// `x [B*S, D]`, `mask` `[S, S]` added to the scores (the text tower's causal mask), `residual [B*S, D]`
+    /// added to the output -> `[B*S, D]`.
+    pub fn forward(&self, x: &Tensor, b: usize, s: usize, mask: Option<&Tensor>, residual: &Tensor) -> Result<Tensor> {
+        let ctx = falcon_kernels::self_attention(&self.qkv.forward(x)?, b, s, self.heads, mask)?;
+        self.out_proj.forward_with_residual(&ctx, Some(residual))
     }
 }
 
@@ -125,13 +110,14 @@ impl Mlp {
         Ok(Self { fc1, fc2, act: cfg.hidden_act })
     }
 
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+    /// `fc2(act(fc1(x))) + residual`.
+    pub fn forward(&self, x: &Tensor, residual: &Tensor) -> Result<Tensor> {
         let h = self.fc1.forward(x)?;
         let h = match self.act {
             Activation::QuickGelu => falcon_kernels::quick_gelu(&h)?,
             Activation::Gelu => falcon_kernels::gelu(&h)?,
         };
-        self.fc2.forward(&h)
+        self.fc2.forward_with_residual(&h, Some(residual))
     }
 }
 
@@ -155,8 +141,8 @@ impl EncoderLayer {
 
     pub fn forward(&self, x: &Tensor, b: usize, s: usize, mask: Option<&Tensor>) -> Result<Tensor> {
         use candle_core::Module;
-        let x = (x + self.self_attn.forward(&self.layer_norm1.forward(x)?, b, s, mask)?)?;
-        &x + self.mlp.forward(&self.layer_norm2.forward(&x)?)?
+        let x = self.self_attn.forward(&self.layer_norm1.forward(x)?, b, s, mask, x)?;
+        self.mlp.forward(&self.layer_norm2.forward(&x)?, &x)
     }
 }
 

@@ -190,7 +190,10 @@ fn profile_sees_the_matmuls() {
     // Other tests may run meanwhile, so look for this model's shapes rather than exact counts.
     let (d, tokens) = (cfg.vision.encoder.hidden_size, 2 * cfg.vision.num_positions());
     let qkv: &[Vec<usize>] = &[vec![tokens, d], vec![d, 3 * d]];
-    let n = calls.iter().filter(|c| c.op == "matmul" && c.shapes == qkv).count();
+    let n = calls.iter().filter(|c| c.op == "linear" && c.shapes == qkv).count();
     assert!(n >= cfg.vision.encoder.num_hidden_layers, "{calls:?}");
-    assert!(calls.iter().any(|c| c.op == "matmul" && c.shapes == [vec![2, d], vec![d, cfg.projection_dim]]));
+    assert!(calls.iter().any(|c| c.op == "linear" && c.shapes == [vec![2, d], vec![d, cfg.projection_dim]]));
+    let heads = cfg.vision.encoder.num_attention_heads;
+    let attention = calls.iter().filter(|c| c.op == "attention" && c.params == [2, tokens / 2, heads]).count();
+    assert!(attention >= cfg.vision.encoder.num_hidden_layers, "{calls:?}");
 }

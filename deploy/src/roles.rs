@@ -9,6 +9,8 @@ use std::process::ExitCode;
 pub const PROGRAMS: [&str; 4] = ["sim", "agent-arm", "agent-base", "coordinator"];
 
 pub fn main() -> ExitCode {
+    // Every role may run tensor work (policies, CLIP, training): keep freed tensor memory in the heap.
+    falcon_kernels::allocator::tune_for_tensors();
     let argv: Vec<OsString> = std::env::args_os().collect();
     let program = argv.get(1).and_then(|a| a.to_str()).unwrap_or_default().to_string();
     // The program sees itself as argv[0] so its --help names it.

@@ -1,4 +1,4 @@
-//! Activations: Mish, GELU (erf), quick GELU (CLIP's `x * sigmoid(1.702 x)`), SiLU.
+//! Activations: Mish, GELU (erf), quick GELU (CLIP's `x * sigmoid(1.702 x)`), SiLU, ReLU.
 //!
 //! candle's composed activations are several element-wise passes each (and `ops::mish`'s backward is `NaN`
 //! once `exp` overflows); the fused ones are a single pass forward and a single pass backward. All of them are
@@ -189,6 +189,28 @@ impl Act for SiluAct {
     }
 }
 
+struct ReluAct;
+
+impl Act for ReluAct {
+    const NAME: &'static str = "falcon-relu";
+    const GRAD_NAME: &'static str = "falcon-relu-grad";
+
+    #[inline(always)]
+    fn f(x: f32) -> f32 {
+        x.max(0.0)
+    }
+
+    /// 0 at `x = 0`, as candle's and PyTorch's ReLU backward.
+    #[inline(always)]
+    fn df(x: f32) -> f32 {
+        if x > 0.0 {
+            1.0
+        } else {
+            0.0
+        }
+    }
+}
+
 /// Forward of activation `A`; its backward is one [`ActGrad`] pass over `(x, grad)`.
 struct ActFwd<A>(PhantomData<A>);
 
@@ -307,6 +329,21 @@ pub fn silu(xs: &Tensor) -> candle::Result<Tensor> {
     }
 }
 
+/// ReLU. candle's backward is three passes (compare, cast, multiply) and its forward runs on one thread.
+pub fn relu(xs: &Tensor) -> candle::Result<Tensor> {
+    record("relu", &[xs.dims()], &[]);
+    if use_fused(xs) {
+        apply::<ReluAct>(xs)
+    } else {
+        relu_reference(xs)
+    }
+}
+
+/// candle's ReLU.
+pub fn relu_reference(xs: &Tensor) -> candle::Result<Tensor> {
+    xs.relu()
+}
+
 /// The composed candle SiLU.
 pub fn silu_reference(xs: &Tensor) -> candle::Result<Tensor> {
     xs * candle_nn::ops::sigmoid(xs)?
@@ -402,7 +439,8 @@ pub(crate) mod tests {
     }
 
     type Op = fn(&Tensor) -> candle::Result<Tensor>;
-    const OPS: [(&str, Op, Op); 4] = [
+    const OPS: [(&str, Op, Op); 5] = [
+        ("relu", relu, relu_reference),
         ("mish", mish, mish_reference),
         ("gelu", gelu, gelu_reference),
         ("quick_gelu", quick_gelu, quick_gelu_reference),

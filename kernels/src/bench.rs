@@ -52,6 +52,20 @@ fn input_shapes(call: &OpCall) -> candle::Result<Vec<Vec<usize>>> {
             need(2)?;
             vec![x.clone(), given(1, x[..2].to_vec()), given(2, x[..2].to_vec())]
         }
+        "linear" => {
+            if call.shapes.len() < 2 {
+                candle::bail!("linear: needs input and weight shapes");
+            }
+            let (m, n) = (x[0], call.shapes[1].get(1).copied().unwrap_or(0));
+            let mut shapes = call.shapes[..2].to_vec();
+            if param(call, 0, 0) == 1 {
+                shapes.push(vec![n]);
+            }
+            if param(call, 1, 0) == 1 {
+                shapes.push(vec![m, n]);
+            }
+            shapes
+        }
         "conv1d" | "conv2d" | "matmul" => {
             if call.shapes.len() < 2 {
                 candle::bail!("{}: needs input and kernel shapes", call.op);
@@ -81,6 +95,12 @@ fn forward(call: &OpCall, t: &[Tensor]) -> candle::Result<Tensor> {
         "conv2d" => crate::conv2d(&t[0], &t[1], param(call, 0, 0), param(call, 1, 1)),
         // Not a kernel of this crate (candle's matmul either way); timed so profiles account for it.
         "matmul" => t[0].matmul(&t[1]),
+        "linear" => {
+            let bias = (param(call, 0, 0) == 1).then(|| &t[2]);
+            let residual = (param(call, 1, 0) == 1).then(|| &t[t.len() - 1]);
+            crate::linear(&t[0], &t[1], bias, residual)
+        }
+        "attention" => crate::self_attention(&t[0], param(call, 0, 1), param(call, 1, 1), param(call, 2, 1), None),
         other => candle::bail!("bench: unknown op {other}"),
     }
 }
@@ -234,6 +254,16 @@ mod tests {
         calls.push(OpCall { op: "conv2d", shapes: vec![vec![2, 3, 6, 6], vec![4, 3, 3, 3]], params: vec![1, 2] });
         for call in &calls {
             let t = time_op_call(call, 1)?;
+            assert!(t.composed_ms >= 0.0 && t.fused_ms >= 0.0, "{t:?}");
+        }
+        // The inference-only kernels, as CLIP profiles record them.
+        let inference = [
+            OpCall { op: "linear", shapes: vec![vec![6, 8], vec![8, 5]], params: vec![1, 1] },
+            OpCall { op: "linear", shapes: vec![vec![6, 8], vec![8, 5]], params: vec![0, 0] },
+            OpCall { op: "attention", shapes: vec![vec![6, 3 * 8]], params: vec![2, 3, 2] },
+        ];
+        for call in &inference {
+            let t = time_op_forward(call, 1)?;
             assert!(t.composed_ms >= 0.0 && t.fused_ms >= 0.0, "{t:?}");
         }
         Ok(())

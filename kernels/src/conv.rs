@@ -12,28 +12,65 @@
 //! `dw = gy @ cols^T` and `dcols = w^T @ gy`, then folds `dcols` back onto `x` (col2im, summing overlaps).
 //! conv1d is the same code with `H = KH = 1`.
 
-use candle_core::{self as candle, CpuStorage, CustomOp2, Device, Layout, Shape, Storage, Tensor};
+use candle_core::{self as candle, CpuStorage, CustomOp2, CustomOp3, Device, Layout, Shape, Tensor};
 
-use crate::cpu::{contiguous_f32, par_chunks};
+use crate::cpu::{contiguous_f32, par_chunks, with_f32};
 use crate::use_fused;
 use std::sync::Mutex;
 
 /// 1-D convolution without bias: `x [B, C_in, T]`, `w [C_out, C_in, K]` -> `[B, C_out, T_out]`.
 pub fn conv1d(x: &Tensor, w: &Tensor, padding: usize, stride: usize) -> candle::Result<Tensor> {
+    conv1d_with_bias(x, w, None, padding, stride)
+}
+
+/// [`conv1d`] plus a per-channel `bias [C_out]`. The fused path adds the bias inside the conv node and sums its
+/// gradient there: as a separate broadcast add, candle's backward reduces the gradient over the batch and time
+/// axes with a slow strided sum.
+pub fn conv1d_with_bias(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    padding: usize,
+    stride: usize,
+) -> candle::Result<Tensor> {
     crate::profile::record("conv1d", &[x.dims(), w.dims()], &[padding, stride]);
     if use_fused(x) {
-        conv1d_fused(x, w, padding, stride)
+        conv1d_fused_with_bias(x, w, bias, padding, stride)
     } else {
-        conv1d_reference(x, w, padding, stride)
+        let y = conv1d_reference(x, w, padding, stride)?;
+        add_channel_bias(y, bias)
+    }
+}
+
+/// `y [B, C, ...] + bias [C]` as a broadcast add (the composed path).
+fn add_channel_bias(y: Tensor, bias: Option<&Tensor>) -> candle::Result<Tensor> {
+    match bias {
+        Some(b) => {
+            let mut shape = vec![1usize; y.rank()];
+            shape[1] = b.elem_count();
+            y.broadcast_add(&b.reshape(shape)?)
+        }
+        None => Ok(y),
     }
 }
 
 /// The fused path regardless of `use_fused` (tests call it directly: `set_fused` is process-wide).
+#[cfg(test)]
 fn conv1d_fused(x: &Tensor, w: &Tensor, padding: usize, stride: usize) -> candle::Result<Tensor> {
+    conv1d_fused_with_bias(x, w, None, padding, stride)
+}
+
+fn conv1d_fused_with_bias(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    padding: usize,
+    stride: usize,
+) -> candle::Result<Tensor> {
     let (b, c, t) = x.dims3()?;
     let (c_out, c_in, k) = w.dims3()?;
     let g = Geom::new("conv1d", [b, c, 1, t], [c_out, c_in, 1, k], [0, padding], [1, stride])?;
-    apply_conv(x, w, g)
+    apply_conv(x, w, bias, g)
 }
 
 /// Correct composed reference: im2col from shifted views (pad, narrow, stack), then one batched matmul.
@@ -67,28 +104,60 @@ pub fn conv1d_reference(x: &Tensor, w: &Tensor, padding: usize, stride: usize) -
 
 /// 2-D convolution without bias: `x [B, C_in, H, W]`, `w [C_out, C_in, KH, KW]` -> `[B, C_out, H_out, W_out]`.
 pub fn conv2d(x: &Tensor, w: &Tensor, padding: usize, stride: usize) -> candle::Result<Tensor> {
+    conv2d_with_bias(x, w, None, padding, stride)
+}
+
+/// [`conv2d`] plus a per-channel `bias [C_out]`, fused like [`conv1d_with_bias`].
+pub fn conv2d_with_bias(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    padding: usize,
+    stride: usize,
+) -> candle::Result<Tensor> {
     crate::profile::record("conv2d", &[x.dims(), w.dims()], &[padding, stride]);
     // Inference through a 1x1 kernel: candle's forward is measurably faster there (one copy fewer), and
     // without gradients its backward bugs do not matter.
     let one_by_one = w.dims().get(2..) == Some(&[1, 1][..]);
     if use_fused(x) && !(one_by_one && !x.track_op() && !w.track_op()) {
-        conv2d_fused(x, w, padding, stride)
+        conv2d_fused_with_bias(x, w, bias, padding, stride)
     } else {
-        conv2d_reference(x, w, padding, stride)
+        add_channel_bias(conv2d_reference(x, w, padding, stride)?, bias)
     }
 }
 
 /// The fused path regardless of `use_fused`.
+#[cfg(test)]
 fn conv2d_fused(x: &Tensor, w: &Tensor, padding: usize, stride: usize) -> candle::Result<Tensor> {
+    conv2d_fused_with_bias(x, w, None, padding, stride)
+}
+
+fn conv2d_fused_with_bias(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    padding: usize,
+    stride: usize,
+) -> candle::Result<Tensor> {
     let (b, c, h, wd) = x.dims4()?;
     let (c_out, c_in, kh, kw) = w.dims4()?;
     let g = Geom::new("conv2d", [b, c, h, wd], [c_out, c_in, kh, kw], [padding; 2], [stride; 2])?;
-    apply_conv(x, w, g)
+    apply_conv(x, w, bias, g)
 }
 
-fn apply_conv(x: &Tensor, w: &Tensor, g: Geom) -> candle::Result<Tensor> {
+fn apply_conv(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, g: Geom) -> candle::Result<Tensor> {
     let keep_cols = x.track_op() || w.track_op();
-    x.contiguous()?.apply_op2(&w.contiguous()?, Conv { g, keep_cols, cols: Mutex::new(None) })
+    let op = Conv { g, keep_cols, cols: Mutex::new(None) };
+    let (x, w) = (x.contiguous()?, w.contiguous()?);
+    match bias {
+        None => x.apply_op2(&w, op),
+        Some(b) => {
+            if b.dims() != [g.c_out] {
+                candle::bail!("conv bias is {:?}, expected [{}]", b.dims(), g.c_out);
+            }
+            x.apply_op3(&w, &b.contiguous()?, op)
+        }
+    }
 }
 
 /// candle's conv2d.
@@ -248,26 +317,27 @@ fn col2im(cols: &[f32], g: &Geom) -> Vec<f32> {
     x
 }
 
-/// `[d0, d1, inner]` -> `[d1, d0, inner]` (between the gemm layout `[C_out, B, HW]` and `[B, C_out, HW]`).
-fn swap01(src: &[f32], d0: usize, d1: usize, inner: usize) -> Vec<f32> {
+/// `[d0, d1, inner]` -> `[d1, d0, inner]` (between the gemm layout `[C_out, B, HW]` and `[B, C_out, HW]`),
+/// adding `bias[i]` to every value of source row group `i` when given (the conv bias, `i` = output channel).
+fn swap01(src: &[f32], d0: usize, d1: usize, inner: usize, bias: Option<&[f32]>) -> Vec<f32> {
     let mut out = vec![0f32; src.len()];
     par_rows(&mut out, inner, |part, off| {
         for (ri, row) in part.chunks_exact_mut(inner).enumerate() {
             let r = off / inner + ri;
             let (j, i) = (r / d0, r % d0);
-            row.copy_from_slice(&src[(i * d1 + j) * inner..][..inner]);
+            let s = &src[(i * d1 + j) * inner..][..inner];
+            match bias {
+                Some(b) => row.iter_mut().zip(s).for_each(|(d, v)| *d = v + b[i]),
+                None => row.copy_from_slice(s),
+            }
         }
     });
     out
 }
 
-/// Run `f` on the f32 values of a contiguous CPU tensor.
-fn with_f32<R>(t: &Tensor, op: &str, f: impl FnOnce(&[f32]) -> R) -> candle::Result<R> {
-    let (storage, layout) = t.storage_and_layout();
-    match &*storage {
-        Storage::Cpu(s) => Ok(f(contiguous_f32(s, layout, op)?)),
-        _ => candle::bail!("{op}: only CPU tensors are supported"),
-    }
+/// Per-row sums of `[rows, n]` (the bias gradient from `gy [C_out, B*HW]`).
+fn row_sums(m: &[f32], n: usize) -> Vec<f32> {
+    m.chunks_exact(n).map(|r| r.iter().sum()).collect()
 }
 
 /// Memory-bound loops (copies, gathers) below this many output values stay on one thread: spawning costs more.
@@ -290,21 +360,10 @@ struct Conv {
     cols: Mutex<Option<Tensor>>,
 }
 
-impl CustomOp2 for Conv {
-    fn name(&self) -> &'static str {
-        "falcon-conv"
-    }
-
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> candle::Result<(CpuStorage, Shape)> {
+impl Conv {
+    /// `y = w @ im2col(x) (+ bias)`, swapped to `[B, C_out, ...]`.
+    fn forward(&self, x: &[f32], w: &[f32], bias: Option<&[f32]>) -> candle::Result<(CpuStorage, Shape)> {
         let g = &self.g;
-        let x = contiguous_f32(s1, l1, "conv")?;
-        let w = contiguous_f32(s2, l2, "conv")?;
         if x.len() != g.b * g.c * g.h * g.w || w.len() != g.c_out * g.ckk() {
             candle::bail!("conv: storage sizes do not match {g:?}");
         }
@@ -314,21 +373,15 @@ impl CustomOp2 for Conv {
         if self.keep_cols {
             *self.cols.lock().unwrap_or_else(|e| e.into_inner()) = Some(cols);
         }
-        let y = if g.b == 1 {
-            y2.flatten_all()?.to_vec1()?
-        } else {
-            with_f32(&y2, "conv", |y2| swap01(y2, g.c_out, g.b, g.hw_out()))?
-        };
+        // With one image `[C_out, HW]` is already the output layout; swap01 over d1 = 1 is then a copy
+        // (plus the bias).
+        let y = with_f32(&y2, "conv", |y2| swap01(y2, g.c_out, g.b, g.hw_out(), bias))?;
         Ok((CpuStorage::F32(y), g.out_shape()))
     }
 
-    fn bwd(
-        &self,
-        x: &Tensor,
-        w: &Tensor,
-        _y: &Tensor,
-        gy: &Tensor,
-    ) -> candle::Result<(Option<Tensor>, Option<Tensor>)> {
+    /// `(dx, dw, gy as [C_out, B*HW])`; `dx` is `None` when `x` tracks no gradient (a first layer's input:
+    /// candle would drop it, and it is the larger half of the backward there).
+    fn backward(&self, x: &Tensor, w: &Tensor, gy: &Tensor) -> candle::Result<(Option<Tensor>, Tensor, Tensor)> {
         let g = &self.g;
         let dev = &Device::Cpu;
         let kept = self.cols.lock().unwrap_or_else(|e| e.into_inner()).take();
@@ -345,16 +398,79 @@ impl CustomOp2 for Conv {
             gy.reshape((g.c_out, g.n()))?
         } else {
             Tensor::from_vec(
-                with_f32(&gy, "conv-bwd", |gy| swap01(gy, g.b, g.c_out, g.hw_out()))?,
+                with_f32(&gy, "conv-bwd", |gy| swap01(gy, g.b, g.c_out, g.hw_out(), None))?,
                 (g.c_out, g.n()),
                 dev,
             )?
         };
         let w2 = w.detach().reshape((g.c_out, g.ckk()))?;
         let dw = gy2.matmul(&cols.t()?)?.reshape(w.shape())?;
+        if !x.track_op() {
+            return Ok((None, dw, gy2));
+        }
         let dcols = w2.t()?.matmul(&gy2)?; // [CKK, B*HW], contiguous
         let dx = Tensor::from_vec(with_f32(&dcols, "conv-bwd", |d| col2im(d, g))?, g.in_shape(), dev)?;
-        Ok((Some(dx), Some(dw)))
+        Ok((Some(dx), dw, gy2))
+    }
+}
+
+impl CustomOp2 for Conv {
+    fn name(&self) -> &'static str {
+        "falcon-conv"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle::Result<(CpuStorage, Shape)> {
+        self.forward(contiguous_f32(s1, l1, "conv")?, contiguous_f32(s2, l2, "conv")?, None)
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _y: &Tensor,
+        gy: &Tensor,
+    ) -> candle::Result<(Option<Tensor>, Option<Tensor>)> {
+        let (dx, dw, _) = self.backward(x, w, gy)?;
+        Ok((dx, Some(dw)))
+    }
+}
+
+/// The same node with a bias as third input.
+impl CustomOp3 for Conv {
+    fn name(&self) -> &'static str {
+        "falcon-conv-bias"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle::Result<(CpuStorage, Shape)> {
+        let bias = contiguous_f32(s3, l3, "conv")?;
+        self.forward(contiguous_f32(s1, l1, "conv")?, contiguous_f32(s2, l2, "conv")?, Some(bias))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        b: &Tensor,
+        _y: &Tensor,
+        gy: &Tensor,
+    ) -> candle::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (dx, dw, gy2) = self.backward(x, w, gy)?;
+        let db = with_f32(&gy2, "conv-bwd", |gy2| row_sums(gy2, self.g.n()))?;
+        Ok((dx, Some(dw), Some(Tensor::from_vec(db, b.shape(), &Device::Cpu)?)))
     }
 }
 

@@ -1,6 +1,6 @@
 //! Shared CPU helpers: f32 slices out of candle storage and work split over threads.
 
-use candle_core::{self as candle, CpuStorage, Layout};
+use candle_core::{self as candle, CpuStorage, Layout, Storage, Tensor};
 
 /// Below this many output values a single thread is faster than spawning.
 pub const PAR_MIN: usize = 1 << 15;
@@ -41,5 +41,14 @@ pub fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> candle::Re
     match l.contiguous_offsets() {
         Some((a, b)) => Ok(&data[a..b]),
         None => candle::bail!("{op}: input must be contiguous"),
+    }
+}
+
+/// Run `f` on the f32 values of a contiguous CPU tensor (no copy).
+pub fn with_f32<R>(t: &Tensor, op: &str, f: impl FnOnce(&[f32]) -> R) -> candle::Result<R> {
+    let (storage, layout) = t.storage_and_layout();
+    match &*storage {
+        Storage::Cpu(s) => Ok(f(contiguous_f32(s, layout, op)?)),
+        _ => candle::bail!("{op}: only CPU tensors are supported"),
     }
 }

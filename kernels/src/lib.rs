@@ -8,19 +8,24 @@
 //! against them.
 
 pub mod activation;
+pub mod allocator;
+pub mod attention;
 pub mod bench;
 pub mod conv;
 mod cpu;
 pub mod film;
+pub mod linear;
 pub mod nn;
 pub mod norm;
 pub mod profile;
 pub mod random;
 pub mod softmax;
 
-pub use activation::{gelu, mish, quick_gelu, silu};
+pub use activation::{gelu, mish, quick_gelu, relu, silu};
+pub use attention::self_attention;
 pub use conv::{conv1d, conv2d};
 pub use film::film;
+pub use linear::linear;
 pub use norm::{group_norm, layer_norm};
 pub use random::randn;
 pub use softmax::softmax_last_dim;

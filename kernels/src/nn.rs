@@ -32,11 +32,7 @@ impl Conv1d {
 
 impl Module for Conv1d {
     fn forward(&self, x: &Tensor) -> candle::Result<Tensor> {
-        let y = crate::conv1d(x, &self.weight, self.padding, self.stride)?;
-        match &self.bias {
-            Some(b) => y.broadcast_add(&b.reshape((1, (), 1))?),
-            None => Ok(y),
-        }
+        crate::conv::conv1d_with_bias(x, &self.weight, self.bias.as_ref(), self.padding, self.stride)
     }
 }
 
@@ -70,11 +66,7 @@ impl Conv2d {
 
 impl Module for Conv2d {
     fn forward(&self, x: &Tensor) -> candle::Result<Tensor> {
-        let y = crate::conv2d(x, &self.weight, self.padding, self.stride)?;
-        match &self.bias {
-            Some(b) => y.broadcast_add(&b.reshape((1, (), 1, 1))?),
-            None => Ok(y),
-        }
+        crate::conv::conv2d_with_bias(x, &self.weight, self.bias.as_ref(), self.padding, self.stride)
     }
 }
 

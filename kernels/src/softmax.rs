@@ -37,7 +37,7 @@ impl CustomOp1 for Softmax {
 
 /// Softmax of each `d`-value row of `x` into `out`.
 #[inline(always)]
-fn softmax_rows(out: &mut [f32], x: &[f32], d: usize) {
+pub(crate) fn softmax_rows(out: &mut [f32], x: &[f32], d: usize) {
     for (yr, xr) in out.chunks_exact_mut(d).zip(x.chunks_exact(d)) {
         let max = row_max(xr);
         for (y, &v) in yr.iter_mut().zip(xr) {

@@ -51,11 +51,10 @@ impl AdamW {
         let bc2 = 1.0 - p.beta2.powi(t);
         for (i, (_, var)) in self.vars.iter().enumerate() {
             let Some(g) = grads.get(var.as_tensor()) else { continue };
-            let m = ((&self.m[i] * p.beta1)? + (g * (1.0 - p.beta1))?)?;
-            let v = ((&self.v[i] * p.beta2)? + (g.sqr()? * (1.0 - p.beta2))?)?;
-            let update = ((&m / bc1)? / ((&v / bc2)?.sqrt()? + p.eps)?)?;
-            let decayed = (var.as_tensor() * (1.0 - lr * p.weight_decay))?;
-            var.set(&(decayed - (update * lr)?)?)?;
+            let fused = falcon_kernels::use_fused(var.as_tensor()) && falcon_kernels::use_fused(g);
+            let update = if fused { fused_update } else { composed_update };
+            let (param, m, v) = update(var.as_tensor(), g, &self.m[i], &self.v[i], p, lr, bc1, bc2)?;
+            var.set(&param)?;
             self.m[i] = m;
             self.v[i] = v;
         }
@@ -85,6 +84,58 @@ impl AdamW {
         self.step = step;
         Ok(())
     }
+}
+
+type Moments = (Tensor, Tensor, Tensor);
+
+/// The AdamW update of one variable from candle ops: `(param, m, v)` after the step.
+#[allow(clippy::too_many_arguments)]
+fn composed_update(
+    param: &Tensor,
+    g: &Tensor,
+    m: &Tensor,
+    v: &Tensor,
+    p: AdamWParams,
+    lr: f64,
+    bc1: f64,
+    bc2: f64,
+) -> candle::Result<Moments> {
+    let m = ((m * p.beta1)? + (g * (1.0 - p.beta1))?)?;
+    let v = ((v * p.beta2)? + (g.sqr()? * (1.0 - p.beta2))?)?;
+    let update = ((&m / bc1)? / ((&v / bc2)?.sqrt()? + p.eps)?)?;
+    let decayed = (param * (1.0 - lr * p.weight_decay))?;
+    Ok(((decayed - (update * lr)?)?, m, v))
+}
+
+/// The AdamW update of one f32 CPU variable in a single pass (the composed version is about a dozen
+/// element-wise passes and allocations per variable): `(param, m, v)` after the step.
+#[allow(clippy::too_many_arguments)]
+fn fused_update(
+    param: &Tensor,
+    grad: &Tensor,
+    m: &Tensor,
+    v: &Tensor,
+    p: AdamWParams,
+    lr: f64,
+    bc1: f64,
+    bc2: f64,
+) -> candle::Result<Moments> {
+    let flat = |t: &Tensor| t.flatten_all()?.to_vec1::<f32>();
+    let (mut x, g, mut m1, mut v1) = (flat(param)?, flat(grad)?, flat(m)?, flat(v)?);
+    if g.len() != x.len() || m1.len() != x.len() || v1.len() != x.len() {
+        candle::bail!("adamw: gradient or moments do not match the variable's {} values", x.len());
+    }
+    let (b1, b2, eps) = (p.beta1 as f32, p.beta2 as f32, p.eps as f32);
+    let decay = (1.0 - lr * p.weight_decay) as f32;
+    let (lr, bc1, bc2) = (lr as f32, bc1 as f32, bc2 as f32);
+    for (((x, &g), m), v) in x.iter_mut().zip(&g).zip(&mut m1).zip(&mut v1) {
+        *m = b1 * *m + (1.0 - b1) * g;
+        *v = b2 * *v + (1.0 - b2) * g * g;
+        *x = *x * decay - lr * (*m / bc1) / ((*v / bc2).sqrt() + eps);
+    }
+    let shape = param.shape();
+    let dev = param.device();
+    Ok((Tensor::from_vec(x, shape, dev)?, Tensor::from_vec(m1, shape, dev)?, Tensor::from_vec(v1, shape, dev)?))
 }
 
 /// Learning rate at `step`: linear warm-up then cosine decay to zero at `total` (Chi et al.'s schedule).
@@ -127,6 +178,29 @@ mod tests {
         assert_eq!(straight, resumed);
         for (a, b) in straight.iter().zip([1.5f32, -2.0, 0.25]) {
             assert!((a - b).abs() < 1e-2, "{a} vs {b}");
+        }
+        Ok(())
+    }
+
+    /// The one-pass update against the composed one, chained over a few steps with the same gradients.
+    #[test]
+    fn fused_update_matches_composed() -> anyhow::Result<()> {
+        let dev = Device::Cpu;
+        let p = AdamWParams { weight_decay: 0.1, ..Default::default() };
+        let start = Tensor::new(&[0.3f32, -1.0, 2.0, 0.0, 5.0], &dev)?;
+        let zeros = start.zeros_like()?;
+        let (mut a, mut b) = ((start.clone(), zeros.clone(), zeros.clone()), (start.clone(), zeros.clone(), zeros));
+        for s in 1..=20 {
+            let (bc1, bc2) = (1.0 - p.beta1.powi(s), 1.0 - p.beta2.powi(s));
+            let lr = cosine_lr(0.05, s as usize, 3, 20);
+            let grad = (&a.0 * 1.5)?; // d/dx of 0.75 x^2, taken at the fused trajectory for both
+            a = fused_update(&a.0, &grad, &a.1, &a.2, p, lr, bc1, bc2)?;
+            b = composed_update(&b.0, &grad, &b.1, &b.2, p, lr, bc1, bc2)?;
+        }
+        let (fused, composed) = (a.0.to_vec1::<f32>()?, b.0.to_vec1::<f32>()?);
+        assert_ne!(fused, start.to_vec1::<f32>()?, "the variable moved");
+        for (x, y) in fused.iter().zip(&composed) {
+            assert!((x - y).abs() <= 1e-5 * (1.0 + y.abs()), "fused {x} vs composed {y}");
         }
         Ok(())
     }

@@ -251,3 +251,59 @@ fn second_backward_recomputes_cols_and_agrees() {
         assert!(d < 1e-6, "second backward differs by {d}");
     }
 }
+
+/// The bias fused into the conv node: output and the gradients of x, w and the bias against conv + broadcast add.
+#[test]
+fn fused_bias_matches_broadcast_add_forward_and_backward() {
+    let cases: [(&[usize], &[usize], usize, usize); 4] = [
+        (&[3, 5, 11], &[7, 5, 3], 1, 1),
+        (&[2, 4, 9], &[6, 4, 5], 2, 2),
+        (&[2, 3, 9, 8], &[5, 3, 3, 3], 1, 2),
+        (&[1, 2, 5, 5], &[3, 2, 1, 1], 0, 1),
+    ];
+    for (i, (xs, ws, p, s)) in cases.into_iter().enumerate() {
+        let mut rng = StdRng::seed_from_u64(40 + i as u64);
+        let x = Var::from_tensor(&crate::randn(&mut rng, xs, &Device::Cpu).unwrap()).unwrap();
+        let w = Var::from_tensor(&crate::randn(&mut rng, ws, &Device::Cpu).unwrap()).unwrap();
+        let b = Var::from_tensor(&crate::randn(&mut rng, ws[0], &Device::Cpu).unwrap()).unwrap();
+        let conv2 = xs.len() == 4;
+        let fused = if conv2 {
+            conv2d_fused_with_bias(&x, &w, Some(&b), p, s)
+        } else {
+            conv1d_fused_with_bias(&x, &w, Some(&b), p, s)
+        }
+        .unwrap();
+        let plain = if conv2 { conv2d_fused(&x, &w, p, s) } else { conv1d_fused(&x, &w, p, s) }.unwrap();
+        let composed = add_channel_bias(plain, Some(b.as_tensor())).unwrap();
+        let r = crate::randn(&mut rng, fused.shape(), &Device::Cpu).unwrap();
+        let g1 = (&fused * &r).unwrap().sum_all().unwrap().backward().unwrap();
+        let g2 = (&composed * &r).unwrap().sum_all().unwrap().backward().unwrap();
+        assert!(rel_diff(&fused, &composed) < TOL, "case {i}: output");
+        for (name, v) in [("x", &x), ("w", &w), ("bias", &b)] {
+            let d = rel_diff(g1.get(v.as_tensor()).unwrap(), g2.get(v.as_tensor()).unwrap());
+            assert!(d < TOL, "case {i}: gradient of {name} differs by {d}");
+        }
+    }
+    let x = crate::randn(&mut StdRng::seed_from_u64(1), (1, 2, 5), &Device::Cpu).unwrap();
+    let w = crate::randn(&mut StdRng::seed_from_u64(2), (3, 2, 3), &Device::Cpu).unwrap();
+    let wrong = Tensor::zeros(4, DType::F32, &Device::Cpu).unwrap();
+    let err = conv1d_fused_with_bias(&x, &w, Some(&wrong), 1, 1).unwrap_err().to_string();
+    assert!(err.contains("bias"), "{err}");
+}
+
+/// A constant input (a first layer's images) skips the input gradient; the kernel gradient is unchanged.
+#[test]
+fn constant_input_gets_the_same_kernel_gradient() {
+    let mut rng = StdRng::seed_from_u64(11);
+    let x = crate::randn(&mut rng, (2, 3, 8, 7), &Device::Cpu).unwrap();
+    let w = Var::from_tensor(&crate::randn(&mut rng, (4, 3, 3, 3), &Device::Cpu).unwrap()).unwrap();
+    let xv = Var::from_tensor(&x).unwrap();
+    let dw = |input: &Tensor| {
+        let loss = conv2d_fused(input, w.as_tensor(), 1, 2).unwrap().sqr().unwrap().sum_all().unwrap();
+        let grads = loss.backward().unwrap();
+        (grads.get(w.as_tensor()).unwrap().clone(), grads.get(input).is_some())
+    };
+    let ((dw_const, has_dx_const), (dw_var, has_dx_var)) = (dw(&x), dw(xv.as_tensor()));
+    assert!(!has_dx_const && has_dx_var);
+    assert!(rel_diff(&dw_const, &dw_var) < 1e-6);
+}

@@ -4,8 +4,8 @@
 
 use candle_core::{self as candle, Module, Tensor};
 use candle_nn::{linear, Linear, VarBuilder};
-use falcon_kernels::mish;
 use falcon_kernels::nn::{Conv2d, GroupNorm};
+use falcon_kernels::{mish, relu};
 use rand::{Rng, RngCore};
 
 use super::config::{CameraConfig, PolicyConfig, VisionConfig, VisionPooling};
@@ -39,10 +39,10 @@ impl DownResBlock {
     }
 
     fn forward(&self, x: &Tensor) -> candle::Result<Tensor> {
-        let h = self.norm0.forward(&self.conv0.forward(x)?)?.relu()?;
+        let h = relu(&self.norm0.forward(&self.conv0.forward(x)?)?)?;
         let h = self.norm1.forward(&self.conv1.forward(&h)?)?;
         let s = self.norm_sc.forward(&self.shortcut.forward(x)?)?;
-        (h + s)?.relu()
+        relu(&(h + s)?)
     }
 }
 
@@ -86,7 +86,7 @@ impl VisionEncoder {
 
     pub fn forward(&self, images: &Tensor) -> candle::Result<Tensor> {
         let x = ((images * 2.0)? - 1.0)?; // [0, 1] -> [-1, 1]
-        let mut x = self.stem_norm.forward(&self.stem.forward(&x)?)?.relu()?;
+        let mut x = relu(&self.stem_norm.forward(&self.stem.forward(&x)?)?)?;
         for b in &self.blocks {
             x = b.forward(&x)?;
         }
@@ -94,7 +94,7 @@ impl VisionEncoder {
             (VisionPooling::SpatialSoftmax, Some(kp)) => spatial_softmax(&kp.forward(&x)?)?,
             _ => x.mean((2, 3))?,
         };
-        self.out.forward(&pooled)?.relu()
+        relu(&self.out.forward(&pooled)?)
     }
 
     /// Feature-map side for a given crop (for documentation and checks).

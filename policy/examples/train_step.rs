@@ -1,0 +1,56 @@
+//! Runs training steps of the shipped policy on random data (the `falcon bench kernels` workload), for
+//! profiling with `perf record`: `cargo run --release -p falcon-policy --example train_step -- 20`.
+
+use candle_core::{DType, Device, Tensor};
+use falcon_policy::model::{shipped_config, CameraConfig, DiffusionPolicy, PolicyBatch, PolicyConfig, PolicyObs};
+use rand::rngs::StdRng;
+use rand::SeedableRng;
+
+fn main() -> anyhow::Result<()> {
+    let steps: usize = std::env::args().nth(1).map(|s| s.parse()).transpose()?.unwrap_or(10);
+    let cfg = PolicyConfig {
+        cameras: vec![CameraConfig::new("wrist", 64, 56), CameraConfig::new("body", 64, 56)],
+        ..shipped_config()
+    };
+    falcon_kernels::allocator::tune_for_tensors();
+    let dev = Device::Cpu;
+    let mut rng = StdRng::seed_from_u64(0);
+    let b = 32;
+    let (varmap, policy) = DiffusionPolicy::init(&cfg, &dev)?;
+    let to = cfg.obs_horizon;
+    let images = cfg
+        .cameras
+        .iter()
+        .map(|c| Ok(falcon_kernels::randn(&mut rng, (b, to, 3, c.crop_side, c.crop_side), &dev)?.affine(0.1, 0.5)?))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let proprio = falcon_kernels::randn(&mut rng, (b, to, cfg.proprio_dim), &dev)?;
+    let actions = Tensor::zeros((b, cfg.pred_horizon, cfg.action_dim), DType::F32, &dev)?;
+    let batch = PolicyBatch { obs: PolicyObs { images, proprio, latent: None }, actions };
+    let named: Vec<(String, candle_core::Var)> = varmap.data().lock().unwrap().clone().into_iter().collect();
+    let mut opt = falcon_policy::optim::AdamW::new(named, Default::default())?;
+    let mut times = Vec::new();
+    let cpu0 = cpu_ms();
+    for _ in 0..steps {
+        let t = std::time::Instant::now();
+        let loss = policy.compute_loss(&batch, &mut rng)?;
+        opt.step(&loss.backward()?, 1e-5)?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let cpu = (cpu_ms() - cpu0) / steps as f64;
+    times.sort_by(f64::total_cmp);
+    println!(
+        "{} params, {steps} steps, median {:.1} ms wall, {cpu:.0} ms CPU per step",
+        falcon_policy::model::param_count(&varmap),
+        times[steps / 2]
+    );
+    Ok(())
+}
+
+/// User + system CPU time of this process (all threads), from /proc/self/stat: less disturbed by other load
+/// than wall time when comparing changes.
+fn cpu_ms() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let fields: Vec<&str> = stat.rsplit(')').next().unwrap_or("").split_whitespace().collect();
+    let ticks: f64 = fields.get(11..13).map_or(0.0, |f| f.iter().filter_map(|v| v.parse::<f64>().ok()).sum());
+    ticks * 10.0 // USER_HZ = 100
+}
