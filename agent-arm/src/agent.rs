@@ -29,7 +29,7 @@ pub fn run(rt: Runtime, control: Control) -> anyhow::Result<()> {
     let node = &rt.node;
     let keys = node.keys().clone();
     let clock = node.clock().clone();
-    let inputs = AgentInputs::<ArmState>::subscribe(node, &CAMERAS, keys.arm_state())?;
+    let inputs = AgentInputs::<ArmState>::subscribe(node, &CAMERAS, &rt.config.cameras, keys.arm_state())?;
     let target_pub = node.publisher::<ArmTarget>(keys.arm_target())?;
     let joint_pub = node.publisher::<ArmJointCommand>(keys.arm_joint_cmd())?;
     let kinematics = match &rt.config.agent_arm.urdf {

@@ -27,7 +27,7 @@ pub fn run(rt: Runtime, control: Control) -> anyhow::Result<()> {
     let node = &rt.node;
     let keys = node.keys().clone();
     let clock = node.clock().clone();
-    let inputs = AgentInputs::<BaseState>::subscribe(node, &CAMERAS, keys.base_state())?;
+    let inputs = AgentInputs::<BaseState>::subscribe(node, &CAMERAS, &rt.config.cameras, keys.base_state())?;
     let cmd_pub = node.publisher::<BaseCommand>(keys.base_cmd())?;
     let mut driver = BaseDriver::new(rt.config.limits.base.clone());
     let mut monitor = SafetyMonitor::new(node.role());

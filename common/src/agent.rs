@@ -6,7 +6,7 @@ use std::sync::mpsc;
 use std::time::Instant;
 
 use crate::chunk::ChunkQueue;
-use crate::config::SafetyConfig;
+use crate::config::{CameraSources, SafetyConfig};
 use crate::msg::{Camera, CameraFrame, EStop, Latent};
 use crate::safety::StopReason;
 use crate::transport::{Latest, Node, Subscription};
@@ -36,7 +36,13 @@ pub struct AgentInputs<S> {
 }
 
 impl<S: WireMessage + Clone> AgentInputs<S> {
-    pub fn subscribe(node: &Node, cameras: &[Camera], state_key: String) -> anyhow::Result<Self> {
+    /// Subscribes `cameras` from where `sources` says each comes from (native keys unless configured).
+    pub fn subscribe(
+        node: &Node,
+        cameras: &[Camera],
+        sources: &CameraSources,
+        state_key: String,
+    ) -> anyhow::Result<Self> {
         let keys = node.keys().clone();
         let (latent, s1) = node.subscribe_latest::<Latent>(keys.latent())?;
         let (state, s2) = node.subscribe_latest::<S>(state_key)?;
@@ -44,7 +50,7 @@ impl<S: WireMessage + Clone> AgentInputs<S> {
         let mut subscriptions = vec![s1, s2, s3];
         let mut slots = Vec::new();
         for &camera in cameras {
-            let (slot, sub) = node.subscribe_latest::<CameraFrame>(keys.camera(camera))?;
+            let (slot, sub) = node.subscribe_camera(camera, sources.get(camera))?;
             slots.push((camera, slot));
             subscriptions.push(sub);
         }
@@ -61,10 +67,7 @@ impl<S: WireMessage + Clone> AgentInputs<S> {
 
     /// Stop reasons from staleness (receipt time on the local clock) and estop.
     pub fn stop_reasons(&self, now_ns: u64, safety: &SafetyConfig, needs_perception: bool) -> BTreeSet<StopReason> {
-        let stale = |received: Option<u64>, timeout_ms: u64| match received {
-            Some(t) => now_ns.saturating_sub(t) > timeout_ms * 1_000_000,
-            None => true,
-        };
+        let stale = |received: Option<u64>, timeout_ms: u64| crate::safety::is_stale(received, now_ns, timeout_ms);
         let mut reasons = BTreeSet::new();
         if self.estop_engaged() {
             reasons.insert(StopReason::EStop);

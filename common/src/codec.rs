@@ -4,6 +4,9 @@
 //! Decoding never trusts its input: the length is bounded per message kind before bincode sees it, bincode
 //! itself runs with an allocation limit, trailing bytes are refused and every decoded value is validated.
 
+use bincode::de::read::Reader;
+use bincode::de::{Decode, Decoder, DecoderImpl};
+use bincode::serde::Compat;
 use serde::{de::DeserializeOwned, Serialize};
 
 use crate::msg::{
@@ -151,13 +154,42 @@ pub fn decode<T: WireMessage>(bytes: &[u8]) -> Result<T, DecodeError> {
         return Err(DecodeError::WrongKind { got: bytes[4], expected: T::KIND as u8 });
     }
     let body = &bytes[HEADER_LEN..];
-    let (msg, used): (T, usize) =
-        bincode::serde::decode_from_slice(body, config()).map_err(|e| DecodeError::Malformed(e.to_string()))?;
-    if used != body.len() {
-        return Err(DecodeError::TrailingBytes(body.len() - used));
+    let malformed = |e: bincode::error::DecodeError| DecodeError::Malformed(e.to_string());
+    let mut decoder = DecoderImpl::new(BodyReader(body), config(), ());
+    // bincode allocates a claimed string or byte-buffer length before reading it, bounded only by the limit. A
+    // valid body claims at most 8 bytes of the limit per byte it holds (a 1-byte varint u64 claims 8), so
+    // charge the rest of the limit now: a lying length fails before anything is allocated for it.
+    decoder.claim_bytes_read(BINCODE_LIMIT - (8 * body.len() + 64).min(BINCODE_LIMIT)).map_err(malformed)?;
+    let Compat(msg) = <Compat<T> as Decode<()>>::decode(&mut decoder).map_err(malformed)?;
+    let left = decoder.reader().0.len();
+    if left != 0 {
+        return Err(DecodeError::TrailingBytes(left));
     }
     msg.validate()?;
     Ok(msg)
+}
+
+/// The message body for bincode; unlike bincode's own slice reader it tells how many bytes are left.
+struct BodyReader<'a>(&'a [u8]);
+
+impl Reader for BodyReader<'_> {
+    fn read(&mut self, out: &mut [u8]) -> Result<(), bincode::error::DecodeError> {
+        if out.len() > self.0.len() {
+            return Err(bincode::error::DecodeError::UnexpectedEnd { additional: out.len() - self.0.len() });
+        }
+        let (head, rest) = self.0.split_at(out.len());
+        out.copy_from_slice(head);
+        self.0 = rest;
+        Ok(())
+    }
+
+    fn peek_read(&mut self, n: usize) -> Option<&[u8]> {
+        self.0.get(..n)
+    }
+
+    fn consume(&mut self, n: usize) {
+        self.0 = &self.0[n.min(self.0.len())..];
+    }
 }
 
 /// Rejects NaN and infinities, naming the field.

@@ -7,6 +7,8 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use crate::msg::Camera;
+
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     #[error("cannot read config {path}: {source}")]
@@ -34,6 +36,8 @@ pub struct FalconConfig {
     pub coordinator: CoordinatorSection,
     pub agent_arm: AgentSection,
     pub agent_base: AgentSection,
+    /// Where each camera's frames come from (default: the native FALCON keys).
+    pub cameras: CameraSources,
 }
 
 impl Default for FalconConfig {
@@ -48,6 +52,7 @@ impl Default for FalconConfig {
             coordinator: CoordinatorSection::default(),
             agent_arm: AgentSection::default(),
             agent_base: AgentSection::default(),
+            cameras: CameraSources::default(),
         }
     }
 }
@@ -236,6 +241,135 @@ pub struct AgentSection {
     pub urdf: Option<PathBuf>,
 }
 
+/// Per-camera frame sources, `[cameras.wrist]`, `[cameras.body]`, `[cameras.head]` (docs/ros2-cameras.md).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraSources {
+    pub wrist: CameraSource,
+    pub body: CameraSource,
+    pub head: CameraSource,
+}
+
+impl CameraSources {
+    pub fn get(&self, camera: Camera) -> &CameraSource {
+        match camera {
+            Camera::Wrist => &self.wrist,
+            Camera::Body => &self.body,
+            Camera::Head => &self.head,
+        }
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        Camera::ALL.iter().try_for_each(|&c| self.get(c).validate(c))
+    }
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CameraSourceKind {
+    /// FALCON `CameraFrame`s on `falcon/{robot}/cam/{camera}` (simulator, FALCON camera drivers).
+    #[default]
+    Native,
+    /// ROS 2 `sensor_msgs/msg/Image` CDR payloads bridged onto Zenoh.
+    Ros2,
+}
+
+/// How a ROS 2 topic reaches Zenoh, which decides its key.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RosBridge {
+    /// zenoh-bridge-ros2dds: the key is the topic name without its leading slash.
+    Ros2dds,
+    /// rmw_zenoh: `<domain_id>/<topic>/sensor_msgs::msg::dds_::Image_/<type hash>`.
+    RmwZenoh,
+}
+
+/// One camera's source. For `source = "ros2"` give either `key` (the Zenoh key expression as is) or `topic`
+/// (the ROS topic; its key follows `bridge`, default ros2dds, and `domain_id` for rmw_zenoh, default 0).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraSource {
+    pub source: CameraSourceKind,
+    pub key: Option<String>,
+    pub topic: Option<String>,
+    pub bridge: Option<RosBridge>,
+    pub domain_id: Option<u32>,
+}
+
+impl CameraSource {
+    /// The Zenoh key expression this camera is subscribed on.
+    pub fn zenoh_key(&self, keys: &crate::keys::Keys, camera: Camera) -> String {
+        match (self.source, &self.key, &self.topic) {
+            (CameraSourceKind::Native, _, _) => keys.camera(camera),
+            (CameraSourceKind::Ros2, Some(key), _) => key.clone(),
+            (CameraSourceKind::Ros2, None, topic) => {
+                let topic = topic.as_deref().unwrap_or_default();
+                match self.bridge.unwrap_or(RosBridge::Ros2dds) {
+                    RosBridge::Ros2dds => crate::msg::ros2dds_key(topic),
+                    RosBridge::RmwZenoh => crate::msg::rmw_zenoh_image_key(self.domain_id.unwrap_or(0), topic),
+                }
+            }
+        }
+    }
+
+    fn validate(&self, camera: Camera) -> Result<(), ConfigError> {
+        let field = |name: &str| format!("cameras.{}.{name}", camera.name());
+        if self.source == CameraSourceKind::Native {
+            for (name, set) in [
+                ("key", self.key.is_some()),
+                ("topic", self.topic.is_some()),
+                ("bridge", self.bridge.is_some()),
+                ("domain_id", self.domain_id.is_some()),
+            ] {
+                if set {
+                    return Err(invalid(&field(name), "only meaningful with source = \"ros2\""));
+                }
+            }
+            return Ok(());
+        }
+        match (&self.key, &self.topic) {
+            (Some(_), Some(_)) => return Err(invalid(&field("key"), "give either `key` or `topic`, not both")),
+            (None, None) => return Err(invalid(&field("topic"), "source = \"ros2\" needs a `topic` or a `key`")),
+            (Some(key), None) => {
+                if self.bridge.is_some() || self.domain_id.is_some() {
+                    return Err(invalid(&field("key"), "an explicit key takes no `bridge` or `domain_id`"));
+                }
+                if key.starts_with('/') {
+                    return Err(invalid(&field("key"), "Zenoh keys have no leading '/': drop it"));
+                }
+                zenoh::key_expr::KeyExpr::try_from(key.as_str())
+                    .map_err(|e| invalid(&field("key"), format!("`{key}` is not a Zenoh key expression: {e}")))?;
+            }
+            (None, Some(topic)) => {
+                check_ros_topic(topic).map_err(|reason| invalid(&field("topic"), reason))?;
+                if self.domain_id.is_some() && self.bridge != Some(RosBridge::RmwZenoh) {
+                    return Err(invalid(&field("domain_id"), "only used with bridge = \"rmw_zenoh\""));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A fully qualified ROS 2 topic name without substitutions: `/`-separated tokens of `[A-Za-z0-9_]`, none
+/// empty and none starting with a digit.
+fn check_ros_topic(topic: &str) -> Result<(), String> {
+    let name = topic.strip_prefix('/').unwrap_or(topic);
+    if name.is_empty() || name.len() > 256 {
+        return Err(format!("`{topic}` must be 1-256 characters"));
+    }
+    for token in name.split('/') {
+        let ok = token.chars().next().is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
+            && token.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
+        if !ok {
+            return Err(format!(
+                "`{topic}` is not a ROS topic name: tokens of [A-Za-z0-9_] not starting with a digit, separated by '/'"
+            ));
+        }
+    }
+    Ok(())
+}
+
 impl FalconConfig {
     /// Reads, parses and validates a config file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
@@ -308,6 +442,7 @@ impl FalconConfig {
         if self.coordinator.task.is_empty() {
             return Err(invalid("coordinator.task", "must name a task"));
         }
+        self.cameras.validate()?;
         Ok(())
     }
 }
@@ -335,6 +470,54 @@ mod tests {
         assert!(err.to_string().contains("limits.base.vx"), "{err}");
         let err = FalconConfig::parse("[rates]\nlatent_hz = 2.0\n", Path::new("x.toml")).unwrap_err();
         assert!(err.to_string().contains("rates.latent_hz"), "{err}");
+    }
+
+    #[test]
+    fn cameras_default_to_native_keys_and_ros_sources_map_to_bridge_keys() {
+        let keys = crate::keys::Keys::new("go2").unwrap();
+        let c = FalconConfig::default();
+        assert_eq!(c.cameras.get(Camera::Wrist).zenoh_key(&keys, Camera::Wrist), keys.camera(Camera::Wrist));
+        let text = r#"
+            [cameras.wrist]
+            source = "ros2"
+            key = "robot1/wrist/image_raw"
+            [cameras.body]
+            source = "ros2"
+            topic = "/robot1/body/image_raw"
+            [cameras.head]
+            source = "ros2"
+            topic = "/robot1/head/image_raw"
+            bridge = "rmw_zenoh"
+            domain_id = 7
+        "#;
+        let c = FalconConfig::parse(text, Path::new("x.toml")).unwrap();
+        let key = |cam: Camera| c.cameras.get(cam).zenoh_key(&keys, cam);
+        assert_eq!(key(Camera::Wrist), "robot1/wrist/image_raw");
+        assert_eq!(key(Camera::Body), "robot1/body/image_raw");
+        assert_eq!(key(Camera::Head), "7/robot1/head/image_raw/sensor_msgs::msg::dds_::Image_/*");
+        let back = FalconConfig::parse(&c.to_toml(), Path::new("printed")).unwrap();
+        assert_eq!(back, c);
+    }
+
+    #[test]
+    fn bad_camera_sources_name_the_field() {
+        for (text, field) in [
+            ("[cameras.wrist]\nsource = \"ros2\"\n", "cameras.wrist.topic"),
+            ("[cameras.body]\nkey = \"a/b\"\n", "cameras.body.key"),
+            ("[cameras.head]\nsource = \"ros2\"\nkey = \"/a/b\"\n", "cameras.head.key"),
+            ("[cameras.head]\nsource = \"ros2\"\nkey = \"a//b\"\n", "cameras.head.key"),
+            ("[cameras.head]\nsource = \"ros2\"\nkey = \"a\"\ntopic = \"b\"\n", "cameras.head.key"),
+            ("[cameras.wrist]\nsource = \"ros2\"\ntopic = \"/a/1b\"\n", "cameras.wrist.topic"),
+            ("[cameras.wrist]\nsource = \"ros2\"\ntopic = \"/a//b\"\n", "cameras.wrist.topic"),
+            ("[cameras.wrist]\nsource = \"ros2\"\ntopic = \"/a\"\ndomain_id = 1\n", "cameras.wrist.domain_id"),
+        ] {
+            let err = FalconConfig::parse(text, Path::new("x.toml")).unwrap_err().to_string();
+            assert!(err.contains(field), "{text:?}: {err}");
+        }
+        let err = FalconConfig::parse("[cameras.wrist]\nsource = \"dds\"\n", Path::new("x.toml")).unwrap_err();
+        assert!(err.to_string().contains("dds"), "{err}");
+        let err = FalconConfig::parse("[cameras.tail]\nsource = \"ros2\"\n", Path::new("x.toml")).unwrap_err();
+        assert!(err.to_string().contains("tail"), "{err}");
     }
 
     #[test]

@@ -6,6 +6,18 @@ use std::fmt;
 use crate::keys::Role;
 use crate::msg::Camera;
 
+/// Whether an input received at `received_ns` (program clock) is too old at `now_ns`: never received, older
+/// than `timeout_ms`, or received more than `timeout_ms` *after* `now_ns`. The last case is a clock that went
+/// back (a wall-clock step, a rewound simulator): the receipt time is from before the jump, so its true age is
+/// unknown and it must not count as fresh until a new message arrives. A receipt a little in the future (a
+/// message that arrived between the loop reading the clock and checking) is within the timeout and fresh.
+pub fn is_stale(received_ns: Option<u64>, now_ns: u64, timeout_ms: u64) -> bool {
+    match received_ns {
+        Some(t) => now_ns.abs_diff(t) > timeout_ms * 1_000_000,
+        None => true,
+    }
+}
+
 /// Tracks when something was last heard from, on the program's clock.
 #[derive(Debug, Clone)]
 pub struct Freshness {
@@ -28,7 +40,7 @@ impl Freshness {
 
     /// Never heard from counts as stale.
     pub fn is_fresh(&self, now_ns: u64) -> bool {
-        self.age_ns(now_ns).is_some_and(|age| age <= self.timeout_ns)
+        !is_stale(self.last_ns, now_ns, self.timeout_ns / 1_000_000)
     }
 }
 
@@ -139,6 +151,22 @@ mod tests {
         f.mark(1_000);
         assert!(f.is_fresh(1_000 + 300_000_000));
         assert!(!f.is_fresh(1_000 + 300_000_001));
+    }
+
+    #[test]
+    fn a_receipt_from_before_a_backward_clock_jump_is_stale() {
+        let received = 40_000_000_000;
+        // Just received, or arrived while the loop read its clock: fresh.
+        assert!(!is_stale(Some(received), received, 300));
+        assert!(!is_stale(Some(received), received - 1_000_000, 300));
+        // The clock went back 30 s: the old receipt must not look fresh for the next 30 s.
+        assert!(is_stale(Some(received), received - 30_000_000_000, 300));
+        // ... and forward 30 s: stale as well.
+        assert!(is_stale(Some(received), received + 30_000_000_000, 300));
+        assert!(is_stale(None, received, 300));
+        let mut f = Freshness::new(300);
+        f.mark(received);
+        assert!(!f.is_fresh(received - 30_000_000_000));
     }
 
     #[test]

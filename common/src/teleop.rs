@@ -80,7 +80,9 @@ impl ScriptInput {
                     _ => TeleopEvent::Set(key.to_string(), v),
                 });
             }
-            steps.push((Duration::from_secs_f64(t), events));
+            // A finite time can still be beyond what a Duration holds (from_secs_f64 would panic).
+            let at_time = Duration::try_from_secs_f64(t).map_err(|_| at(&format!("time {t} s is out of range")))?;
+            steps.push((at_time, events));
         }
         Ok(Self { steps, next: 0, name: name.to_string() })
     }

@@ -16,7 +16,8 @@ use zenoh::Wait;
 
 use crate::clock::Clock;
 use crate::codec::{self, DropReason, WireMessage};
-use crate::config::{FalconConfig, ZenohConfig, ZenohMode};
+use crate::config::{CameraSource, CameraSourceKind, FalconConfig, ZenohConfig, ZenohMode};
+use crate::msg::{Camera, CameraFrame};
 use crate::keys::{Keys, Role};
 
 /// Per-key receive counters.
@@ -201,6 +202,16 @@ impl Node {
         T: WireMessage,
         F: Fn(T) + Send + Sync + 'static,
     {
+        self.subscribe_decoded(key, codec::decode::<T>, on_message)
+    }
+
+    /// Like [`subscribe`](Self::subscribe) with another decoder, for payloads from outside FALCON (ROS 2
+    /// images): the same per-key drop counters and logging.
+    pub fn subscribe_decoded<T, D, F>(&self, key: String, decode: D, on_message: F) -> anyhow::Result<Subscription>
+    where
+        D: Fn(&[u8]) -> Result<T, codec::DecodeError> + Send + Sync + 'static,
+        F: Fn(T) + Send + Sync + 'static,
+    {
         let counters = self.registry.counters_for(&key);
         let label = key.clone();
         let inner = self
@@ -209,7 +220,7 @@ impl Node {
             .callback(move |sample| {
                 let bytes = sample.payload().to_bytes();
                 counters.received.fetch_add(1, Ordering::Relaxed);
-                match codec::decode::<T>(&bytes) {
+                match decode(&bytes) {
                     Ok(msg) => on_message(msg),
                     Err(e) => {
                         let n = counters.count_drop(e.drop_reason());
@@ -251,6 +262,30 @@ impl Node {
         let writer = slot.clone();
         let clock = self.clock.clone();
         let sub = self.subscribe(key, move |msg: T| writer.put(msg, clock.now_ns()))?;
+        Ok((slot, sub))
+    }
+
+    /// Subscribes one camera where the config says its frames come from: the native key, or a ROS 2 Image
+    /// topic bridged onto Zenoh (converted to RGB8, numbered in arrival order since ROS 2 headers carry no seq).
+    pub fn subscribe_camera(
+        &self,
+        camera: Camera,
+        source: &CameraSource,
+    ) -> anyhow::Result<(Latest<CameraFrame>, Subscription)> {
+        let key = source.zenoh_key(&self.keys, camera);
+        if source.source == CameraSourceKind::Native {
+            return self.subscribe_latest::<CameraFrame>(key);
+        }
+        tracing::info!(camera = camera.name(), key = %key, "camera from a ROS 2 sensor_msgs/Image topic");
+        let slot = Latest::new();
+        let writer = slot.clone();
+        let clock = self.clock.clone();
+        let seq = AtomicU64::new(0);
+        let decode = move |bytes: &[u8]| crate::msg::decode_ros_image(bytes, camera).map_err(codec::DecodeError::from);
+        let sub = self.subscribe_decoded(key, decode, move |mut frame: CameraFrame| {
+            frame.seq = seq.fetch_add(1, Ordering::Relaxed) + 1;
+            writer.put(frame, clock.now_ns());
+        })?;
         Ok((slot, sub))
     }
 

@@ -19,7 +19,7 @@ pub fn run(rt: Runtime, mut encoder: Box<dyn LatentEncoder>) -> anyhow::Result<(
     let mut subscriptions = Vec::new();
     let mut cameras: Vec<(Camera, Latest<CameraFrame>)> = Vec::new();
     for camera in Camera::ALL {
-        let (slot, sub) = node.subscribe_latest::<CameraFrame>(keys.camera(camera))?;
+        let (slot, sub) = node.subscribe_camera(camera, rt.config.cameras.get(camera))?;
         cameras.push((camera, slot));
         subscriptions.push(sub);
     }

@@ -10,7 +10,9 @@ use std::time::Instant;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use clap::Args;
-use falcon_kernels::bench::{shapes_label, standard_shapes, time_op_call, time_op_forward, torch_timings, OpTiming};
+use falcon_kernels::bench::{
+    run_torch_script, shapes_label, standard_shapes, time_op_call, time_op_forward, torch_timings, OpTiming,
+};
 use falcon_kernels::profile::{self, OpCall};
 use falcon_policy::model::{CameraConfig, DiffusionPolicy, PolicyBatch, PolicyConfig, PolicyObs};
 use rand::{rngs::StdRng, SeedableRng};
@@ -23,9 +25,15 @@ pub struct KernelBenchArgs {
     /// Skip the CLIP ViT-B/32 workload (it allocates ~600 MB of weights).
     #[arg(long)]
     pub skip_clip: bool,
-    /// The PyTorch comparison script (run only if `python3 -c 'import torch'` works).
+    /// The PyTorch comparison script for single ops (run only if the interpreter can import torch).
     #[arg(long, default_value = "scripts/bench_kernels_torch.py")]
     pub torch_script: PathBuf,
+    /// The PyTorch script for the two whole workloads (same shapes, same architecture).
+    #[arg(long, default_value = "scripts/bench_workloads_torch.py")]
+    pub torch_workloads: PathBuf,
+    /// Python interpreter with torch (e.g. a virtual environment's `bin/python`).
+    #[arg(long, env = "FALCON_PYTHON", default_value = "python3")]
+    pub python: String,
     /// Profile rows to print per workload (largest composed time first).
     #[arg(long, default_value_t = 12)]
     pub top: usize,
@@ -152,7 +160,7 @@ fn profile_table(
     Ok(())
 }
 
-fn policy_workload(args: &KernelBenchArgs) -> anyhow::Result<()> {
+fn policy_workload(args: &KernelBenchArgs, torch: Option<(f64, u64)>) -> anyhow::Result<()> {
     let cfg = PolicyConfig {
         cameras: vec![CameraConfig::new("wrist", 64, 56), CameraConfig::new("body", 64, 56)],
         ..falcon_policy::model::shipped_config()
@@ -186,13 +194,14 @@ fn policy_workload(args: &KernelBenchArgs) -> anyhow::Result<()> {
         b as f64 / whole.0 * 1e3,
         b as f64 / whole.1 * 1e3
     );
+    println!("  {}", torch_line(torch, whole.1, falcon_policy::model::param_count(&varmap)));
     profile::start();
     let _ = policy.compute_loss(&batch, &mut rng)?;
     let calls = group(profile::stop());
     profile_table("diffusion policy train step", &calls, false, args.runs, args.top, whole)
 }
 
-fn clip_workload(args: &KernelBenchArgs) -> anyhow::Result<()> {
+fn clip_workload(args: &KernelBenchArgs, torch: Option<(f64, u64)>) -> anyhow::Result<()> {
     let (ours_fused, theirs) = falcon_clip::bench::vit_b32_three_view_forward_ms(args.runs)?;
     falcon_kernels::set_fused(false);
     let composed = falcon_clip::bench::vit_b32_three_view_forward_ms(args.runs);
@@ -209,6 +218,15 @@ fn clip_workload(args: &KernelBenchArgs) -> anyhow::Result<()> {
     let model = falcon_clip::ClipModel::new(VarBuilder::from_varmap(&varmap, DType::F32, &dev), &cfg)?;
     let s = cfg.vision.image_size;
     let pixels = falcon_kernels::randn(&mut StdRng::seed_from_u64(1), (3, 3, s, s), &dev)?;
+    let vision_params: usize = varmap
+        .data()
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|(name, _)| name.starts_with("vision_model") || name.starts_with("visual_projection"))
+        .map(|(_, v)| v.elem_count())
+        .sum();
+    println!("  {}", torch_line(torch, ours_fused, vision_params));
     profile::start();
     let _ = model.image_features(&pixels)?;
     let calls = group(profile::stop());
@@ -222,14 +240,44 @@ pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {
     for call in standard_shapes() {
         rows.push(time_op_call(&call, args.runs)?);
     }
-    let torch = torch_timings(&args.torch_script, args.runs);
+    let torch = torch_timings(&args.python, &args.torch_script, args.runs);
     if torch.is_none() {
-        println!("PyTorch: not installed here (python3 cannot import torch); the torch column stays empty");
+        println!(
+            "PyTorch: `{}` cannot import torch (set --python or FALCON_PYTHON); the torch columns stay empty",
+            args.python
+        );
     }
     op_table("ops, forward + backward", &rows, torch.as_deref());
-    policy_workload(args)?;
+    let workloads = torch
+        .is_some()
+        .then(|| run_torch_script(&args.python, &args.torch_workloads, args.runs))
+        .flatten()
+        .map(|out| parse_workloads(&out))
+        .unwrap_or_default();
+    policy_workload(args, workloads.get("policy_train_step").copied())?;
     if !args.skip_clip {
-        clip_workload(args)?;
+        clip_workload(args, workloads.get("clip_vit_b32_3views").copied())?;
     }
     Ok(())
+}
+
+/// `workload -> (torch_ms, params)` from the workload script's JSON lines.
+fn parse_workloads(out: &str) -> BTreeMap<String, (f64, u64)> {
+    out.lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| Some((v["workload"].as_str()?.to_string(), (v["torch_ms"].as_f64()?, v["params"].as_u64()?))))
+        .collect()
+}
+
+/// The PyTorch line of a workload: its time, our ratio to it, and whether the ported model has our size.
+fn torch_line(torch: Option<(f64, u64)>, ours_ms: f64, our_params: usize) -> String {
+    match torch {
+        Some((ms, params)) => format!(
+            "PyTorch {ms:.0} ms (ours fused / PyTorch = {:.2}x; PyTorch model {} parameters{})",
+            ours_ms / ms,
+            params,
+            if params as usize == our_params { ", same as ours" } else { ", DIFFERENT from ours" }
+        ),
+        None => "PyTorch: not measured".to_string(),
+    }
 }

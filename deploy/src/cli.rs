@@ -75,6 +75,12 @@ pub enum Command {
     /// Benchmarks.
     #[command(subcommand)]
     Bench(Bench),
+    /// Run several roles on this machine as child processes (router first), each log line prefixed with its
+    /// role; stops them all on SIGINT/SIGTERM or when one exits. Profiles: docs/deployment.md.
+    Up(crate::up::UpArgs),
+    /// Issue the deployment's TLS certificates (a CA, one leaf per role, CN = role) and optionally the
+    /// secured Zenoh configs (mTLS + router access control); see docs/deployment-security.md.
+    Certs(crate::certs::CertsArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -119,6 +125,8 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
         Command::Bench(Bench::Latency(a)) => crate::bench_latency::run(&a),
         Command::Bench(Bench::Policy(a)) => crate::bench_policy::run(&a),
         Command::Bench(Bench::Kernels(a)) => crate::bench_kernels::run(&a),
+        Command::Up(a) => crate::up::run(&a, &args.common),
+        Command::Certs(a) => crate::certs::run(&a),
     }
 }
 

@@ -3,9 +3,12 @@
 pub mod bench_kernels;
 pub mod bench_latency;
 pub mod bench_policy;
+pub mod certs;
 pub mod cli;
 pub mod demo;
 pub mod machine;
 pub mod policy_cmds;
 pub mod roles;
+pub mod security;
 pub mod tools;
+pub mod up;

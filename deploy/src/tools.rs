@@ -10,7 +10,9 @@ use falcon_common::Role;
 /// Runs a Zenoh router (for the multi-host profile) until SIGINT/SIGTERM.
 pub fn router(mut config: FalconConfig) -> anyhow::Result<()> {
     config.zenoh.mode = ZenohMode::Router;
-    if config.zenoh.listen.is_empty() {
+    // The default listener only when no json5 file says where to listen: added on top of a secured config it
+    // would replace the file's TLS endpoint with plain TCP.
+    if config.zenoh.listen.is_empty() && config.zenoh.config_file.is_none() {
         config.zenoh.listen = vec!["tcp/0.0.0.0:7447".into()];
     }
     let rt = Runtime::start(config, Role::Tool, Shutdown::install()?)?;

@@ -205,18 +205,28 @@ pub struct TorchTiming {
     pub torch_ms: f64,
 }
 
-/// Run the PyTorch script at `script` (median of `runs`) if `python3` can import torch; `None` otherwise or
-/// when the script fails. Lines are matched to [`OpTiming`]s by `(op, shapes)`.
-pub fn torch_timings(script: &Path, runs: usize) -> Option<Vec<TorchTiming>> {
-    let has_torch = std::process::Command::new("python3").args(["-c", "import torch"]).output().ok()?.status.success();
-    if !has_torch {
+/// Whether `python` (an interpreter path or name) can import torch.
+pub fn has_torch(python: &str) -> bool {
+    std::process::Command::new(python).args(["-c", "import torch"]).output().is_ok_and(|o| o.status.success())
+}
+
+/// Stdout of `python script --runs N` if the interpreter has torch and the script succeeds.
+pub fn run_torch_script(python: &str, script: &Path, runs: usize) -> Option<String> {
+    if !has_torch(python) {
         return None;
     }
-    let out = std::process::Command::new("python3").arg(script).args(["--runs", &runs.to_string()]).output().ok()?;
+    let out = std::process::Command::new(python).arg(script).args(["--runs", &runs.to_string()]).output().ok()?;
     if !out.status.success() {
+        eprintln!("{} failed: {}", script.display(), String::from_utf8_lossy(&out.stderr));
         return None;
     }
-    Some(String::from_utf8_lossy(&out.stdout).lines().filter_map(parse_torch_line).collect())
+    Some(String::from_utf8_lossy(&out.stdout).into_owned())
+}
+
+/// Run the PyTorch op script at `script` (median of `runs`) if `python` can import torch; `None` otherwise or
+/// when the script fails. Lines are matched to [`OpTiming`]s by `(op, shapes)`.
+pub fn torch_timings(python: &str, script: &Path, runs: usize) -> Option<Vec<TorchTiming>> {
+    Some(run_torch_script(python, script, runs)?.lines().filter_map(parse_torch_line).collect())
 }
 
 /// Parse `{"op": "..", "shapes": "..", "torch_ms": 1.5}` (the script's `json.dumps`; labels have no quotes).

@@ -7,11 +7,13 @@
 use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 
+use falcon_common::msg::CameraFrame;
 use falcon_common::WireMessage;
-use mcap::read::{ChunkReader, LinearReader, Options};
-use mcap::records::Record;
+use mcap::records::{op, Record};
+use mcap::sans_io::{LinearReadEvent, LinearReader as SansIoReader, LinearReaderOptions};
 
 use crate::meta::{EpisodeMeta, METADATA_NAME};
+use crate::writer::CHUNK_MAX_BYTES;
 
 /// Why a file cannot be read as an episode. Every variant names the file.
 #[derive(Debug, thiserror::Error)]
@@ -114,11 +116,12 @@ fn read_bytes(path: PathBuf, bytes: &[u8]) -> Result<Episode, RecordError> {
     let mut chunks = 0;
     let mut footer = false;
     let mut stop: Option<String> = None;
-    let reader = match LinearReader::new_with_options(bytes, Options::IgnoreEndMagic.into()) {
-        Ok(r) => r,
-        Err(e) => return Err(RecordError::BadMetadata { path, reason: e.to_string() }),
-    };
-    for record in reader {
+    // The file's own length bounds every top-level record; chunks are opened by `read_chunk`.
+    let options = LinearReaderOptions::default()
+        .with_skip_end_magic(true)
+        .with_emit_chunks(true)
+        .with_record_length_limit(bytes.len());
+    for record in CheckedRecords::new(options, bytes) {
         let record = match record {
             Ok(r) => r,
             Err(e) => {
@@ -169,15 +172,158 @@ fn read_bytes(path: PathBuf, bytes: &[u8]) -> Result<Episode, RecordError> {
     Ok(Episode { path, meta, truncated: stop.is_some(), truncation: stop, chunks, messages })
 }
 
+/// Largest chunk our writer produces: it closes a chunk once it holds [`CHUNK_MAX_BYTES`], so one more message
+/// (at most a full camera frame) can overshoot. Bounds a chunk's uncompressed size and every record inside it.
+const MAX_CHUNK_UNCOMPRESSED: usize = 2 * CHUNK_MAX_BYTES + <CameraFrame as WireMessage>::MAX_BYTES;
+
+/// The records of one chunk, read with a length limit. mcap's own `ChunkReader` has none: it reserves whatever
+/// a corrupt chunk header or record length claims (found by record/tests/fuzz_reader.rs: one flipped bit asked
+/// for 8 EB and aborted the process), so the chunk is replayed through the sans-io reader with a limit.
+fn chunk_records(header: &mcap::records::ChunkHeader, data: &[u8]) -> Result<Vec<Record<'static>>, String> {
+    if header.uncompressed_size > MAX_CHUNK_UNCOMPRESSED as u64 {
+        let size = header.uncompressed_size;
+        return Err(format!("chunk claims {size} uncompressed bytes, limit {MAX_CHUNK_UNCOMPRESSED}"));
+    }
+    let record = chunk_record_bytes(header, data);
+    let options = LinearReaderOptions::default()
+        .with_skip_start_magic(true)
+        .with_skip_end_magic(true)
+        .with_validate_chunk_crcs(true)
+        .with_record_length_limit(MAX_CHUNK_UNCOMPRESSED);
+    CheckedRecords::new(options, &record).collect()
+}
+
+/// Records from mcap's sans-io reader, each checked before mcap parses it: mcap (through binrw) reserves a
+/// string's claimed u32 length before reading it, so a corrupt length would reserve up to 4 GiB. Records this
+/// reader does not use are skipped unparsed; the others have every length prefix checked against their body.
+struct CheckedRecords<'a> {
+    reader: SansIoReader,
+    input: &'a [u8],
+}
+
+impl<'a> CheckedRecords<'a> {
+    fn new(options: LinearReaderOptions, input: &'a [u8]) -> Self {
+        Self { reader: SansIoReader::new_with_options(options), input }
+    }
+}
+
+impl Iterator for CheckedRecords<'_> {
+    type Item = Result<Record<'static>, String>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        while let Some(event) = self.reader.next_event() {
+            match event {
+                Ok(LinearReadEvent::ReadRequest(need)) => {
+                    let n = need.min(self.input.len());
+                    self.reader.insert(n).copy_from_slice(&self.input[..n]);
+                    self.reader.notify_read(n);
+                    self.input = &self.input[n..];
+                }
+                Ok(LinearReadEvent::Record { data, opcode }) => {
+                    if !matches!(opcode, op::CHANNEL | op::MESSAGE | op::CHUNK | op::METADATA | op::FOOTER) {
+                        continue;
+                    }
+                    return Some(match check_record_lengths(opcode, data) {
+                        Ok(()) => mcap::parse_record(opcode, data).map(Record::into_owned).map_err(|e| e.to_string()),
+                        Err(reason) => Err(format!("record {opcode:#04x}: {reason}")),
+                    });
+                }
+                Err(e) => return Some(Err(e.to_string())),
+            }
+        }
+        None
+    }
+}
+
+/// Walks the length-prefixed fields of the records we parse; every claimed length must fit in the body.
+fn check_record_lengths(opcode: u8, body: &[u8]) -> Result<(), String> {
+    let mut c = FieldCursor { body, at: 0 };
+    match opcode {
+        op::CHANNEL => {
+            c.skip(2 + 2)?; // id, schema_id
+            c.string("topic")?;
+            c.string("message_encoding")?;
+            c.string_map("metadata")
+        }
+        op::METADATA => {
+            c.string("name")?;
+            c.string_map("metadata")
+        }
+        op::CHUNK => {
+            c.skip(8 + 8 + 8 + 4)?; // start, end, uncompressed_size, uncompressed_crc
+            c.string("compression")
+        }
+        _ => Ok(()), // Message and Footer have fixed fields and a rest-of-body payload.
+    }
+}
+
+struct FieldCursor<'a> {
+    body: &'a [u8],
+    at: usize,
+}
+
+impl FieldCursor<'_> {
+    fn skip(&mut self, n: usize) -> Result<(), String> {
+        if n > self.body.len() - self.at {
+            return Err(format!("record ends {} bytes early", n - (self.body.len() - self.at)));
+        }
+        self.at += n;
+        Ok(())
+    }
+
+    fn u32(&mut self, field: &str) -> Result<usize, String> {
+        let at = self.at;
+        self.skip(4).map_err(|e| format!("`{field}` length: {e}"))?;
+        Ok(u32::from_le_bytes(self.body[at..at + 4].try_into().expect("4 bytes")) as usize)
+    }
+
+    fn string(&mut self, field: &str) -> Result<(), String> {
+        let len = self.u32(field)?;
+        self.skip(len).map_err(|e| format!("`{field}` claims {len} bytes: {e}"))
+    }
+
+    /// `map<string, string>`: a u32 byte length, then key/value strings filling exactly that many bytes.
+    fn string_map(&mut self, field: &str) -> Result<(), String> {
+        let len = self.u32(field)?;
+        let end = self.at.checked_add(len).filter(|&e| e <= self.body.len());
+        let end = end.ok_or_else(|| format!("`{field}` claims {len} bytes, more than the record holds"))?;
+        let mut inner = FieldCursor { body: &self.body[..end], at: self.at };
+        while inner.at < end {
+            inner.string(field)?;
+            inner.string(field)?;
+        }
+        self.at = end;
+        Ok(())
+    }
+}
+
+/// The chunk record as it is in the file (opcode, length, header fields, compressed records).
+fn chunk_record_bytes(header: &mcap::records::ChunkHeader, data: &[u8]) -> Vec<u8> {
+    const CHUNK_OPCODE: u8 = 0x06;
+    let body_len = 8 + 8 + 8 + 4 + 4 + header.compression.len() + 8 + data.len();
+    let mut b = Vec::with_capacity(1 + 8 + body_len);
+    b.push(CHUNK_OPCODE);
+    b.extend_from_slice(&(body_len as u64).to_le_bytes());
+    b.extend_from_slice(&header.message_start_time.to_le_bytes());
+    b.extend_from_slice(&header.message_end_time.to_le_bytes());
+    b.extend_from_slice(&header.uncompressed_size.to_le_bytes());
+    b.extend_from_slice(&header.uncompressed_crc.to_le_bytes());
+    b.extend_from_slice(&(header.compression.len() as u32).to_le_bytes());
+    b.extend_from_slice(header.compression.as_bytes());
+    b.extend_from_slice(&(data.len() as u64).to_le_bytes());
+    b.extend_from_slice(data);
+    b
+}
+
 /// All messages of one complete chunk, or an error (then none of them are kept).
 fn read_chunk(
     header: mcap::records::ChunkHeader,
     data: &[u8],
     topics: &mut HashMap<u16, String>,
-) -> Result<Vec<RecordedMessage>, mcap::McapError> {
+) -> Result<Vec<RecordedMessage>, String> {
     let mut out = Vec::new();
-    for record in ChunkReader::new(header, data)? {
-        match record? {
+    for record in chunk_records(&header, data)? {
+        match record {
             Record::Channel(c) => {
                 topics.entry(c.id).or_insert(c.topic);
             }

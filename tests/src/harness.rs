@@ -186,3 +186,24 @@ pub fn wait_for<T>(timeout: Duration, mut check: impl FnMut() -> Option<T>) -> O
 pub fn first_after<T: Clone>(log: &Log<T>, since: Instant, pred: impl Fn(&T) -> bool) -> Option<(Instant, T)> {
     log.lock().unwrap().iter().find(|(t, m)| *t >= since && pred(m)).cloned()
 }
+
+impl Proc {
+    /// The child's process id (for /proc sampling and signals).
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+}
+
+/// Starts a prepared command (e.g. one wrapped in `ip netns exec`) as a [`Proc`] whose stdout and stderr go
+/// to `log`, killed when dropped like every other test program.
+pub fn spawn_logged(name: &str, mut command: Command, log: PathBuf) -> Proc {
+    let out = std::fs::File::create(&log).unwrap_or_else(|e| panic!("creating {}: {e}", log.display()));
+    let child = command
+        .env_remove("RUST_LOG")
+        .stdin(Stdio::null())
+        .stdout(out.try_clone().unwrap())
+        .stderr(out)
+        .spawn()
+        .unwrap_or_else(|e| panic!("spawning {name}: {e}"));
+    Proc { name: name.to_string(), child, log }
+}

@@ -9,6 +9,7 @@ mod command;
 mod control;
 mod latent;
 mod pose;
+mod ros_image;
 mod state;
 
 pub use camera::{Camera, CameraFrame, MAX_IMAGE_BYTES, MAX_IMAGE_SIDE};
@@ -16,4 +17,8 @@ pub use command::{ArmJointCommand, ArmTarget, BaseCommand, CommandSource, LegJoi
 pub use control::{ClockTick, EStop, EpisodeControl, StageResult};
 pub use latent::{Latent, LATENT_DIM, MAX_PHASES};
 pub use pose::Pose;
+pub use ros_image::{
+    decode_ros_image, encode_ros_image, parse_ros_image, rmw_zenoh_image_key, ros2dds_key, CdrEndian, RosEncoding,
+    RosImage, RosImageError, RosTime, MAX_ROS_IMAGE_BYTES, ROS_IMAGE_TYPE,
+};
 pub use state::{ArmState, BaseState};

@@ -1,0 +1,322 @@
+//! `falcon up` on 127.0.0.1 (real child processes of the built `falcon` binary), and the shipped deployment
+//! profiles and systemd units.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use falcon_common::config::{FalconConfig, ZenohMode};
+
+fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+}
+
+fn profiles() -> PathBuf {
+    workspace().join("deploy/profiles")
+}
+
+/// A profile of our own in a temp dir: a router on a free loopback port and clients of it.
+fn test_profile(name: &str) -> (PathBuf, String) {
+    let dir = std::env::temp_dir().join(format!("falcon-up-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let robot = format!("up-{name}-{}", std::process::id());
+    let json5 = |f: &str| profiles().join("local").join(f).display().to_string();
+    std::fs::write(
+        dir.join("router.toml"),
+        format!(
+            "robot = \"{robot}\"\n[zenoh]\nmode = \"router\"\nlisten = [\"tcp/127.0.0.1:{port}\"]\nconfig_file = \"{}\"\n",
+            json5("router.json5")
+        ),
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join("falcon.toml"),
+        format!(
+            "robot = \"{robot}\"\n[zenoh]\nmode = \"client\"\nconnect = [\"tcp/127.0.0.1:{port}\"]\nconfig_file = \"{}\"\n\
+             [safety]\nrequire_latent = false\n",
+            json5("client.json5")
+        ),
+    )
+    .unwrap();
+    (dir, robot)
+}
+
+/// `falcon up ARGS` with both output streams collected line by line as they come.
+struct Up {
+    child: Child,
+    stdout: Arc<Mutex<Vec<String>>>,
+    stderr: Arc<Mutex<Vec<String>>>,
+}
+
+impl Up {
+    fn start(args: &[&str]) -> Up {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_falcon"))
+            .arg("up")
+            .args(args)
+            .env_remove("RUST_LOG")
+            .env_remove("FALCON_CONFIG")
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let collect = |stream: Box<dyn std::io::Read + Send>| {
+            let lines: Arc<Mutex<Vec<String>>> = Arc::default();
+            let sink = lines.clone();
+            std::thread::spawn(move || {
+                for line in BufReader::new(stream).lines().map_while(Result::ok) {
+                    sink.lock().unwrap().push(line);
+                }
+            });
+            lines
+        };
+        let stdout = collect(Box::new(child.stdout.take().unwrap()));
+        let stderr = collect(Box::new(child.stderr.take().unwrap()));
+        Up { child, stdout, stderr }
+    }
+
+    fn all(&self) -> String {
+        let (o, e) = (self.stdout.lock().unwrap().join("\n"), self.stderr.lock().unwrap().join("\n"));
+        format!("stdout:\n{o}\nstderr:\n{e}")
+    }
+
+    /// Waits until some line of either stream satisfies `pred` (checks at least once).
+    fn wait_line(&self, timeout: Duration, pred: impl Fn(&str) -> bool) -> bool {
+        let start = Instant::now();
+        loop {
+            if [&self.stdout, &self.stderr].iter().any(|l| l.lock().unwrap().iter().any(|s| pred(s))) {
+                return true;
+            }
+            if start.elapsed() >= timeout {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// The pid `falcon up` reported for each role it started.
+    fn pids(&self) -> Vec<(String, u32)> {
+        self.stderr
+            .lock()
+            .unwrap()
+            .iter()
+            .filter_map(|l| {
+                let rest = l.split_once("| started ")?.1;
+                let (role, rest) = rest.split_once(" (pid ")?;
+                Some((role.to_string(), rest.split_once(')')?.0.parse().ok()?))
+            })
+            .collect()
+    }
+
+    fn wait_exit(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let start = Instant::now();
+        while start.elapsed() < timeout {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                std::thread::sleep(Duration::from_millis(100)); // the readers drain the pipes
+                return Some(status);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    }
+}
+
+impl Drop for Up {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn alive(pid: u32) -> bool {
+    // A zombie still has a /proc entry; `falcon up` reaps its children, so a stopped one has none.
+    Path::new(&format!("/proc/{pid}")).exists()
+}
+
+#[test]
+fn up_runs_the_roles_prefixes_their_logs_and_stops_all_on_sigterm() {
+    let (dir, _) = test_profile("sigterm");
+    let script = dir.join("base.teleop");
+    std::fs::write(&script, "0.0 vx=0.1\n").unwrap();
+    let base_args = format!("agent-base=--control teleop --input script:{}", script.display());
+    let mut up = Up::start(&[
+        "--profile",
+        dir.to_str().unwrap(),
+        "--roles",
+        "sim,agent-base,router",
+        "--role-args",
+        "sim=run --no-cameras --episodes 100",
+        "--role-args",
+        &base_args,
+    ]);
+    // Each child's own log lines arrive behind its role's name.
+    for role in ["router", "sim", "agent-base"] {
+        let label = format!("{role:>10} | ");
+        let seen = up.wait_line(Duration::from_secs(30), |l| l.starts_with(&label) && !l.contains("| started "));
+        assert!(seen, "no log line from {role}:\n{}", up.all());
+    }
+    let pids = up.pids();
+    assert_eq!(
+        pids.iter().map(|(r, _)| r.as_str()).collect::<Vec<_>>(),
+        ["router", "sim", "agent-base"],
+        "router first"
+    );
+    assert!(pids.iter().all(|(_, pid)| alive(*pid)), "a role is not running:\n{}", up.all());
+
+    let _ = Command::new("kill").args(["-TERM", &up.child.id().to_string()]).status();
+    let status = up.wait_exit(Duration::from_secs(30)).expect("falcon up did not stop on SIGTERM");
+    assert!(status.success(), "falcon up exited with {status}:\n{}", up.all());
+    for (role, pid) in &pids {
+        assert!(!alive(*pid), "{role} (pid {pid}) still runs after falcon up stopped");
+    }
+    assert!(up.wait_line(Duration::ZERO, |l| l.contains("every role stopped cleanly")), "{}", up.all());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_role_that_dies_stops_the_others_and_up_fails_naming_it() {
+    let (dir, _) = test_profile("dies");
+    // No policy checkpoint: the arm agent refuses to start.
+    let mut up = Up::start(&["--profile", dir.to_str().unwrap(), "--roles", "router,agent-arm"]);
+    let status = up.wait_exit(Duration::from_secs(30)).expect("falcon up kept running after a role died");
+    assert!(!status.success(), "{}", up.all());
+    let out = up.all();
+    assert!(out.contains("agent-arm exited unexpectedly"), "{out}");
+    assert!(out.contains("agent-arm | falcon-agent-arm: no arm policy"), "the child's own error, prefixed:\n{out}");
+    let pids = up.pids();
+    assert_eq!(pids.len(), 2, "{out}");
+    for (role, pid) in &pids {
+        assert!(!alive(*pid), "{role} (pid {pid}) left running:\n{out}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_requests_are_refused_by_name_before_anything_starts() {
+    let (dir, _) = test_profile("refuse");
+    let profile = dir.to_str().unwrap();
+    for (args, expect) in [
+        (vec!["--roles", "router,armm"], "unknown role `armm`"),
+        (vec!["--roles", "router,sim,router"], "role `router` is given twice"),
+        (vec!["--roles", "router", "--role-args", "sim=run"], "--role-args for `sim`, which is not in --roles"),
+        (vec!["--roles", "sim", "--role-args", "sim"], "expected ROLE=ARGS"),
+        (vec!["--roles", "sim", "--config", "/nonexistent/falcon.toml"], "role sim"),
+    ] {
+        let mut full = vec!["--profile", profile];
+        full.extend(args.iter().copied());
+        let mut up = Up::start(&full);
+        let status = up.wait_exit(Duration::from_secs(10)).expect("falcon up hung on a bad request");
+        assert!(!status.success() && up.all().contains(expect), "{args:?}: {status}\n{}", up.all());
+        assert!(up.pids().is_empty(), "{args:?} started something:\n{}", up.all());
+    }
+    let mut up = Up::start(&["--profile", "no-such-profile", "--roles", "sim"]);
+    up.wait_exit(Duration::from_secs(10)).unwrap();
+    assert!(up.all().contains("--profile `no-such-profile`"), "{}", up.all());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Paths in the profiles are relative to the repository (install) root.
+fn from_root(path: &Path) -> PathBuf {
+    if path.is_relative() {
+        workspace().join(path)
+    } else {
+        path.to_path_buf()
+    }
+}
+
+#[test]
+fn every_shipped_profile_parses_and_its_tomls_point_at_its_json5() {
+    let mut json5 = 0;
+    let mut tomls = 0;
+    for profile in ["local", "workstation-robot"] {
+        let dir = profiles().join(profile);
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            match path.extension().and_then(|e| e.to_str()) {
+                Some("json5") => {
+                    zenoh::Config::from_file(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                    json5 += 1;
+                }
+                Some("toml") => {
+                    let mut config = FalconConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
+                    let file = config.zenoh.config_file.clone().expect("every profile toml names its json5");
+                    assert!(file.starts_with(format!("deploy/profiles/{profile}")), "{}: {file:?}", path.display());
+                    config.zenoh.config_file = Some(from_root(&file));
+                    let zenoh = falcon_common::transport::zenoh_config(&config.zenoh)
+                        .unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+                    // The toml's mode wins over the json5's; they must agree so the json5 stands alone too.
+                    let json5_mode = zenoh::Config::from_file(from_root(&file)).unwrap().get_json("mode").unwrap();
+                    let mode = match config.zenoh.mode {
+                        ZenohMode::Router => "\"router\"",
+                        ZenohMode::Client => "\"client\"",
+                        ZenohMode::Peer => "\"peer\"",
+                    };
+                    assert_eq!(json5_mode, mode, "{}", path.display());
+                    assert_eq!(zenoh.get_json("mode").unwrap(), mode);
+                    let is_router = path.file_name().unwrap() == "router.toml";
+                    assert_eq!(is_router, config.zenoh.mode == ZenohMode::Router, "{}", path.display());
+                    tomls += 1;
+                }
+                _ => {}
+            }
+        }
+    }
+    assert_eq!((json5, tomls), (4, 4), "every profile has a router and a client json5 and toml");
+}
+
+#[test]
+fn systemd_units_run_real_roles_with_the_shipped_env_file() {
+    let dir = profiles().join("systemd");
+    let env = std::fs::read_to_string(dir.join("falcon.env")).unwrap();
+    let var = |name: &str| {
+        env.lines().find_map(|l| l.strip_prefix(&format!("{name}="))).unwrap_or_else(|| panic!("{name} unset"))
+    };
+    // The configs the env file names exist in the tree (installed under /opt/falcon) and parse.
+    for name in ["FALCON_CONFIG", "FALCON_ROUTER_CONFIG"] {
+        let path = var(name).strip_prefix("/opt/falcon/").expect("under the install root");
+        FalconConfig::load(&workspace().join(path)).unwrap_or_else(|e| panic!("{name}: {e}"));
+    }
+    let mut units = 0;
+    for role in ["router", "coordinator", "agent-arm", "agent-base", "record"] {
+        let unit = std::fs::read_to_string(dir.join(format!("falcon-{role}.service"))).unwrap();
+        assert!(unit.contains("EnvironmentFile=/etc/falcon/falcon.env"), "falcon-{role}");
+        assert!(unit.contains("WorkingDirectory=/opt/falcon"), "falcon-{role}");
+        let exec = unit.lines().find_map(|l| l.strip_prefix("ExecStart=")).expect("ExecStart");
+        // Run the unit's command line with the env file's values (paths mapped into this tree), asking each
+        // program to print its effective config: the subcommand and every option must be accepted.
+        let mut words: Vec<String> = Vec::new();
+        for w in exec.split_whitespace().skip(1) {
+            let value = match w.strip_prefix("${").and_then(|w| w.strip_suffix('}')).or_else(|| w.strip_prefix('$')) {
+                Some(name) => var(name).to_string(),
+                None => w.to_string(),
+            };
+            let value = value.replace("/opt/falcon/", &format!("{}/", workspace().display()));
+            // systemd splits `$VAR` at whitespace and keeps `${VAR}` one word; none of ours has inner spaces.
+            words.extend(value.split_whitespace().map(String::from));
+        }
+        let at = words.iter().position(|w| w == role).unwrap_or_else(|| panic!("falcon-{role} runs `{exec}`"));
+        let is_program = at == 0;
+        words.insert(if is_program { 1 } else { 0 }, "--print-config".into());
+        let out = Command::new(env!("CARGO_BIN_EXE_falcon"))
+            .args(&words)
+            .current_dir(workspace())
+            .env("FALCON_CONFIG", workspace().join(var("FALCON_CONFIG").strip_prefix("/opt/falcon/").unwrap()))
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success() && stdout.contains("robot = "),
+            "falcon-{role}: falcon {}\n{stdout}\n{}",
+            words.join(" "),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let mode = if role == "router" { "mode = \"router\"" } else { "mode = \"client\"" };
+        assert!(stdout.contains(mode), "falcon-{role} runs with the wrong config:\n{stdout}");
+        units += 1;
+    }
+    assert_eq!(units, 5);
+}

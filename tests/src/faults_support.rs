@@ -1,0 +1,396 @@
+//! What the fault and soak tests need beyond the harness: an in-test sensor source whose streams can be paused
+//! and whose clock can jump, a flood of hostile payloads at full speed, `/proc` sampling of a child's memory
+//! and CPU, extra observer logs, and the command lines of the simulator and the recorder.
+
+use std::collections::BTreeSet;
+use std::sync::atomic::{AtomicBool, AtomicI64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use falcon_common::codec::SCHEMA_VERSION;
+use falcon_common::config::{FalconConfig, ZenohMode};
+use falcon_common::msg::{ArmState, BaseState, Camera, CameraFrame, ClockTick, CommandSource, Latent};
+use falcon_common::transport::Node;
+use falcon_common::{Clock, Role, WireMessage};
+use rand::{Rng, SeedableRng};
+use zenoh::Wait;
+
+use crate::harness::{first_after, wait_for, Cluster, Proc};
+use crate::rig;
+
+// ---------------------------------------------------------------------------------------------------------
+// Process sampling
+
+/// Resident memory and CPU time used so far by one process, from `/proc`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ProcSample {
+    pub rss_mb: f64,
+    /// User + system CPU seconds since the process started.
+    pub cpu_s: f64,
+}
+
+fn clock_ticks_per_second() -> f64 {
+    std::process::Command::new("getconf")
+        .arg("CLK_TCK")
+        .output()
+        .ok()
+        .and_then(|o| String::from_utf8_lossy(&o.stdout).trim().parse().ok())
+        .unwrap_or(100.0)
+}
+
+/// Samples `pid`; None once the process is gone.
+pub fn sample(pid: u32) -> Option<ProcSample> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let rss_kb: f64 = status.lines().find_map(|l| l.strip_prefix("VmRSS:"))?.split_whitespace().next()?.parse().ok()?;
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Fields after the command name (which may hold spaces) start at ')'; utime and stime are fields 14 and 15.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let (utime, stime): (f64, f64) = (fields.get(11)?.parse().ok()?, fields.get(12)?.parse().ok()?);
+    Some(ProcSample { rss_mb: rss_kb / 1024.0, cpu_s: (utime + stime) / clock_ticks_per_second() })
+}
+
+/// Samples a child, panicking with its log when it has died.
+pub fn sample_proc(p: &mut Proc) -> ProcSample {
+    assert!(p.is_running(), "{} died:\n{}", p.name, p.log_tail());
+    sample(p.pid()).unwrap_or_else(|| panic!("cannot read /proc of {}", p.name))
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// An in-test sensor (and z_t) source with knobs
+
+/// What the source publishes.
+#[derive(Debug, Clone)]
+pub struct SourceOptions {
+    /// Stand-in `z_t` at this rate (it can be switched off and on later).
+    pub latent_hz: Option<f64>,
+    /// Publish simulated time on `clock` (100 Hz) and stamp everything with it, like the lockstep simulator.
+    pub sim_clock: bool,
+    pub image_side: u32,
+}
+
+impl Default for SourceOptions {
+    fn default() -> Self {
+        Self { latent_hz: None, sim_clock: false, image_side: 32 }
+    }
+}
+
+/// Simulated time at which a [`SourceOptions::sim_clock`] source starts.
+pub const SIM_START_NS: u64 = 100_000_000_000;
+
+#[derive(Default)]
+struct Knobs {
+    latent_on: AtomicBool,
+    paused: Mutex<BTreeSet<&'static str>>,
+    /// Added to every stamp (and to simulated time): a sender's clock that jumped.
+    offset_ns: AtomicI64,
+    stop: AtomicBool,
+}
+
+/// Cameras at 15/60/15 Hz, both states at 50 Hz and optionally `z_t`, from a thread of the test process, until
+/// dropped. Unlike the rig binary its streams can be paused and resumed and its clock can jump.
+pub struct SensorSource {
+    knobs: Arc<Knobs>,
+    thread: Option<JoinHandle<anyhow::Result<()>>>,
+}
+
+struct Every {
+    period: Duration,
+    next: Instant,
+}
+
+impl Every {
+    fn hz(hz: f64) -> Self {
+        Self { period: Duration::from_secs_f64(1.0 / hz), next: Instant::now() }
+    }
+    fn due(&mut self, now: Instant) -> bool {
+        if now < self.next {
+            return false;
+        }
+        self.next = (self.next + self.period).max(now);
+        true
+    }
+}
+
+/// A client node of the cluster's router, for sources and floods living in the test process.
+pub fn client_node(c: &Cluster) -> Node {
+    let mut config = FalconConfig { robot: c.robot.clone(), ..FalconConfig::default() };
+    config.zenoh.mode = ZenohMode::Client;
+    config.zenoh.connect = vec![c.endpoint()];
+    Node::open(&config, Role::Tool, Clock::Wall).expect("opening an in-test client node")
+}
+
+impl SensorSource {
+    pub fn start(c: &Cluster, options: SourceOptions) -> Self {
+        let knobs = Arc::new(Knobs::default());
+        knobs.latent_on.store(options.latent_hz.is_some(), Ordering::SeqCst);
+        let node = client_node(c);
+        let thread = {
+            let knobs = knobs.clone();
+            std::thread::spawn(move || publish_loop(&node, &options, &knobs))
+        };
+        Self { knobs, thread: Some(thread) }
+    }
+
+    pub fn pause(&self, camera: Camera) {
+        self.knobs.paused.lock().unwrap().insert(camera.name());
+    }
+
+    pub fn resume(&self, camera: Camera) {
+        self.knobs.paused.lock().unwrap().remove(camera.name());
+    }
+
+    pub fn set_latent(&self, on: bool) {
+        self.knobs.latent_on.store(on, Ordering::SeqCst);
+    }
+
+    /// Makes the source's clock jump by `delta_ns` (forward when positive).
+    pub fn jump_clock(&self, delta_ns: i64) {
+        self.knobs.offset_ns.fetch_add(delta_ns, Ordering::SeqCst);
+    }
+}
+
+impl Drop for SensorSource {
+    fn drop(&mut self) {
+        self.knobs.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            match t.join() {
+                Ok(Err(e)) if !std::thread::panicking() => panic!("sensor source failed: {e:#}"),
+                _ => {}
+            }
+        }
+    }
+}
+
+fn publish_loop(node: &Node, options: &SourceOptions, knobs: &Knobs) -> anyhow::Result<()> {
+    let keys = node.keys().clone();
+    let mut cams = Vec::new();
+    for camera in Camera::ALL {
+        let hz = if camera == Camera::Body { 60.0 } else { 15.0 };
+        cams.push((camera, node.publisher::<CameraFrame>(keys.camera(camera))?, Every::hz(hz)));
+    }
+    let arm = node.publisher::<ArmState>(keys.arm_state())?;
+    let base = node.publisher::<BaseState>(keys.base_state())?;
+    let latent = node.publisher::<Latent>(keys.latent())?;
+    let clock = node.publisher::<ClockTick>(keys.clock())?;
+    let mut states = Every::hz(50.0);
+    let mut ticks = Every::hz(100.0);
+    let mut z = Every::hz(options.latent_hz.unwrap_or(1.0));
+    let started = Instant::now();
+    let mut seq = 0u64;
+    while !knobs.stop.load(Ordering::SeqCst) {
+        let now = Instant::now();
+        let offset = knobs.offset_ns.load(Ordering::SeqCst);
+        let base_ns = if options.sim_clock {
+            SIM_START_NS + started.elapsed().as_nanos() as u64
+        } else {
+            falcon_common::clock::wall_ns()
+        };
+        let stamp = base_ns.saturating_add_signed(offset);
+        seq += 1;
+        if options.sim_clock && ticks.due(now) {
+            clock.put(&ClockTick { sim_time_ns: stamp, step: seq })?;
+        }
+        for (camera, publisher, every) in cams.iter_mut() {
+            if every.due(now) && !knobs.paused.lock().unwrap().contains(camera.name()) {
+                publisher.put(&rig::camera_frame(*camera, seq, stamp, options.image_side))?;
+            }
+        }
+        if states.due(now) {
+            arm.put(&rig::arm_state(seq, stamp))?;
+            base.put(&rig::base_state(seq, stamp))?;
+        }
+        if z.due(now) && knobs.latent_on.load(Ordering::SeqCst) {
+            latent.put(&rig::latent(seq, stamp))?;
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// Flood
+
+/// What a flood sent.
+#[derive(Debug, Clone, Default)]
+pub struct FloodStats {
+    pub sent: u64,
+    pub oversized: u64,
+    pub bytes: u64,
+    pub secs: f64,
+}
+
+/// One byte over the size limit of the message kind `key` carries, with a valid header: refused on length.
+fn oversized(c: &Cluster, key: &str) -> Vec<u8> {
+    use falcon_common::codec::MessageKind as K;
+    use falcon_common::msg::*;
+    let keys = c.observer.node.keys();
+    let kind = keys.kind_of(key).unwrap_or(K::Latent);
+    let max = match kind {
+        K::Latent => Latent::MAX_BYTES,
+        K::CameraFrame => CameraFrame::MAX_BYTES,
+        K::ArmState => ArmState::MAX_BYTES,
+        K::BaseState => BaseState::MAX_BYTES,
+        K::BaseCommand => BaseCommand::MAX_BYTES,
+        K::ArmTarget => ArmTarget::MAX_BYTES,
+        K::ArmJointCommand => ArmJointCommand::MAX_BYTES,
+        K::LegJointCommand => LegJointCommand::MAX_BYTES,
+        K::EStop => EStop::MAX_BYTES,
+        K::Episode => EpisodeControl::MAX_BYTES,
+        K::Clock => ClockTick::MAX_BYTES,
+    };
+    let mut b = vec![0x5A; max + 1];
+    b[..2].copy_from_slice(b"FZ");
+    b[2..4].copy_from_slice(&SCHEMA_VERSION.to_le_bytes());
+    b[4] = kind as u8;
+    b
+}
+
+/// Publishes oversized and malformed payloads on every key in `keys`, back to back with no pause, for
+/// `duration`. Camera-sized blobs (8 MiB) go out every 250 ms per key, so loopback carries the rest at full speed too.
+pub fn flood(c: &Cluster, keys: &[String], duration: Duration, seed: u64) -> anyhow::Result<FloodStats> {
+    let node = client_node(c);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let valid = falcon_common::encode(&rig::latent(1, 1))?;
+    let targets = keys
+        .iter()
+        .map(|k| {
+            let p = node.session().declare_publisher(k.clone()).wait().map_err(|e| anyhow::anyhow!("{k}: {e}"))?;
+            Ok((p, oversized(c, k)))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let mut stats = FloodStats::default();
+    let start = Instant::now();
+    let mut next_big = start;
+    while start.elapsed() < duration {
+        let big_due = Instant::now() >= next_big;
+        if big_due {
+            next_big += Duration::from_millis(250);
+        }
+        for (publisher, big) in &targets {
+            if big.len() < (1 << 20) || big_due {
+                publisher.put(big.clone()).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
+                stats.sent += 1;
+                stats.oversized += 1;
+                stats.bytes += big.len() as u64;
+            }
+            let mut bad = rig::garbage(&mut rng, &valid);
+            if bad.len() > (1 << 20) {
+                bad.truncate(rng.random_range(0..64));
+            }
+            stats.bytes += bad.len() as u64;
+            publisher.put(bad).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
+            stats.sent += 1;
+        }
+    }
+    stats.secs = start.elapsed().as_secs_f64();
+    Ok(stats)
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// Observing more keys, and the other programs' command lines
+
+/// Arrivals on one key with their local times.
+pub type Log<T> = Arc<Mutex<Vec<(Instant, T)>>>;
+
+/// Logs every valid message on `key` seen by the cluster's router node; keep the returned subscription.
+pub fn watch<T: WireMessage>(c: &Cluster, key: String) -> (Log<T>, falcon_common::transport::Subscription) {
+    let log: Log<T> = Arc::default();
+    let writer = log.clone();
+    let sub = c.observer.node.subscribe(key, move |m: T| writer.lock().unwrap().push((Instant::now(), m))).unwrap();
+    (log, sub)
+}
+
+/// Messages of `log` that arrived in `[from, to)`.
+pub fn between<T: Clone>(log: &Log<T>, from: Instant, to: Instant) -> Vec<T> {
+    log.lock().unwrap().iter().filter(|(t, _)| *t >= from && *t < to).map(|(_, m)| m.clone()).collect()
+}
+
+/// `falcon-sim run` in realtime for one task, small images, `episodes` episodes.
+pub fn spawn_sim(c: &mut Cluster, episodes: u64, image_side: u32) -> Proc {
+    let (episodes, side) = (episodes.to_string(), image_side.to_string());
+    c.spawn(
+        "falcon-sim",
+        &["run", "--task", "t1", "--mode", "realtime", "--episodes", &episodes, "--image-size", &side],
+    )
+}
+
+/// `falcon record --out DIR`.
+pub fn spawn_recorder(c: &mut Cluster, out: &std::path::Path) -> Proc {
+    let out = out.display().to_string();
+    c.spawn("falcon", &["record", "--out", &out])
+}
+
+/// The named program's introspection status field, when it answers.
+pub fn status_field(c: &Cluster, role: Role, field: &str) -> Option<serde_json::Value> {
+    c.observer.report(role).map(|r| r.status[field].clone())
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// What the drivers are doing, as the router sees it
+
+/// Default z_t (and camera) timeout, 300 ms, plus 100 ms for delivery and the driver's tick.
+pub const SAFE_STOP_BUDGET: Duration = Duration::from_millis(400);
+
+pub const ARM: &str = "falcon-agent-arm";
+pub const BASE: &str = "falcon-agent-base";
+pub const COORD: &str = "falcon-coordinator";
+
+/// Both agents with constant policy doubles (base vx=0.2, wz=0.1), plus `extra` arguments for each.
+pub fn spawn_agents(c: &mut Cluster, extra: &[&str]) -> (Proc, Proc) {
+    let arm = c.spawn(ARM, &[&["--policy-double", "x=0.35,z=0.28"], extra].concat());
+    let base = spawn_base(c, extra);
+    (arm, base)
+}
+
+pub fn spawn_base(c: &mut Cluster, extra: &[&str]) -> Proc {
+    c.spawn(BASE, &[&["--policy-double", "vx=0.2,wz=0.1"], extra].concat())
+}
+
+pub fn spawn_coordinator(c: &mut Cluster) -> Proc {
+    c.spawn(COORD, &["--encoder-double", "phases=4"])
+}
+
+/// First policy-driven base command after `since`.
+pub fn base_driving(c: &Cluster, since: Instant) -> Option<Instant> {
+    first_after(&c.observer.base_cmds, since, |m| m.source == CommandSource::Policy && (m.vx - 0.2).abs() < 1e-6)
+        .map(|(t, _)| t)
+}
+
+pub fn arm_driving(c: &Cluster, since: Instant) -> Option<Instant> {
+    first_after(&c.observer.arm_targets, since, |m| m.source == CommandSource::Policy).map(|(t, _)| t)
+}
+
+/// First zero-velocity safety hold of the base after `since`.
+pub fn base_holding(c: &Cluster, since: Instant) -> Option<Instant> {
+    first_after(&c.observer.base_cmds, since, |m| {
+        m.source == CommandSource::SafetyHold && m.vx == 0.0 && m.vy == 0.0 && m.wz == 0.0
+    })
+    .map(|(t, _)| t)
+}
+
+pub fn arm_holding(c: &Cluster, since: Instant) -> Option<Instant> {
+    first_after(&c.observer.arm_targets, since, |m| m.source == CommandSource::SafetyHold).map(|(t, _)| t)
+}
+
+pub fn both_driving(c: &Cluster, since: Instant, timeout: Duration) -> bool {
+    wait_for(timeout, || Some(()).filter(|_| base_driving(c, since).is_some() && arm_driving(c, since).is_some()))
+        .is_some()
+}
+
+/// Waits for both agents to hold after `since`; returns how long each took. Panics past `timeout`.
+pub fn both_hold_within(c: &Cluster, since: Instant, timeout: Duration) -> (Duration, Duration) {
+    let base = wait_for(timeout, || base_holding(c, since)).expect("the base never held");
+    let arm = wait_for(timeout, || arm_holding(c, since)).expect("the arm never held");
+    (base - since, arm - since)
+}
+
+/// Deletes a directory (recordings) however the test ends.
+pub struct RemoveOnDrop(pub std::path::PathBuf);
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
