@@ -17,8 +17,8 @@ use zenoh::Wait;
 use crate::clock::Clock;
 use crate::codec::{self, DropReason, WireMessage};
 use crate::config::{CameraSource, CameraSourceKind, FalconConfig, ZenohConfig, ZenohMode};
-use crate::msg::{Camera, CameraFrame};
 use crate::keys::{Keys, Role};
+use crate::msg::{Camera, CameraFrame};
 
 /// Per-key receive counters.
 #[derive(Debug, Default)]

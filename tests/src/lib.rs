@@ -3,6 +3,6 @@
 
 pub mod faults_support;
 pub mod harness;
-pub mod rig;
 pub mod netns;
 pub mod relay;
+pub mod rig;
