@@ -89,6 +89,7 @@ fn forward(call: &OpCall, t: &[Tensor]) -> candle::Result<Tensor> {
         "gelu" => crate::gelu(&t[0]),
         "quick_gelu" => crate::quick_gelu(&t[0]),
         "silu" => crate::silu(&t[0]),
+        "relu" => crate::relu(&t[0]),
         "softmax" => crate::softmax_last_dim(&t[0]),
         "film" => crate::film(&t[0], &t[1], &t[2]),
         "conv1d" => crate::conv1d(&t[0], &t[1], param(call, 0, 0), param(call, 1, 1)),
@@ -275,6 +276,54 @@ mod tests {
         for call in &inference {
             let t = time_op_forward(call, 1)?;
             assert!(t.composed_ms >= 0.0 && t.fused_ms >= 0.0, "{t:?}");
+        }
+        Ok(())
+    }
+
+    /// Every op name a kernel records into profiles (`record("name", ..)` in this crate's sources) must be
+    /// one the benchmark can replay: a profile table of a workload otherwise fails on its first new op.
+    #[test]
+    fn every_recorded_op_can_be_replayed() -> candle::Result<()> {
+        let sources = [
+            include_str!("activation.rs"),
+            include_str!("attention.rs"),
+            include_str!("conv.rs"),
+            include_str!("film.rs"),
+            include_str!("linear.rs"),
+            include_str!("norm.rs"),
+            include_str!("softmax.rs"),
+        ];
+        const NEEDLE: &str = "record(\"";
+        let mut names: Vec<&str> = sources
+            .iter()
+            .flat_map(|s| s.match_indices(NEEDLE).map(move |(i, _)| &s[i + NEEDLE.len()..]))
+            .filter_map(|rest| rest.split('"').next())
+            .collect();
+        names.sort_unstable();
+        names.dedup();
+        assert!(names.len() >= 10, "found only {names:?}");
+        for name in names {
+            let call = match name {
+                "conv1d" => OpCall { op: "conv1d", shapes: vec![vec![2, 3, 9], vec![4, 3, 3]], params: vec![1, 1] },
+                "conv2d" => {
+                    OpCall { op: "conv2d", shapes: vec![vec![2, 3, 6, 6], vec![4, 3, 3, 3]], params: vec![1, 1] }
+                }
+                "linear" => OpCall { op: "linear", shapes: vec![vec![6, 8], vec![8, 5]], params: vec![1, 1] },
+                "attention" => OpCall { op: "attention", shapes: vec![vec![6, 3 * 8]], params: vec![2, 3, 2] },
+                "group_norm" => {
+                    OpCall { op: "group_norm", shapes: vec![vec![2, 4, 5], vec![4], vec![4]], params: vec![2] }
+                }
+                "layer_norm" => {
+                    OpCall { op: "layer_norm", shapes: vec![vec![2, 3, 8], vec![8], vec![8]], params: vec![] }
+                }
+                "film" => OpCall { op: "film", shapes: vec![vec![2, 4, 5], vec![2, 4], vec![2, 4]], params: vec![] },
+                other => OpCall { op: other, shapes: vec![vec![3, 7]], params: vec![] },
+            };
+            let inputs = input_shapes(&call)?
+                .iter()
+                .map(|s| Tensor::zeros(s.as_slice(), candle::DType::F32, &Device::Cpu))
+                .collect::<candle::Result<Vec<_>>>()?;
+            forward(&call, &inputs).map_err(|e| candle::Error::Msg(format!("recorded op {name}: {e}")))?;
         }
         Ok(())
     }
