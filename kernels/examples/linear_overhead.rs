@@ -19,10 +19,30 @@ fn main() {
         let ws = wt.flatten_all().unwrap().to_vec1::<f32>().unwrap();
         let mut dst = vec![0f32; m * n];
         let raw = |dst: &mut Vec<f32>, read: bool| unsafe {
-            gemm(m, n, k, dst.as_mut_ptr(), 1, n as isize, read, xs.as_ptr(), 1, k as isize, ws.as_ptr(), 1,
-                n as isize, if read { 1.0 } else { 0.0 }, 1.0, false, false, false, Parallelism::Rayon(2))
+            gemm(
+                m,
+                n,
+                k,
+                dst.as_mut_ptr(),
+                1,
+                n as isize,
+                read,
+                xs.as_ptr(),
+                1,
+                k as isize,
+                ws.as_ptr(),
+                1,
+                n as isize,
+                if read { 1.0 } else { 0.0 },
+                1.0,
+                false,
+                false,
+                false,
+                Parallelism::Rayon(2),
+            )
         };
-        let names = ["candle matmul", "linear", "linear+bias", "linear+bias+res", "gemm", "gemm read dst", "alloc+gemm"];
+        let names =
+            ["candle matmul", "linear", "linear+bias", "linear+bias+res", "gemm", "gemm read dst", "alloc+gemm"];
         let mut t: Vec<Vec<f64>> = vec![Vec::new(); names.len()];
         for rep in 0..31 {
             for (i, times) in t.iter_mut().enumerate() {
