@@ -1,4 +1,4 @@
-//! glibc malloc settings for tensor workloads.
+//! glibc malloc settings (and candle's worker spinning) for tensor workloads.
 //!
 //! Every candle op allocates its output, and the large ones (attention scores, MLP activations, im2col
 //! columns: 0.5-30 MB) land above glibc's mmap threshold or at the top of the heap, which glibc hands back to
@@ -11,11 +11,24 @@ pub const MMAP_THRESHOLD: usize = 32 << 20;
 /// Free memory kept at the top of the heap before glibc trims it.
 pub const TRIM_THRESHOLD: usize = 512 << 20;
 
+/// How many `pause` rounds candle's element-wise worker spins after each op before it parks (candle's default
+/// is 25,000, about a millisecond). On a machine with as many cores as worker threads, that spinning takes the
+/// core from the gemm and fused-kernel threads that run next: a training step spent 8% of its CPU time in it
+/// (`perf`), and 100 rounds cut its CPU time by about 10% (`policy/examples/train_step.rs`).
+pub const CANDLE_SPIN_LIMIT: u32 = 100;
+
 /// Applies the settings once per process (later calls do nothing). Returns whether glibc accepted them; on
-/// other C libraries it does nothing and returns `false`. Programs call it at start-up, before heavy work.
+/// other C libraries it does nothing and returns `false`. Programs call it at start-up, before heavy work and
+/// before other threads start: it also sets `CANDLE_BARRIER_POOL_SPIN_LIMIT` (unless the environment already
+/// does), which candle reads when its first element-wise op builds its worker pool.
 pub fn tune_for_tensors() -> bool {
     static APPLIED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *APPLIED.get_or_init(apply)
+    *APPLIED.get_or_init(|| {
+        if std::env::var_os("CANDLE_BARRIER_POOL_SPIN_LIMIT").is_none() {
+            std::env::set_var("CANDLE_BARRIER_POOL_SPIN_LIMIT", CANDLE_SPIN_LIMIT.to_string());
+        }
+        apply()
+    })
 }
 
 #[cfg(all(target_os = "linux", target_env = "gnu"))]
@@ -44,5 +57,6 @@ mod tests {
             assert!(!applied);
         }
         assert_eq!(super::tune_for_tensors(), applied, "idempotent");
+        assert!(std::env::var("CANDLE_BARRIER_POOL_SPIN_LIMIT").is_ok(), "the spin limit is set");
     }
 }
