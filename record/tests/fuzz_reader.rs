@@ -9,9 +9,9 @@ mod common;
 
 #[path = "../../fuzz/src/episode.rs"]
 mod episode;
+#[path = "../../fuzz/src/heap.rs"]
+mod heap;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
@@ -22,53 +22,6 @@ use falcon_common::Keys;
 use falcon_record::{EpisodeMeta, EpisodeReader, EpisodeWriter};
 use proptest::prelude::*;
 use proptest::test_runner::Config as ProptestConfig;
-
-/// Counts live heap bytes per thread and the peak since the last reset.
-struct CountingAllocator;
-
-thread_local! {
-    static LIVE: Cell<isize> = const { Cell::new(0) };
-    static PEAK: Cell<isize> = const { Cell::new(0) };
-}
-
-fn track(delta: isize) {
-    let _ = LIVE.try_with(|live| {
-        let now = live.get() + delta;
-        live.set(now);
-        let _ = PEAK.try_with(|peak| peak.set(peak.get().max(now)));
-    });
-}
-
-unsafe impl GlobalAlloc for CountingAllocator {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let p = System.alloc(layout);
-        if !p.is_null() {
-            track(layout.size() as isize);
-        }
-        p
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        let p = System.alloc_zeroed(layout);
-        if !p.is_null() {
-            track(layout.size() as isize);
-        }
-        p
-    }
-    unsafe fn dealloc(&self, p: *mut u8, layout: Layout) {
-        System.dealloc(p, layout);
-        track(-(layout.size() as isize));
-    }
-    unsafe fn realloc(&self, p: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        let q = System.realloc(p, layout, new_size);
-        if !q.is_null() {
-            track(new_size as isize - layout.size() as isize);
-        }
-        q
-    }
-}
-
-#[global_allocator]
-static ALLOCATOR: CountingAllocator = CountingAllocator;
 
 /// The heap reading a file of `len` bytes may take: a few copies of the file (read, payloads), one chunk
 /// buffer of at most the largest chunk the writer makes (whatever a corrupt header claims) and zstd's context.
@@ -82,10 +35,7 @@ fn largest_chunk() -> usize {
 
 /// Reads `bytes` as an episode at `scratch`, checking the heap it took; returns whether it was accepted.
 fn read_checked(bytes: &[u8], scratch: &Path) -> bool {
-    let start = LIVE.with(Cell::get);
-    PEAK.with(|p| p.set(start));
-    let accepted = episode::episode_file(bytes, scratch);
-    let peak = (PEAK.with(Cell::get) - start).max(0) as usize;
+    let (accepted, peak) = heap::peak_heap(|| episode::episode_file(bytes, scratch));
     assert!(peak <= heap_budget(bytes.len()), "{peak} heap bytes to read a {}-byte file", bytes.len());
     accepted
 }
