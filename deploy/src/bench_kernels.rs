@@ -14,7 +14,7 @@ use falcon_kernels::bench::{
     run_torch_script, shapes_label, standard_shapes, time_op_call, time_op_forward, torch_timings, OpTiming,
 };
 use falcon_kernels::profile::{self, OpCall};
-use falcon_policy::model::{CameraConfig, DiffusionPolicy, PolicyBatch, PolicyConfig, PolicyObs};
+use falcon_policy::model::{DiffusionPolicy, PolicyBatch};
 use rand::{rngs::StdRng, SeedableRng};
 
 #[derive(Debug, Args)]
@@ -161,23 +161,14 @@ fn profile_table(
 }
 
 fn policy_workload(args: &KernelBenchArgs, torch: Option<(f64, u64)>) -> anyhow::Result<()> {
-    let cfg = PolicyConfig {
-        cameras: vec![CameraConfig::new("wrist", 64, 56), CameraConfig::new("body", 64, 56)],
-        ..falcon_policy::model::shipped_config()
-    };
+    let cfg = falcon_policy::model::synthetic::training_workload_config();
     let dev = Device::Cpu;
     let mut rng = StdRng::seed_from_u64(0);
     let b = 32;
     let (varmap, policy) = DiffusionPolicy::init(&cfg, &dev)?;
-    let to = cfg.obs_horizon;
-    let images = cfg
-        .cameras
-        .iter()
-        .map(|c| Ok(falcon_kernels::randn(&mut rng, (b, to, 3, c.crop_side, c.crop_side), &dev)?.affine(0.1, 0.5)?))
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    let proprio = falcon_kernels::randn(&mut rng, (b, to, cfg.proprio_dim), &dev)?;
+    let obs = falcon_policy::model::synthetic::random_obs(&cfg, b, &mut rng, &dev)?;
     let actions = Tensor::zeros((b, cfg.pred_horizon, cfg.action_dim), DType::F32, &dev)?;
-    let batch = PolicyBatch { obs: PolicyObs { images, proprio, latent: None }, actions };
+    let batch = PolicyBatch { obs, actions };
     let named: Vec<(String, candle_core::Var)> = varmap.data().lock().unwrap().clone().into_iter().collect();
     let mut opt = falcon_policy::optim::AdamW::new(named, Default::default())?;
     let whole = both(args.runs, || {

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
 use clap::Args;
-use falcon_policy::model::{CameraConfig, DiffusionPolicy, PolicyBatch, PolicyConfig, PolicyObs};
+use falcon_policy::model::{DiffusionPolicy, PolicyBatch, PolicyConfig, PolicyObs};
 use falcon_policy::optim::{AdamW, AdamWParams};
 use rand::{rngs::StdRng, SeedableRng};
 
@@ -31,24 +31,12 @@ fn median(mut v: Vec<f64>) -> f64 {
 fn config(args: &PolicyBenchArgs) -> anyhow::Result<PolicyConfig> {
     Ok(match &args.checkpoint {
         Some(dir) => falcon_policy::Checkpoint::load(dir, &Device::Cpu)?.meta.policy,
-        None => PolicyConfig {
-            cameras: vec![CameraConfig::new("wrist", 64, 56), CameraConfig::new("body", 64, 56)],
-            ..falcon_policy::model::shipped_config()
-        },
+        None => falcon_policy::model::synthetic::training_workload_config(),
     })
 }
 
 fn obs(cfg: &PolicyConfig, b: usize, rng: &mut StdRng) -> anyhow::Result<PolicyObs> {
-    let dev = Device::Cpu;
-    let to = cfg.obs_horizon;
-    let images = cfg
-        .cameras
-        .iter()
-        .map(|c| Ok(falcon_kernels::randn(rng, (b, to, 3, c.crop_side, c.crop_side), &dev)?.affine(0.1, 0.5)?))
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    let proprio = falcon_kernels::randn(rng, (b, to, cfg.proprio_dim), &dev)?;
-    let latent = (cfg.latent_dim > 0).then(|| falcon_kernels::randn(rng, (b, to, cfg.latent_dim), &dev)).transpose()?;
-    Ok(PolicyObs { images, proprio, latent })
+    Ok(falcon_policy::model::synthetic::random_obs(cfg, b, rng, &Device::Cpu)?)
 }
 
 struct Row {

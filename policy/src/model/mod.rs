@@ -6,6 +6,7 @@ pub mod config;
 pub mod ema;
 pub mod policy;
 pub mod scheduler;
+pub mod synthetic;
 pub mod unet;
 pub mod vision;
 
