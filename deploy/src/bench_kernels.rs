@@ -7,14 +7,15 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Instant;
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Device};
 use candle_nn::{VarBuilder, VarMap};
 use clap::Args;
 use falcon_kernels::bench::{
     run_torch_script, shapes_label, standard_shapes, time_op_call, time_op_forward, torch_timings, OpTiming,
 };
 use falcon_kernels::profile::{self, OpCall};
-use falcon_policy::model::{DiffusionPolicy, PolicyBatch};
+use falcon_policy::model::synthetic::TrainingStep;
+use falcon_policy::model::DiffusionPolicy;
 use rand::{rngs::StdRng, SeedableRng};
 
 #[derive(Debug, Args)]
@@ -166,16 +167,8 @@ fn policy_workload(args: &KernelBenchArgs, torch: Option<(f64, u64)>) -> anyhow:
     let mut rng = StdRng::seed_from_u64(0);
     let b = 32;
     let (varmap, policy) = DiffusionPolicy::init(&cfg, &dev)?;
-    let obs = falcon_policy::model::synthetic::random_obs(&cfg, b, &mut rng, &dev)?;
-    let actions = Tensor::zeros((b, cfg.pred_horizon, cfg.action_dim), DType::F32, &dev)?;
-    let batch = PolicyBatch { obs, actions };
-    let named: Vec<(String, candle_core::Var)> = varmap.data().lock().unwrap().clone().into_iter().collect();
-    let mut opt = falcon_policy::optim::AdamW::new(named, Default::default())?;
-    let whole = both(args.runs, || {
-        let loss = policy.compute_loss(&batch, &mut rng)?;
-        opt.step(&loss.backward()?, 1e-5)?;
-        Ok(())
-    })?;
+    let mut step = TrainingStep::new(&cfg, &varmap, b, &mut rng, &dev)?;
+    let whole = both(args.runs, || Ok(step.run(&policy, &mut rng, 1e-5)?))?;
     println!(
         "\ndiffusion policy train step ({:.2} M parameters, batch {b}, two 56 px cameras): composed {:.0} ms, fused {:.0} ms, {:.2}x; {:.1} vs {:.1} samples/s",
         falcon_policy::model::param_count(&varmap) as f64 / 1e6,
@@ -187,7 +180,7 @@ fn policy_workload(args: &KernelBenchArgs, torch: Option<(f64, u64)>) -> anyhow:
     );
     println!("  {}", torch_line(torch, whole.1, falcon_policy::model::param_count(&varmap)));
     profile::start();
-    let _ = policy.compute_loss(&batch, &mut rng)?;
+    let _ = policy.compute_loss(&step.batch, &mut rng)?;
     let calls = group(profile::stop());
     profile_table("diffusion policy train step", &calls, false, args.runs, args.top, whole)
 }

@@ -4,10 +4,10 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Device};
 use clap::Args;
-use falcon_policy::model::{DiffusionPolicy, PolicyBatch, PolicyConfig, PolicyObs};
-use falcon_policy::optim::{AdamW, AdamWParams};
+use falcon_policy::model::synthetic::TrainingStep;
+use falcon_policy::model::{DiffusionPolicy, PolicyConfig, PolicyObs};
 use rand::{rngs::StdRng, SeedableRng};
 
 #[derive(Debug, Args)]
@@ -64,17 +64,8 @@ fn measure(cfg: &PolicyConfig, args: &PolicyBenchArgs) -> anyhow::Result<Row> {
     ddpm_cfg.num_inference_steps = cfg.num_train_timesteps;
     let ddpm = DiffusionPolicy::new(candle_nn::VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu), &ddpm_cfg)?;
     let ddpm_ms = time(&mut || Ok(drop(ddpm.sample_seeded(&one, 1)?)))?;
-    let batch = PolicyBatch {
-        obs: obs(cfg, args.batch_size, &mut rng)?,
-        actions: Tensor::zeros((args.batch_size, cfg.pred_horizon, cfg.action_dim), DType::F32, &Device::Cpu)?,
-    };
-    let named: Vec<(String, candle_core::Var)> = varmap.data().lock().unwrap().clone().into_iter().collect();
-    let mut opt = AdamW::new(named, AdamWParams::default())?;
-    let step_ms = time(&mut || {
-        let loss = policy.compute_loss(&batch, &mut rng)?;
-        opt.step(&loss.backward()?, 1e-4)?;
-        Ok(())
-    })?;
+    let mut step = TrainingStep::new(cfg, &varmap, args.batch_size, &mut rng, &Device::Cpu)?;
+    let step_ms = time(&mut || Ok(step.run(&policy, &mut rng, 1e-4)?))?;
     Ok(Row { ddim_ms, ddpm_ms, step_ms })
 }
 

@@ -1,8 +1,9 @@
 //! Runs training steps of the shipped policy on random data (the `falcon bench kernels` workload), for
 //! profiling with `perf record`: `cargo run --release -p falcon-policy --example train_step -- 20`.
 
-use candle_core::{DType, Device, Tensor};
-use falcon_policy::model::{DiffusionPolicy, PolicyBatch};
+use candle_core::Device;
+use falcon_policy::model::synthetic::TrainingStep;
+use falcon_policy::model::DiffusionPolicy;
 use rand::rngs::StdRng;
 use rand::SeedableRng;
 
@@ -12,19 +13,13 @@ fn main() -> anyhow::Result<()> {
     falcon_kernels::allocator::tune_for_tensors();
     let dev = Device::Cpu;
     let mut rng = StdRng::seed_from_u64(0);
-    let b = 32;
     let (varmap, policy) = DiffusionPolicy::init(&cfg, &dev)?;
-    let obs = falcon_policy::model::synthetic::random_obs(&cfg, b, &mut rng, &dev)?;
-    let actions = Tensor::zeros((b, cfg.pred_horizon, cfg.action_dim), DType::F32, &dev)?;
-    let batch = PolicyBatch { obs, actions };
-    let named: Vec<(String, candle_core::Var)> = varmap.data().lock().unwrap().clone().into_iter().collect();
-    let mut opt = falcon_policy::optim::AdamW::new(named, Default::default())?;
+    let mut step = TrainingStep::new(&cfg, &varmap, 32, &mut rng, &dev)?;
     let mut times = Vec::new();
     let cpu0 = cpu_ms();
     for _ in 0..steps {
         let t = std::time::Instant::now();
-        let loss = policy.compute_loss(&batch, &mut rng)?;
-        opt.step(&loss.backward()?, 1e-5)?;
+        step.run(&policy, &mut rng, 1e-5)?;
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
     let cpu = (cpu_ms() - cpu0) / steps as f64;

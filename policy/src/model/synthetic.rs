@@ -1,10 +1,12 @@
 //! Synthetic inputs for benchmarks and profiling: the shipped model's training-time shapes and random
 //! observations of the right sizes (images in [0, 1]-ish, proprio and z_t standard normal).
 
-use candle_core::{Device, Result, Tensor};
-use rand::Rng;
+use candle_core::{DType, Device, Result, Tensor};
+use candle_nn::VarMap;
+use rand::{Rng, RngCore};
 
-use super::{shipped_config, CameraConfig, PolicyConfig, PolicyObs};
+use super::{shipped_config, CameraConfig, DiffusionPolicy, PolicyBatch, PolicyConfig, PolicyObs};
+use crate::optim::{AdamW, AdamWParams};
 
 /// The shipped policy as it trains: two 64 px cameras randomly cropped to 56.
 pub fn training_workload_config() -> PolicyConfig {
@@ -26,4 +28,25 @@ pub fn random_obs(cfg: &PolicyConfig, b: usize, rng: &mut impl Rng, dev: &Device
     let latent: Option<Tensor> =
         (cfg.latent_dim > 0).then(|| falcon_kernels::randn(rng, (b, to, cfg.latent_dim), dev)).transpose()?;
     Ok(PolicyObs { images, proprio, latent })
+}
+
+/// One training step on a fixed random batch: the loss of `policy`, its backward and an AdamW update of every
+/// variable in the policy's `VarMap`.
+pub struct TrainingStep {
+    pub batch: PolicyBatch,
+    opt: AdamW,
+}
+
+impl TrainingStep {
+    pub fn new(cfg: &PolicyConfig, varmap: &VarMap, b: usize, rng: &mut impl Rng, dev: &Device) -> Result<Self> {
+        let obs = random_obs(cfg, b, rng, dev)?;
+        let actions = Tensor::zeros((b, cfg.pred_horizon, cfg.action_dim), DType::F32, dev)?;
+        let vars = varmap.data().lock().unwrap_or_else(|e| e.into_inner()).clone().into_iter().collect();
+        Ok(Self { batch: PolicyBatch { obs, actions }, opt: AdamW::new(vars, AdamWParams::default())? })
+    }
+
+    pub fn run(&mut self, policy: &DiffusionPolicy, rng: &mut dyn RngCore, lr: f64) -> Result<()> {
+        let loss = policy.compute_loss(&self.batch, rng)?;
+        self.opt.step(&loss.backward()?, lr)
+    }
 }
