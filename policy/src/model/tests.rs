@@ -345,6 +345,20 @@ fn model_gradients_match_finite_differences() -> anyhow::Result<()> {
     // differences are exact enough to compare tightly.
     let vm = VarMap::new();
     let policy = DiffusionPolicy::new(VarBuilder::from_varmap(&vm, DType::F64, &Device::Cpu), &cfg)?;
+    // candle's initialisation is unseeded, and some draws put a ReLU kink inside a probe (CI failed on one):
+    // redraw every non-constant parameter from a seeded normal of the same mean and spread, so the test checks
+    // the same model every run.
+    let mut init_rng = StdRng::seed_from_u64(11);
+    let mut init: Vec<_> = vm.data().lock().unwrap().clone().into_iter().collect();
+    init.sort_by(|a, b| a.0.cmp(&b.0));
+    for (_, var) in &init {
+        let t = var.as_tensor();
+        let mean = t.mean_all()?.to_scalar::<f64>()?;
+        let sd = t.broadcast_sub(&t.mean_all()?)?.sqr()?.mean_all()?.to_scalar::<f64>()?.sqrt();
+        if sd > 0.0 {
+            var.set(&randn(&mut init_rng, t.shape(), &Device::Cpu)?.to_dtype(DType::F64)?.affine(sd, mean)?)?;
+        }
+    }
     let batch = to_f64(&fixed_batch(&cfg, 4, 7))?;
     let loss_at = |p: &DiffusionPolicy| -> anyhow::Result<f64> {
         Ok(p.compute_loss(&batch, &mut StdRng::seed_from_u64(1000))?.to_dtype(DType::F64)?.to_scalar::<f64>()?)
@@ -373,8 +387,8 @@ fn model_gradients_match_finite_differences() -> anyhow::Result<()> {
         let down = loss_at(&policy)?;
         var.set(&orig)?;
         let numeric = (up - down) / (2.0 * eps);
-        // 2% relative: a ReLU kink crossed inside the probe can shift a gradient by a few tenths of a percent (the
-        // initialisation is unseeded); the bugs this guards against were off by factors and signs.
+        // 2% relative: a ReLU kink crossed inside the probe can shift a gradient by a few tenths of a percent; the
+        // bugs this guards against were off by factors and signs.
         let tolerance = 1e-6 + 2e-2 * numeric.abs().max(analytic.abs());
         if (numeric - analytic).abs() > tolerance {
             bad.push(format!("{name}: analytic {analytic} numeric {numeric}"));
