@@ -1,6 +1,7 @@
 //! ViT-B/32 image-feature timing, ours against candle-transformers' CLIP on the same random weights, for
 //! `falcon bench kernels` and the `clip_timing` test.
 
+use std::collections::HashMap;
 use std::time::Instant;
 
 use anyhow::{bail, Result};
@@ -77,15 +78,32 @@ fn median_ms_interleaved(
     Ok((median(ta), median(tb)))
 }
 
+/// A builder over random weights that are plain tensors, not variables, as when the coordinator loads a frozen
+/// model from safetensors: variables would make every op record its backward graph (about 10% slower here).
+/// `build` creates the variables (PyTorch's initialisation) under the names it reads.
+pub fn frozen_random_weights(
+    dev: &Device,
+    build: impl FnOnce(VarBuilder) -> candle_core::Result<()>,
+) -> Result<VarBuilder<'static>> {
+    let varmap = VarMap::new();
+    build(VarBuilder::from_varmap(&varmap, DType::F32, dev))?;
+    let weights: HashMap<String, Tensor> =
+        varmap.data().lock().expect("varmap lock").iter().map(|(k, v)| (k.clone(), v.as_tensor().detach())).collect();
+    Ok(VarBuilder::from_tensors(weights, DType::F32, dev))
+}
+
 /// Median milliseconds (after one warm-up, runs alternating) of ViT-B/32 image features for three 224x224 views on the CPU:
 /// `(ours, candle_transformers)`. Only the vision tower and its projection are built (random weights).
 pub fn vit_b32_three_view_forward_ms(runs: usize) -> Result<(f64, f64)> {
     falcon_kernels::allocator::tune_for_tensors();
     let dev = Device::Cpu;
     let cfg = ClipConfig::vit_b_32();
-    let varmap = VarMap::new();
-    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
     let (d, p) = (cfg.vision.encoder.hidden_size, cfg.projection_dim);
+    let vb = frozen_random_weights(&dev, |vb| {
+        ClipVisionTransformer::new(vb.pp("vision_model"), &cfg.vision)?;
+        Linear::new(vb.pp("visual_projection"), d, p, false)?;
+        Ok(())
+    })?;
     let ours = ClipVisionTransformer::new(vb.pp("vision_model"), &cfg.vision)?;
     let ours_proj = Linear::new(vb.pp("visual_projection"), d, p, false)?;
     let ct_cfg = candle_transformers_config(&cfg)?;

@@ -14,7 +14,9 @@
 
 use candle_core::{self as candle, CpuStorage, CustomOp2, CustomOp3, Device, Layout, Shape, Tensor};
 
-use crate::cpu::{contiguous_f32, par_chunks, with_f32};
+use std::mem::MaybeUninit;
+
+use crate::cpu::{assume_init, contiguous_f32, filled_by, matmul, par_chunks, with_f32, Operand};
 use crate::use_fused;
 use std::sync::Mutex;
 
@@ -146,8 +148,13 @@ fn conv2d_fused_with_bias(
 }
 
 fn apply_conv(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, g: Geom) -> candle::Result<Tensor> {
-    let keep_cols = x.track_op() || w.track_op();
-    let op = Conv { g, keep_cols, cols: Mutex::new(None) };
+    apply_conv_in(x, w, bias, g, per_image::suits(&g))
+}
+
+/// [`apply_conv`] with the layout chosen by the caller (tests run both).
+fn apply_conv_in(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, g: Geom, per_image: bool) -> candle::Result<Tensor> {
+    let keep_cols = !per_image && (x.track_op() || w.track_op());
+    let op = Conv { g, keep_cols, per_image, cols: Mutex::new(None) };
     let (x, w) = (x.contiguous()?, w.contiguous()?);
     match bias {
         None => x.apply_op2(&w, op),
@@ -246,93 +253,114 @@ impl Geom {
     }
 }
 
-/// Unfold `x [B, C, H, W]` into `cols [C*KH*KW, B*H_out*W_out]`; padded positions stay zero.
+/// Unfold `x [B, C, H, W]` into `cols [C*KH*KW, B*H_out*W_out]`; padded positions are zero.
 fn im2col(x: &[f32], g: &Geom) -> Vec<f32> {
     let (n, hw, plane) = (g.n(), g.hw_out(), g.h * g.w);
-    let mut cols = vec![0f32; g.ckk() * n];
-    par_rows(&mut cols, n, |part, off| {
-        for (ri, row) in part.chunks_exact_mut(n).enumerate() {
-            let r = off / n + ri;
-            let (c, i, j) = (r / (g.kh * g.kw), (r / g.kw) % g.kh, r % g.kw);
-            let (w_lo, w_hi) = Geom::valid(g.wo, g.w, j, g.pw, g.sw);
-            let (h_lo, h_hi) = Geom::valid(g.ho, g.h, i, g.ph, g.sh);
-            if w_lo == w_hi {
-                continue;
-            }
-            for b in 0..g.b {
-                let xs = &x[(b * g.c + c) * plane..][..plane];
-                let dst = &mut row[b * hw..][..hw];
-                for oh in h_lo..h_hi {
-                    let x_row = &xs[(oh * g.sh + i - g.ph) * g.w..][..g.w];
-                    let d = &mut dst[oh * g.wo + w_lo..oh * g.wo + w_hi];
-                    let start = w_lo * g.sw + j - g.pw;
-                    if g.sw == 1 {
-                        d.copy_from_slice(&x_row[start..start + d.len()]);
-                    } else {
-                        for (v, s) in d.iter_mut().zip(x_row[start..].iter().step_by(g.sw)) {
-                            *v = *s;
-                        }
-                    }
+    filled_by(g.ckk() * n, |cols| {
+        par_rows(cols, n, |part, off| {
+            for (ri, row) in part.chunks_exact_mut(n).enumerate() {
+                let r = off / n + ri;
+                for b in 0..g.b {
+                    let c = r / (g.kh * g.kw);
+                    unfold_row(&x[(b * g.c + c) * plane..][..plane], g, r, &mut row[b * hw..][..hw]);
                 }
             }
+        })
+    })
+}
+
+/// Row `r = (c, i, j)` of one image's im2col: `dst[oh * W_out + ow] = plane[oh*sh + i - ph][ow*sw + j - pw]`
+/// (zero outside the plane), `plane` the image's channel `c`.
+fn unfold_row(plane: &[f32], g: &Geom, r: usize, dst: &mut [MaybeUninit<f32>]) {
+    let zero = MaybeUninit::new(0f32);
+    let (i, j) = ((r / g.kw) % g.kh, r % g.kw);
+    let (w_lo, w_hi) = Geom::valid(g.wo, g.w, j, g.pw, g.sw);
+    let (h_lo, h_hi) = Geom::valid(g.ho, g.h, i, g.ph, g.sh);
+    for (oh, d) in dst.chunks_exact_mut(g.wo).enumerate() {
+        if oh < h_lo || oh >= h_hi || w_lo == w_hi {
+            d.fill(zero);
+            continue;
         }
-    });
-    cols
+        let x_row = &plane[(oh * g.sh + i - g.ph) * g.w..][..g.w];
+        d[..w_lo].fill(zero);
+        d[w_hi..].fill(zero);
+        let start = w_lo * g.sw + j - g.pw;
+        let d = &mut d[w_lo..w_hi];
+        if g.sw == 1 {
+            let s = &x_row[start..start + d.len()];
+            // SAFETY: d and s have the same length; MaybeUninit<f32> has f32's layout.
+            unsafe { std::ptr::copy_nonoverlapping(s.as_ptr(), d.as_mut_ptr() as *mut f32, s.len()) };
+        } else {
+            for (v, s) in d.iter_mut().zip(x_row[start..].iter().step_by(g.sw)) {
+                v.write(*s);
+            }
+        }
+    }
 }
 
 /// Fold `cols [C*KH*KW, B*H_out*W_out]` back onto `[B, C, H, W]`, summing where windows overlap.
 fn col2im(cols: &[f32], g: &Geom) -> Vec<f32> {
     let (n, hw, plane) = (g.n(), g.hw_out(), g.h * g.w);
-    let mut x = vec![0f32; g.b * g.c * plane];
-    par_rows(&mut x, plane, |part, off| {
-        for (pi, xs) in part.chunks_exact_mut(plane).enumerate() {
-            let p = off / plane + pi;
-            let (b, c) = (p / g.c, p % g.c);
-            for i in 0..g.kh {
-                let (h_lo, h_hi) = Geom::valid(g.ho, g.h, i, g.ph, g.sh);
-                for j in 0..g.kw {
-                    let (w_lo, w_hi) = Geom::valid(g.wo, g.w, j, g.pw, g.sw);
-                    if w_lo == w_hi {
-                        continue;
+    filled_by(g.b * g.c * plane, |x| {
+        par_rows(x, plane, |part, off| {
+            for (pi, xs) in part.chunks_exact_mut(plane).enumerate() {
+                let p = off / plane + pi;
+                let (b, c) = (p / g.c, p % g.c);
+                fold_plane(cols, n, b * hw, c, g, xs);
+            }
+        })
+    })
+}
+
+/// Channel `c` of one image's col2im: the sum over `(i, j)` of rows `(c, i, j)` of `cols` (row stride `ld`,
+/// this image's values from column `col0`) placed back at their input positions, written to `plane`.
+fn fold_plane(cols: &[f32], ld: usize, col0: usize, c: usize, g: &Geom, plane: &mut [MaybeUninit<f32>]) {
+    // Zeroed here, one plane at a time, so the sums below find it in cache.
+    plane.fill(MaybeUninit::new(0f32));
+    // SAFETY: just initialised.
+    let xs = unsafe { assume_init(plane) };
+    for i in 0..g.kh {
+        let (h_lo, h_hi) = Geom::valid(g.ho, g.h, i, g.ph, g.sh);
+        for j in 0..g.kw {
+            let (w_lo, w_hi) = Geom::valid(g.wo, g.w, j, g.pw, g.sw);
+            if w_lo == w_hi {
+                continue;
+            }
+            let src = &cols[((c * g.kh + i) * g.kw + j) * ld + col0..][..g.hw_out()];
+            for oh in h_lo..h_hi {
+                let s = &src[oh * g.wo + w_lo..oh * g.wo + w_hi];
+                let x_row = &mut xs[(oh * g.sh + i - g.ph) * g.w..][..g.w];
+                let start = w_lo * g.sw + j - g.pw;
+                if g.sw == 1 {
+                    for (d, v) in x_row[start..start + s.len()].iter_mut().zip(s) {
+                        *d += *v;
                     }
-                    let src = &cols[((c * g.kh + i) * g.kw + j) * n + b * hw..][..hw];
-                    for oh in h_lo..h_hi {
-                        let s = &src[oh * g.wo + w_lo..oh * g.wo + w_hi];
-                        let x_row = &mut xs[(oh * g.sh + i - g.ph) * g.w..][..g.w];
-                        let start = w_lo * g.sw + j - g.pw;
-                        if g.sw == 1 {
-                            for (d, v) in x_row[start..start + s.len()].iter_mut().zip(s) {
-                                *d += *v;
-                            }
-                        } else {
-                            for (d, v) in x_row[start..].iter_mut().step_by(g.sw).zip(s) {
-                                *d += *v;
-                            }
-                        }
+                } else {
+                    for (d, v) in x_row[start..].iter_mut().step_by(g.sw).zip(s) {
+                        *d += *v;
                     }
                 }
             }
         }
-    });
-    x
+    }
 }
 
 /// `[d0, d1, inner]` -> `[d1, d0, inner]` (between the gemm layout `[C_out, B, HW]` and `[B, C_out, HW]`),
 /// adding `bias[i]` to every value of source row group `i` when given (the conv bias, `i` = output channel).
 fn swap01(src: &[f32], d0: usize, d1: usize, inner: usize, bias: Option<&[f32]>) -> Vec<f32> {
-    let mut out = vec![0f32; src.len()];
-    par_rows(&mut out, inner, |part, off| {
-        for (ri, row) in part.chunks_exact_mut(inner).enumerate() {
-            let r = off / inner + ri;
-            let (j, i) = (r / d0, r % d0);
-            let s = &src[(i * d1 + j) * inner..][..inner];
-            match bias {
-                Some(b) => row.iter_mut().zip(s).for_each(|(d, v)| *d = v + b[i]),
-                None => row.copy_from_slice(s),
+    filled_by(src.len(), |out| {
+        par_rows(out, inner, |part, off| {
+            for (ri, row) in part.chunks_exact_mut(inner).enumerate() {
+                let r = off / inner + ri;
+                let (j, i) = (r / d0, r % d0);
+                let s = &src[(i * d1 + j) * inner..][..inner];
+                let b = bias.map_or(0.0, |b| b[i]);
+                row.iter_mut().zip(s).for_each(|(d, v)| {
+                    d.write(v + b);
+                });
             }
-        }
-    });
-    out
+        })
+    })
 }
 
 /// Per-row sums of `[rows, n]` (the bias gradient from `gy [C_out, B*HW]`).
@@ -344,7 +372,7 @@ fn row_sums(m: &[f32], n: usize) -> Vec<f32> {
 const PAR_COPY_MIN: usize = 1 << 18;
 
 /// [`par_chunks`] for memory-bound loops.
-fn par_rows(out: &mut [f32], unit: usize, f: impl Fn(&mut [f32], usize) + Sync) {
+fn par_rows<T: Send>(out: &mut [T], unit: usize, f: impl Fn(&mut [T], usize) + Sync) {
     if out.len() < PAR_COPY_MIN {
         f(out, 0)
     } else {
@@ -357,7 +385,9 @@ struct Conv {
     g: Geom,
     /// Keep the forward's `cols` for the backward (only when something tracks gradients).
     keep_cols: bool,
-    cols: Mutex<Option<Tensor>>,
+    /// One image at a time ([`per_image`]) instead of the whole batch as one matrix.
+    per_image: bool,
+    cols: Mutex<Option<Vec<f32>>>,
 }
 
 impl Conv {
@@ -367,50 +397,75 @@ impl Conv {
         if x.len() != g.b * g.c * g.h * g.w || w.len() != g.c_out * g.ckk() {
             candle::bail!("conv: storage sizes do not match {g:?}");
         }
-        let cols = Tensor::from_vec(im2col(x, g), (g.ckk(), g.n()), &Device::Cpu)?;
-        let w2 = Tensor::from_slice(w, (g.c_out, g.ckk()), &Device::Cpu)?;
-        let y2 = w2.matmul(&cols)?; // [C_out, B*HW]
+        if self.per_image {
+            return Ok((CpuStorage::F32(per_image::forward(x, w, bias, g)), g.out_shape()));
+        }
+        let cols = im2col(x, g);
+        let (ckk, n) = (g.ckk(), g.n());
+        let y2 = matmul(g.c_out, n, ckk, Operand::row_major(w, ckk), Operand::row_major(&cols, n)); // [C_out, B*HW]
         if self.keep_cols {
             *self.cols.lock().unwrap_or_else(|e| e.into_inner()) = Some(cols);
         }
         // With one image `[C_out, HW]` is already the output layout; swap01 over d1 = 1 is then a copy
         // (plus the bias).
-        let y = with_f32(&y2, "conv", |y2| swap01(y2, g.c_out, g.b, g.hw_out(), bias))?;
+        let y = swap01(&y2, g.c_out, g.b, g.hw_out(), bias);
         Ok((CpuStorage::F32(y), g.out_shape()))
     }
 
-    /// `(dx, dw, gy as [C_out, B*HW])`; `dx` is `None` when `x` tracks no gradient (a first layer's input:
-    /// candle would drop it, and it is the larger half of the backward there).
+    /// `(dx, dw, db)`: `db` is the bias gradient (the output gradient summed per channel); `dx` is `None` when
+    /// `x` tracks no gradient (a first layer's input: candle would drop it, and it is the larger half of the
+    /// backward there).
     fn backward(&self, x: &Tensor, w: &Tensor, gy: &Tensor) -> candle::Result<(Option<Tensor>, Tensor, Tensor)> {
         let g = &self.g;
         let dev = &Device::Cpu;
+        let gy = gy.detach().contiguous()?;
+        let w = w.detach().contiguous()?;
+        let (dx, dw, db) = if self.per_image {
+            let want_dx = x.track_op();
+            let x = x.detach().contiguous()?;
+            with_f32(&x, "conv-bwd", |xs| {
+                with_f32(&w, "conv-bwd", |ws| {
+                    with_f32(&gy, "conv-bwd", |gys| per_image::backward(xs, ws, gys, g, want_dx))
+                })
+            })???
+        } else {
+            self.backward_batched(x, &w, &gy)?
+        };
+        let dx = dx.map(|dx| Tensor::from_vec(dx, g.in_shape(), dev)).transpose()?;
+        Ok((dx, Tensor::from_vec(dw, w.shape(), dev)?, Tensor::from_vec(db, g.c_out, dev)?))
+    }
+
+    /// The batched layout's backward: two gemms over the whole batch's `cols`.
+    #[allow(clippy::type_complexity)]
+    fn backward_batched(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        gy: &Tensor,
+    ) -> candle::Result<(Option<Vec<f32>>, Vec<f32>, Vec<f32>)> {
+        let g = &self.g;
         let kept = self.cols.lock().unwrap_or_else(|e| e.into_inner()).take();
         let cols = match kept {
             Some(cols) => cols,
-            None => Tensor::from_vec(
-                with_f32(&x.detach().contiguous()?, "conv-bwd", |x| im2col(x, g))?,
-                (g.ckk(), g.n()),
-                dev,
-            )?,
+            None => with_f32(&x.detach().contiguous()?, "conv-bwd", |x| im2col(x, g))?,
         };
-        let gy = gy.detach().contiguous()?;
-        let gy2 = if g.b == 1 {
-            gy.reshape((g.c_out, g.n()))?
-        } else {
-            Tensor::from_vec(
-                with_f32(&gy, "conv-bwd", |gy| swap01(gy, g.b, g.c_out, g.hw_out(), None))?,
-                (g.c_out, g.n()),
-                dev,
-            )?
-        };
-        let w2 = w.detach().reshape((g.c_out, g.ckk()))?;
-        let dw = gy2.matmul(&cols.t()?)?.reshape(w.shape())?;
-        if !x.track_op() {
-            return Ok((None, dw, gy2));
-        }
-        let dcols = w2.t()?.matmul(&gy2)?; // [CKK, B*HW], contiguous
-        let dx = Tensor::from_vec(with_f32(&dcols, "conv-bwd", |d| col2im(d, g))?, g.in_shape(), dev)?;
-        Ok((Some(dx), dw, gy2))
+        let (ckk, n) = (g.ckk(), g.n());
+        with_f32(gy, "conv-bwd", |gy| {
+            // [C_out, B*HW]: with one image already that layout.
+            let swapped = (g.b > 1).then(|| swap01(gy, g.b, g.c_out, g.hw_out(), None));
+            let gy2 = swapped.as_deref().unwrap_or(gy);
+            let dw = matmul(g.c_out, ckk, n, Operand::row_major(gy2, n), Operand::transposed(&cols, n));
+            drop(cols);
+            let db = row_sums(gy2, n);
+            let dx = x.track_op().then(|| {
+                with_f32(w, "conv-bwd", |w| {
+                    // [CKK, B*HW], folded back onto x.
+                    let dcols = matmul(ckk, n, g.c_out, Operand::transposed(w, ckk), Operand::row_major(gy2, n));
+                    col2im(&dcols, g)
+                })
+            });
+            Ok((dx.transpose()?, dw, db))
+        })?
     }
 }
 
@@ -468,11 +523,11 @@ impl CustomOp3 for Conv {
         _y: &Tensor,
         gy: &Tensor,
     ) -> candle::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (dx, dw, gy2) = self.backward(x, w, gy)?;
-        let db = with_f32(&gy2, "conv-bwd", |gy2| row_sums(gy2, self.g.n()))?;
-        Ok((dx, Some(dw), Some(Tensor::from_vec(db, b.shape(), &Device::Cpu)?)))
+        let (dx, dw, db) = self.backward(x, w, gy)?;
+        Ok((dx, Some(dw), Some(db.reshape(b.shape())?)))
     }
 }
 
+mod per_image;
 #[cfg(test)]
 mod tests;

@@ -1,12 +1,17 @@
 //! Shared CPU helpers: f32 slices out of candle storage and work split over threads.
 
+use std::mem::MaybeUninit;
+
 use candle_core::{self as candle, CpuStorage, Layout, Storage, Tensor};
 
 /// Below this many output values a single thread is faster than spawning.
 pub const PAR_MIN: usize = 1 << 15;
 
+/// Worker threads for the kernels: the CPUs this process may run on, read once (the query reads cgroup files,
+/// which showed in profiles when asked per op).
 pub fn threads() -> usize {
-    std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+    static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *THREADS.get_or_init(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1))
 }
 
 /// Run `f(part, offset)` over `out` split into one contiguous part per thread (a single call when small).
@@ -15,7 +20,7 @@ pub fn par_map(out: &mut [f32], f: impl Fn(&mut [f32], usize) + Sync) {
 }
 
 /// Like [`par_map`], but parts are whole multiples of `unit` values (rows, groups) so `f` never sees half a row.
-pub fn par_chunks(out: &mut [f32], unit: usize, f: impl Fn(&mut [f32], usize) + Sync) {
+pub fn par_chunks<T: Send>(out: &mut [T], unit: usize, f: impl Fn(&mut [T], usize) + Sync) {
     let threads = threads();
     let unit = unit.max(1);
     if out.len() < PAR_MIN || threads < 2 || out.len() <= unit {
@@ -51,4 +56,121 @@ pub fn with_f32<R>(t: &Tensor, op: &str, f: impl FnOnce(&[f32]) -> R) -> candle:
         Storage::Cpu(s) => Ok(f(contiguous_f32(s, layout, op)?)),
         _ => candle::bail!("{op}: only CPU tensors are supported"),
     }
+}
+
+/// A `len`-value buffer that `fill` initialises completely, without zero-filling it first (a memset of every
+/// im2col/gemm output was 8-10% of a training step).
+///
+/// `fill` must write every value: the buffer is returned as initialised.
+pub fn filled_by(len: usize, fill: impl FnOnce(&mut [MaybeUninit<f32>])) -> Vec<f32> {
+    let mut v: Vec<f32> = Vec::with_capacity(len);
+    fill(&mut v.spare_capacity_mut()[..len]);
+    // SAFETY: `fill` initialised all `len` values (its contract above).
+    unsafe { v.set_len(len) };
+    v
+}
+
+/// Views initialised `MaybeUninit` values as plain values.
+///
+/// # Safety
+/// Every value of `s` must be initialised.
+pub unsafe fn assume_init(s: &mut [MaybeUninit<f32>]) -> &mut [f32] {
+    // SAFETY: MaybeUninit<f32> has f32's layout; the caller guarantees initialisation.
+    unsafe { &mut *(s as *mut [MaybeUninit<f32>] as *mut [f32]) }
+}
+
+/// A matrix operand for [`matmul`]: values with row and column strides (a transpose is a swap of strides).
+#[derive(Clone, Copy)]
+pub struct Operand<'a> {
+    pub data: &'a [f32],
+    pub row_stride: usize,
+    pub col_stride: usize,
+}
+
+impl<'a> Operand<'a> {
+    pub fn row_major(data: &'a [f32], cols: usize) -> Self {
+        Self { data, row_stride: cols, col_stride: 1 }
+    }
+
+    /// The transpose of a row-major matrix with `cols` columns.
+    pub fn transposed(data: &'a [f32], cols: usize) -> Self {
+        Self { data, row_stride: 1, col_stride: cols }
+    }
+
+    fn spans(&self, rows: usize, cols: usize) -> bool {
+        rows == 0 || cols == 0 || (rows - 1) * self.row_stride + (cols - 1) * self.col_stride < self.data.len()
+    }
+}
+
+/// `lhs [m, k] @ rhs [k, n]` into a new row-major `[m, n]` buffer, written by the gemm without zero-filling.
+pub fn matmul(m: usize, n: usize, k: usize, lhs: Operand, rhs: Operand) -> Vec<f32> {
+    filled_by(m * n, |dst| {
+        // SAFETY: dst holds m x n values, row stride n.
+        unsafe { gemm_into(dst.as_mut_ptr() as *mut f32, n, m, n, k, lhs, rhs, false, true) }
+    })
+}
+
+/// `dst [m, n] = lhs @ rhs`, or `dst += lhs @ rhs` with `accumulate`; over all threads with `threaded`.
+/// Without `accumulate` every value of `dst` is written and none is read.
+///
+/// # Safety
+/// `dst` must be valid for `m` rows of `n` values at row stride `ld`, and initialised with `accumulate`.
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn gemm_into(
+    dst: *mut f32,
+    ld: usize,
+    m: usize,
+    n: usize,
+    k: usize,
+    lhs: Operand,
+    rhs: Operand,
+    accumulate: bool,
+    threaded: bool,
+) {
+    assert!(lhs.spans(m, k) && rhs.spans(k, n), "matmul: operands smaller than [{m}, {k}] x [{k}, {n}]");
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            for r in 0..m {
+                // SAFETY: row r of dst (the caller's contract).
+                unsafe { std::ptr::write_bytes(dst.add(r * ld), 0, n) };
+            }
+        }
+        return;
+    }
+    let parallelism =
+        if threaded && threads() > 1 { gemm::Parallelism::Rayon(threads()) } else { gemm::Parallelism::None };
+    // SAFETY: dst is valid for m x n at stride ld (the caller's contract); the operands span their shapes
+    // (asserted above). With read_dst false the gemm writes every value of dst without reading it.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst,
+            1,
+            ld as isize,
+            accumulate,
+            lhs.data.as_ptr(),
+            lhs.col_stride as isize,
+            lhs.row_stride as isize,
+            rhs.data.as_ptr(),
+            rhs.col_stride as isize,
+            rhs.row_stride as isize,
+            if accumulate { 1.0 } else { 0.0 },
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        )
+    }
+}
+
+/// Views values as possibly-uninitialised ones (always sound: only valid values are written through it).
+pub fn as_uninit(s: &mut [f32]) -> &mut [MaybeUninit<f32>] {
+    // SAFETY: same layout; MaybeUninit<f32> accepts every f32 and callers write only f32 values.
+    unsafe { &mut *(s as *mut [f32] as *mut [MaybeUninit<f32>]) }
 }

@@ -307,3 +307,36 @@ fn constant_input_gets_the_same_kernel_gradient() {
     assert!(!has_dx_const && has_dx_var);
     assert!(rel_diff(&dw_const, &dw_var) < 1e-6);
 }
+
+/// Both layouts (whole batch as one matrix, one image at a time over threads) give the same output and
+/// gradients of x, w and bias, on batches that split evenly and unevenly over the threads.
+#[test]
+fn per_image_and_batched_layouts_agree() {
+    let cases: [([usize; 4], [usize; 4], usize, usize); 4] = [
+        ([5, 3, 9, 8], [4, 3, 3, 3], 1, 1),
+        ([2, 4, 12, 12], [6, 4, 3, 3], 1, 2),
+        ([3, 2, 7, 9], [5, 2, 1, 1], 0, 2),
+        ([1, 3, 6, 6], [2, 3, 3, 3], 1, 1),
+    ];
+    for (i, (xs, ws, p, s)) in cases.into_iter().enumerate() {
+        let mut rng = StdRng::seed_from_u64(70 + i as u64);
+        let x = Var::from_tensor(&crate::randn(&mut rng, &xs[..], &Device::Cpu).unwrap()).unwrap();
+        let w = Var::from_tensor(&crate::randn(&mut rng, &ws[..], &Device::Cpu).unwrap()).unwrap();
+        let b = Var::from_tensor(&crate::randn(&mut rng, ws[0], &Device::Cpu).unwrap()).unwrap();
+        let g = Geom::new("conv2d", xs, ws, [p; 2], [s; 2]).unwrap();
+        let outputs = [true, false].map(|per_image| {
+            let y = apply_conv_in(&x, &w, Some(&b), g, per_image).unwrap();
+            let r = crate::randn(&mut StdRng::seed_from_u64(5), y.shape(), &Device::Cpu).unwrap();
+            let grads = (&y * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            let grad = |v: &Var| grads.get(v.as_tensor()).unwrap().clone();
+            [y.clone(), grad(&x), grad(&w), grad(&b)]
+        });
+        let reference = conv2d_composed(&x, &w, p, s).unwrap();
+        let reference = add_channel_bias(reference, Some(b.as_tensor())).unwrap();
+        assert!(rel_diff(&outputs[0][0], &reference) < TOL, "case {i}: per-image output");
+        for (name, (a, b)) in ["output", "dx", "dw", "db"].iter().zip(outputs[0].iter().zip(&outputs[1])) {
+            let d = rel_diff(a, b);
+            assert!(d < TOL, "case {i}: {name} differs between layouts by {d}");
+        }
+    }
+}

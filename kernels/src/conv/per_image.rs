@@ -1,0 +1,149 @@
+//! Convolution one image at a time, the batch split over threads.
+//!
+//! The batched layout unfolds the whole batch into one `cols [C*KH*KW, B*HW]` matrix: for the vision
+//! encoder's 3x3 convolutions that is tens of MB written by im2col, read by the gemm, and the same again for
+//! the gradient's `dcols` before col2im reads it back (col2im and the memsets were 15-20% of a training step).
+//! Per image the same matrices are `[C*KH*KW, HW]`, about 1 MB, and stay in L2 between im2col, the gemm and
+//! col2im; the output is written straight into `[B, C_out, HW]`, so no swap either. Each thread runs
+//! single-threaded gemms over its images and keeps its own weight and bias gradient sums.
+
+use std::mem::MaybeUninit;
+
+use super::{fold_plane, unfold_row, Geom};
+use crate::cpu::{as_uninit, assume_init, filled_by, gemm_into, threads, Operand};
+
+/// Output positions per image from which the per-image gemms are efficient enough to win.
+const MIN_POSITIONS: usize = 64;
+
+/// Whether `g` takes this path: several images, each with enough output positions.
+pub(super) fn suits(g: &Geom) -> bool {
+    g.b > 1 && g.hw_out() >= MIN_POSITIONS
+}
+
+/// Images per thread (the last thread may get fewer).
+fn images_per_thread(g: &Geom) -> usize {
+    g.b.div_ceil(threads().min(g.b).max(1))
+}
+
+/// One image's im2col `[C*KH*KW, HW]` into `cols`.
+fn im2col_image(x: &[f32], g: &Geom, cols: &mut [f32]) {
+    let (hw, plane) = (g.hw_out(), g.h * g.w);
+    for (r, row) in cols.chunks_exact_mut(hw).enumerate() {
+        let c = r / (g.kh * g.kw);
+        unfold_row(&x[c * plane..][..plane], g, r, as_uninit(row));
+    }
+}
+
+/// `y [B, C_out, HW] = w [C_out, C*KH*KW] @ im2col(x_b) (+ bias)` for every image `b`.
+pub(super) fn forward(x: &[f32], w: &[f32], bias: Option<&[f32]>, g: &Geom) -> Vec<f32> {
+    let (ckk, hw) = (g.ckk(), g.hw_out());
+    let (img_in, img_out) = (g.c * g.h * g.w, g.c_out * hw);
+    let per = images_per_thread(g);
+    filled_by(g.b * img_out, |y| {
+        let work = |first: usize, ys: &mut [MaybeUninit<f32>]| {
+            let mut cols = vec![0f32; ckk * hw];
+            for (i, yb) in ys.chunks_exact_mut(img_out).enumerate() {
+                im2col_image(&x[(first + i) * img_in..][..img_in], g, &mut cols);
+                // SAFETY: yb holds C_out x HW values, row stride HW; the gemm writes all of them.
+                unsafe {
+                    let (lhs, rhs) = (Operand::row_major(w, ckk), Operand::row_major(&cols, hw));
+                    gemm_into(yb.as_mut_ptr() as *mut f32, hw, g.c_out, hw, ckk, lhs, rhs, false, false);
+                }
+                if let Some(bias) = bias {
+                    // SAFETY: written by the gemm just above.
+                    let yb = unsafe { assume_init(yb) };
+                    yb.chunks_exact_mut(hw).zip(bias).for_each(|(row, b)| row.iter_mut().for_each(|v| *v += b));
+                }
+            }
+        };
+        on_threads(y, per * img_out, |t, part| work(t * per, part));
+    })
+}
+
+/// `(dx, dw, db)` of `y = conv(x, w) + bias` for the output gradient `gy [B, C_out, HW]`; `dx` only when asked.
+pub(super) fn backward(
+    x: &[f32],
+    w: &[f32],
+    gy: &[f32],
+    g: &Geom,
+    want_dx: bool,
+) -> (Option<Vec<f32>>, Vec<f32>, Vec<f32>) {
+    let (ckk, hw, plane) = (g.ckk(), g.hw_out(), g.h * g.w);
+    let (img_in, img_out) = (g.c * plane, g.c_out * hw);
+    let per = images_per_thread(g);
+    // One thread's images from `first`: fills their dx (when given) and returns their dw and db sums.
+    let work = |first: usize, count: usize, mut dx: Option<&mut [MaybeUninit<f32>]>| {
+        let mut cols = vec![0f32; ckk * hw];
+        let mut dcols = if dx.is_some() { vec![0f32; ckk * hw] } else { Vec::new() };
+        let (mut dw, mut db) = (vec![0f32; g.c_out * ckk], vec![0f32; g.c_out]);
+        for i in 0..count {
+            let b = first + i;
+            im2col_image(&x[b * img_in..][..img_in], g, &mut cols);
+            let gy_b = &gy[b * img_out..][..img_out];
+            // SAFETY: dw is C_out x CKK (row stride CKK), dcols CKK x HW (row stride HW).
+            unsafe {
+                let (lhs, rhs) = (Operand::row_major(gy_b, hw), Operand::transposed(&cols, hw));
+                gemm_into(dw.as_mut_ptr(), ckk, g.c_out, ckk, hw, lhs, rhs, true, false);
+            }
+            db.iter_mut().zip(gy_b.chunks_exact(hw)).for_each(|(d, row)| *d += row.iter().sum::<f32>());
+            if let Some(dx) = dx.as_deref_mut() {
+                unsafe {
+                    let (lhs, rhs) = (Operand::transposed(w, ckk), Operand::row_major(gy_b, hw));
+                    gemm_into(dcols.as_mut_ptr(), hw, ckk, hw, g.c_out, lhs, rhs, false, false);
+                }
+                for (c, plane_dx) in dx[i * img_in..][..img_in].chunks_exact_mut(plane).enumerate() {
+                    fold_plane(&dcols, hw, 0, c, g, plane_dx);
+                }
+            }
+        }
+        (dw, db)
+    };
+    let mut sums = Vec::new();
+    let dx = if want_dx {
+        Some(filled_by(g.b * img_in, |dx| {
+            sums = on_threads_collect(dx, per * img_in, |t, part| work(t * per, part.len() / img_in, Some(part)));
+        }))
+    } else {
+        let parts = g.b.div_ceil(per);
+        sums = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..parts)
+                .map(|t| {
+                    let work = &work;
+                    s.spawn(move || work(t * per, per.min(g.b - t * per), None))
+                })
+                .collect();
+            handles.into_iter().map(|h| h.join().expect("conv worker panicked")).collect()
+        });
+        None
+    };
+    let (mut dw, mut db) = sums.pop().expect("at least one image");
+    for (dw_t, db_t) in sums {
+        dw.iter_mut().zip(dw_t).for_each(|(a, b)| *a += b);
+        db.iter_mut().zip(db_t).for_each(|(a, b)| *a += b);
+    }
+    (dx, dw, db)
+}
+
+/// `f(part_index, part)` over `out` in parts of `chunk` values, one scoped thread per part.
+fn on_threads<T: Send>(out: &mut [T], chunk: usize, f: impl Fn(usize, &mut [T]) + Sync) {
+    on_threads_collect(out, chunk, |t, part| f(t, part));
+}
+
+/// [`on_threads`] returning each part's result, in order.
+fn on_threads_collect<T: Send, R: Send>(
+    out: &mut [T],
+    chunk: usize,
+    f: impl Fn(usize, &mut [T]) -> R + Sync,
+) -> Vec<R> {
+    std::thread::scope(|s| {
+        let handles: Vec<_> = out
+            .chunks_mut(chunk.max(1))
+            .enumerate()
+            .map(|(t, part)| {
+                let f = &f;
+                s.spawn(move || f(t, part))
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().expect("conv worker panicked")).collect()
+    })
+}
