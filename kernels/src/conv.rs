@@ -16,7 +16,7 @@ use candle_core::{self as candle, CpuStorage, CustomOp2, CustomOp3, Device, Layo
 
 use std::mem::MaybeUninit;
 
-use crate::cpu::{assume_init, contiguous_f32, filled_by, matmul, par_chunks, with_f32, Operand};
+use crate::cpu::{contiguous_f32, filled_by, matmul, par_chunks, with_f32, Operand};
 use crate::use_fused;
 use std::sync::Mutex;
 
@@ -271,74 +271,132 @@ fn im2col(x: &[f32], g: &Geom) -> Vec<f32> {
 
 /// Row `r = (c, i, j)` of one image's im2col: `dst[oh * W_out + ow] = plane[oh*sh + i - ph][ow*sw + j - pw]`
 /// (zero outside the plane), `plane` the image's channel `c`.
+///
+/// Raw-pointer loops: the rows are short (4-28 values in the policy's encoder) and im2col runs over tens of
+/// millions of values per training step, so per-slice bounds checks and iterator setup were most of its cost.
 fn unfold_row(plane: &[f32], g: &Geom, r: usize, dst: &mut [MaybeUninit<f32>]) {
-    let zero = MaybeUninit::new(0f32);
     let (i, j) = ((r / g.kw) % g.kh, r % g.kw);
     let (w_lo, w_hi) = Geom::valid(g.wo, g.w, j, g.pw, g.sw);
     let (h_lo, h_hi) = Geom::valid(g.ho, g.h, i, g.ph, g.sh);
-    for (oh, d) in dst.chunks_exact_mut(g.wo).enumerate() {
-        if oh < h_lo || oh >= h_hi || w_lo == w_hi {
-            d.fill(zero);
-            continue;
-        }
-        let x_row = &plane[(oh * g.sh + i - g.ph) * g.w..][..g.w];
-        d[..w_lo].fill(zero);
-        d[w_hi..].fill(zero);
-        let start = w_lo * g.sw + j - g.pw;
-        let d = &mut d[w_lo..w_hi];
-        if g.sw == 1 {
-            let s = &x_row[start..start + d.len()];
-            // SAFETY: d and s have the same length; MaybeUninit<f32> has f32's layout.
-            unsafe { std::ptr::copy_nonoverlapping(s.as_ptr(), d.as_mut_ptr() as *mut f32, s.len()) };
-        } else {
-            for (v, s) in d.iter_mut().zip(x_row[start..].iter().step_by(g.sw)) {
-                v.write(*s);
+    assert!(plane.len() == g.h * g.w && dst.len() == g.ho * g.wo, "unfold_row: plane or row size");
+    let (wo, n) = (g.wo, w_hi - w_lo);
+    let d0 = dst.as_mut_ptr() as *mut f32;
+    // SAFETY: `valid` keeps oh in h_lo..h_hi <= H_out and ow in w_lo..w_hi <= W_out with input row
+    // oh*sh + i - ph < H and column ow*sw + j - pw < W, so every read is inside `plane` and every write inside
+    // `dst` (sizes asserted above); all H_out*W_out values of `dst` are written.
+    unsafe {
+        zero(d0, h_lo * wo);
+        zero(d0.add(h_hi * wo), (g.ho - h_hi) * wo);
+        for oh in h_lo..h_hi {
+            let d = d0.add(oh * wo);
+            if n == 0 {
+                zero(d, wo);
+                continue;
             }
+            let src = plane.as_ptr().add((oh * g.sh + i - g.ph) * g.w + w_lo * g.sw + j - g.pw);
+            zero(d, w_lo);
+            match g.sw {
+                1 => std::ptr::copy_nonoverlapping(src, d.add(w_lo), n),
+                // A constant stride lets the compiler vectorise the gather (the encoder's downsampling convs).
+                2 => gather::<2>(src, d.add(w_lo), n),
+                s => (0..n).for_each(|k| *d.add(w_lo + k) = *src.add(k * s)),
+            }
+            zero(d.add(w_hi), wo - w_hi);
         }
     }
 }
 
-/// Fold `cols [C*KH*KW, B*H_out*W_out]` back onto `[B, C, H, W]`, summing where windows overlap.
-fn col2im(cols: &[f32], g: &Geom) -> Vec<f32> {
-    let (n, hw, plane) = (g.n(), g.hw_out(), g.h * g.w);
-    filled_by(g.b * g.c * plane, |x| {
-        par_rows(x, plane, |part, off| {
-            for (pi, xs) in part.chunks_exact_mut(plane).enumerate() {
-                let p = off / plane + pi;
-                let (b, c) = (p / g.c, p % g.c);
-                fold_plane(cols, n, b * hw, c, g, xs);
-            }
-        })
-    })
+/// `d[k] = src[k * S]` for `k < n`.
+///
+/// # Safety
+/// `src` valid for `(n - 1) * S + 1` reads and `d` for `n` writes.
+#[inline(always)]
+unsafe fn gather<const S: usize>(src: *const f32, d: *mut f32, n: usize) {
+    for k in 0..n {
+        // SAFETY: k < n (the caller's contract).
+        unsafe { *d.add(k) = *src.add(k * S) };
+    }
 }
 
-/// Channel `c` of one image's col2im: the sum over `(i, j)` of rows `(c, i, j)` of `cols` (row stride `ld`,
-/// this image's values from column `col0`) placed back at their input positions, written to `plane`.
-fn fold_plane(cols: &[f32], ld: usize, col0: usize, c: usize, g: &Geom, plane: &mut [MaybeUninit<f32>]) {
-    // Zeroed here, one plane at a time, so the sums below find it in cache.
-    plane.fill(MaybeUninit::new(0f32));
-    // SAFETY: just initialised.
-    let xs = unsafe { assume_init(plane) };
-    for i in 0..g.kh {
-        let (h_lo, h_hi) = Geom::valid(g.ho, g.h, i, g.ph, g.sh);
-        for j in 0..g.kw {
-            let (w_lo, w_hi) = Geom::valid(g.wo, g.w, j, g.pw, g.sw);
-            if w_lo == w_hi {
-                continue;
+/// Zeroes `n` values at `d`: inline for the few-value padding borders (a memset call each cost more than the
+/// copy between them), memset beyond.
+///
+/// # Safety
+/// `d` must be valid for `n` writes.
+#[inline(always)]
+unsafe fn zero(d: *mut f32, n: usize) {
+    if n <= 8 {
+        for k in 0..n {
+            // SAFETY: k < n (the caller's contract).
+            unsafe { *d.add(k) = 0.0 };
+        }
+    } else {
+        // SAFETY: the caller's contract.
+        unsafe { std::ptr::write_bytes(d, 0, n) };
+    }
+}
+
+/// Fold `cols [C*KH*KW, B*H_out*W_out]` back onto `[B, C, H, W]`, summing where windows overlap.
+///
+/// Threads split the channels; each walks its rows of `cols` in order (one row feeds the same kernel offset
+/// of every image), so the large matrix is read sequentially and the small planes stay in cache.
+fn col2im(cols: &[f32], g: &Geom) -> Vec<f32> {
+    let (n, hw, plane) = (g.n(), g.hw_out(), g.h * g.w);
+    let kk = g.kh * g.kw;
+    let mut x = vec![0f32; g.b * g.c * plane];
+    let x_ptr = SendPtr(x.as_mut_ptr());
+    let channels = |c0: usize, c1: usize| {
+        let x = x_ptr;
+        for c in c0..c1 {
+            for r in c * kk..(c + 1) * kk {
+                let row = &cols[r * n..][..n];
+                for b in 0..g.b {
+                    // SAFETY: plane (b, c) lies inside x; threads own disjoint channel ranges, so no two write
+                    // the same plane.
+                    let xs = unsafe { std::slice::from_raw_parts_mut(x.0.add((b * g.c + c) * plane), plane) };
+                    fold_row(&row[b * hw..][..hw], g, r, xs);
+                }
             }
-            let src = &cols[((c * g.kh + i) * g.kw + j) * ld + col0..][..g.hw_out()];
-            for oh in h_lo..h_hi {
-                let s = &src[oh * g.wo + w_lo..oh * g.wo + w_hi];
-                let x_row = &mut xs[(oh * g.sh + i - g.ph) * g.w..][..g.w];
-                let start = w_lo * g.sw + j - g.pw;
-                if g.sw == 1 {
-                    for (d, v) in x_row[start..start + s.len()].iter_mut().zip(s) {
-                        *d += *v;
-                    }
-                } else {
-                    for (d, v) in x_row[start..].iter_mut().step_by(g.sw).zip(s) {
-                        *d += *v;
-                    }
+        }
+    };
+    let parts = if x.len() < PAR_COPY_MIN { 1 } else { crate::cpu::threads().min(g.c) };
+    let per = g.c.div_ceil(parts.max(1));
+    std::thread::scope(|s| {
+        for t in 1..parts {
+            let channels = &channels;
+            s.spawn(move || channels(t * per, ((t + 1) * per).min(g.c)));
+        }
+        channels(0, per.min(g.c));
+    });
+    x
+}
+
+#[derive(Clone, Copy)]
+struct SendPtr(*mut f32);
+// SAFETY: hands disjoint planes of one buffer to scoped threads (see `col2im`).
+unsafe impl Send for SendPtr {}
+unsafe impl Sync for SendPtr {}
+
+/// Adds one image's im2col row `r = (c, i, j)` (`src`, H_out*W_out values) back onto channel `c`'s `plane`:
+/// `plane[oh*sh + i - ph][ow*sw + j - pw] += src[oh * W_out + ow]` where that lies inside the plane.
+fn fold_row(src: &[f32], g: &Geom, r: usize, plane: &mut [f32]) {
+    let (i, j) = ((r / g.kw) % g.kh, r % g.kw);
+    let (w_lo, w_hi) = Geom::valid(g.wo, g.w, j, g.pw, g.sw);
+    let (h_lo, h_hi) = Geom::valid(g.ho, g.h, i, g.ph, g.sh);
+    assert!(plane.len() == g.h * g.w && src.len() == g.ho * g.wo, "fold_row: plane or row size");
+    let n = w_hi - w_lo;
+    // SAFETY: the index ranges of `unfold_row`, with the roles of source and destination swapped.
+    unsafe {
+        for oh in h_lo..h_hi {
+            let s = src.as_ptr().add(oh * g.wo + w_lo);
+            let d = plane.as_mut_ptr().add((oh * g.sh + i - g.ph) * g.w + w_lo * g.sw + j - g.pw);
+            if g.sw == 1 {
+                for k in 0..n {
+                    *d.add(k) += *s.add(k);
+                }
+            } else {
+                for k in 0..n {
+                    *d.add(k * g.sw) += *s.add(k);
                 }
             }
         }

@@ -9,7 +9,7 @@
 
 use std::mem::MaybeUninit;
 
-use super::{fold_plane, unfold_row, Geom};
+use super::{fold_row, unfold_row, Geom};
 use crate::cpu::{as_uninit, assume_init, filled_by, gemm_into, threads, Operand};
 
 /// Output positions per image from which the per-image gemms are efficient enough to win.
@@ -91,8 +91,13 @@ pub(super) fn backward(
                     let (lhs, rhs) = (Operand::transposed(w, ckk), Operand::row_major(gy_b, hw));
                     gemm_into(dcols.as_mut_ptr(), hw, ckk, hw, g.c_out, lhs, rhs, false, false);
                 }
-                for (c, plane_dx) in dx[i * img_in..][..img_in].chunks_exact_mut(plane).enumerate() {
-                    fold_plane(&dcols, hw, 0, c, g, plane_dx);
+                let dx_b = &mut dx[i * img_in..][..img_in];
+                dx_b.fill(MaybeUninit::new(0f32));
+                // SAFETY: just zeroed.
+                let dx_b = unsafe { assume_init(dx_b) };
+                for (r, row) in dcols.chunks_exact(hw).enumerate() {
+                    let c = r / (g.kh * g.kw);
+                    fold_row(row, g, r, &mut dx_b[c * plane..][..plane]);
                 }
             }
         }
