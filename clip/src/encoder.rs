@@ -110,12 +110,12 @@ impl Mlp {
         Ok(Self { fc1, fc2, act: cfg.hidden_act })
     }
 
-    /// `fc2(act(fc1(x))) + residual`.
+    /// `fc2(act(fc1(x))) + residual`, `x` `[B*S, D]`.
     pub fn forward(&self, x: &Tensor, residual: &Tensor) -> Result<Tensor> {
-        let h = self.fc1.forward(x)?;
         let h = match self.act {
-            Activation::QuickGelu => falcon_kernels::quick_gelu(&h)?,
-            Activation::Gelu => falcon_kernels::gelu(&h)?,
+            // Fused into fc1's gemm: applied to each thread's output columns while they are in cache.
+            Activation::QuickGelu => falcon_kernels::linear_quick_gelu(x, &self.fc1.weight_t, self.fc1.bias.as_ref())?,
+            Activation::Gelu => falcon_kernels::gelu(&self.fc1.forward(x)?)?,
         };
         self.fc2.forward_with_residual(&h, Some(residual))
     }

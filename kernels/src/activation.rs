@@ -314,6 +314,11 @@ pub fn quick_gelu(xs: &Tensor) -> candle::Result<Tensor> {
     }
 }
 
+/// Quick GELU in place (the fused epilogue of [`crate::linear::linear_quick_gelu`]).
+pub(crate) fn quick_gelu_in_place(values: &mut [f32]) {
+    with_simd(|| values.iter_mut().for_each(|v| *v = QuickGeluAct::f(*v)))
+}
+
 /// The composed candle quick GELU.
 pub fn quick_gelu_reference(xs: &Tensor) -> candle::Result<Tensor> {
     xs * candle_nn::ops::sigmoid(&(xs * 1.702f64)?)?

@@ -16,7 +16,7 @@ use candle_core::{self as candle, CpuStorage, CustomOp2, CustomOp3, Device, Layo
 
 use std::mem::MaybeUninit;
 
-use crate::cpu::{contiguous_f32, filled_by, matmul, par_chunks, with_f32, Operand};
+use crate::cpu::{contiguous_f32, filled_by, matmul, par_chunks, with_f32, Operand, SendPtr};
 use crate::use_fused;
 use std::sync::Mutex;
 
@@ -353,7 +353,7 @@ fn col2im(cols: &[f32], g: &Geom) -> Vec<f32> {
                 for b in 0..g.b {
                     // SAFETY: plane (b, c) lies inside x; threads own disjoint channel ranges, so no two write
                     // the same plane.
-                    let xs = unsafe { std::slice::from_raw_parts_mut(x.0.add((b * g.c + c) * plane), plane) };
+                    let xs = unsafe { std::slice::from_raw_parts_mut(x.get().add((b * g.c + c) * plane), plane) };
                     fold_row(&row[b * hw..][..hw], g, r, xs);
                 }
             }
@@ -370,12 +370,6 @@ fn col2im(cols: &[f32], g: &Geom) -> Vec<f32> {
     });
     x
 }
-
-#[derive(Clone, Copy)]
-struct SendPtr(*mut f32);
-// SAFETY: hands disjoint planes of one buffer to scoped threads (see `col2im`).
-unsafe impl Send for SendPtr {}
-unsafe impl Sync for SendPtr {}
 
 /// Adds one image's im2col row `r = (c, i, j)` (`src`, H_out*W_out values) back onto channel `c`'s `plane`:
 /// `plane[oh*sh + i - ph][ow*sw + j - pw] += src[oh * W_out + ow]` where that lies inside the plane.

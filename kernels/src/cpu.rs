@@ -174,3 +174,18 @@ pub fn as_uninit(s: &mut [f32]) -> &mut [MaybeUninit<f32>] {
     // SAFETY: same layout; MaybeUninit<f32> accepts every f32 and callers write only f32 values.
     unsafe { &mut *(s as *mut [f32] as *mut [MaybeUninit<f32>]) }
 }
+
+/// A raw pointer handed to scoped threads that write disjoint parts of one buffer.
+#[derive(Clone, Copy)]
+pub struct SendPtr(pub *mut f32);
+// SAFETY: only used to give scoped threads disjoint regions of a buffer that outlives them (each use says why
+// the regions are disjoint).
+unsafe impl Send for SendPtr {}
+unsafe impl Sync for SendPtr {}
+
+impl SendPtr {
+    /// The pointer (a method, so closures capture the whole `SendPtr`, not its raw field).
+    pub fn get(self) -> *mut f32 {
+        self.0
+    }
+}

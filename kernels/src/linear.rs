@@ -6,12 +6,13 @@
 //! crate computes `dst = dst + x W^T` directly, so the epilogue costs one write of `dst` instead of three
 //! passes. Forward only: with gradients tracked the composed ops run (candle's backward).
 
-use candle_core::{self as candle, Tensor};
-use gemm::{gemm, Parallelism};
-
-use crate::cpu::{threads, with_f32};
+use crate::cpu::{gemm_into, threads, with_f32, Operand, SendPtr};
 use crate::profile::record;
 use crate::use_fused;
+use candle_core::{self as candle, Tensor};
+
+/// Below this many output columns per thread the split is not worth a thread.
+const COLUMNS_PER_THREAD: usize = 128;
 
 /// `x [M, K] @ w_t [K, N] + bias [N] + residual [M, N]`, with `w_t` the transposed (`[in, out]`) weight.
 pub fn linear(x: &Tensor, w_t: &Tensor, bias: Option<&Tensor>, residual: Option<&Tensor>) -> candle::Result<Tensor> {
@@ -23,6 +24,20 @@ pub fn linear(x: &Tensor, w_t: &Tensor, bias: Option<&Tensor>, residual: Option<
         linear_fused(x, w_t, bias, residual)
     } else {
         linear_reference(x, w_t, bias, residual)
+    }
+}
+
+/// `quick_gelu(x W^T + bias)`, CLIP's MLP input layer: the activation runs on each thread's output columns
+/// right after its gemm, while they are in cache, instead of as another pass over the whole output.
+pub fn linear_quick_gelu(x: &Tensor, w_t: &Tensor, bias: Option<&Tensor>) -> candle::Result<Tensor> {
+    record("linear", &[x.dims(), w_t.dims()], &[bias.is_some() as usize, 0]);
+    let tracked = x.track_op() || w_t.track_op() || bias.is_some_and(|b| b.track_op());
+    let all_fused = use_fused(x) && use_fused(w_t) && bias.is_none_or(use_fused);
+    if all_fused && !tracked {
+        record("quick_gelu", &[&[x.dim(0)?, w_t.dim(1)?]], &[]);
+        linear_fused_with(x, w_t, bias, None, Some(crate::activation::quick_gelu_in_place))
+    } else {
+        crate::activation::quick_gelu(&linear_reference(x, w_t, bias, None)?)
     }
 }
 
@@ -44,6 +59,19 @@ pub fn linear_reference(
 }
 
 fn linear_fused(x: &Tensor, w_t: &Tensor, bias: Option<&Tensor>, residual: Option<&Tensor>) -> candle::Result<Tensor> {
+    linear_fused_with(x, w_t, bias, residual, None)
+}
+
+/// An element-wise function applied to the output in place.
+type Epilogue = fn(&mut [f32]);
+
+fn linear_fused_with(
+    x: &Tensor,
+    w_t: &Tensor,
+    bias: Option<&Tensor>,
+    residual: Option<&Tensor>,
+    epilogue: Option<Epilogue>,
+) -> candle::Result<Tensor> {
     let (m, k) = x.dims2()?;
     let (k2, n) = w_t.dims2()?;
     if k != k2 {
@@ -71,33 +99,37 @@ fn linear_fused(x: &Tensor, w_t: &Tensor, bias: Option<&Tensor>, residual: Optio
         })?;
     }
     let (x, w_t) = (x.contiguous()?, w_t.contiguous()?);
-    let parallelism = if threads() > 1 { Parallelism::Rayon(threads()) } else { Parallelism::None };
     with_f32(&x, "linear", |xs| {
         with_f32(&w_t, "linear", |ws| {
-            // SAFETY: dst is m x n, xs m x k and ws k x n, all row-major, checked above and alive for the call.
-            unsafe {
-                gemm(
-                    m,
-                    n,
-                    k,
-                    dst.as_mut_ptr(),
-                    1,
-                    n as isize,
-                    true,
-                    xs.as_ptr(),
-                    1,
-                    k as isize,
-                    ws.as_ptr(),
-                    1,
-                    n as isize,
-                    1.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    parallelism,
-                )
-            }
+            let (lhs, rhs) = (Operand::row_major(xs, k), Operand::row_major(ws, n));
+            // Output columns split over threads, each a single-threaded gemm over its slice of the weight:
+            // 3-7% faster than the gemm crate's own threading on ViT-B/32's linears (examples/linear_split.rs).
+            let parts = threads().min(n.div_ceil(COLUMNS_PER_THREAD)).max(1);
+            let per = n.div_ceil(parts).div_ceil(16) * 16;
+            let dst = SendPtr(dst.as_mut_ptr());
+            let columns = |c0: usize| {
+                let c1 = (c0 + per).min(n);
+                let rhs = Operand { data: &rhs.data[c0..], ..rhs };
+                // SAFETY: columns c0..c1 of dst (m x n, row-major) and of the weight; threads own disjoint
+                // column ranges.
+                unsafe {
+                    gemm_into(dst.get().add(c0), n, m, c1 - c0, k, lhs, rhs, true, parts == 1);
+                    if let Some(f) = epilogue {
+                        for r in 0..m {
+                            f(std::slice::from_raw_parts_mut(dst.get().add(r * n + c0), c1 - c0));
+                        }
+                    }
+                }
+            };
+            std::thread::scope(|s| {
+                for t in 1..parts {
+                    let columns = &columns;
+                    if t * per < n {
+                        s.spawn(move || columns(t * per));
+                    }
+                }
+                columns(0);
+            });
         })
     })??;
     Tensor::from_vec(dst, (m, n), x.device())
@@ -134,6 +166,21 @@ mod tests {
         let x = crate::randn(&mut rng, (9, 4), &Device::Cpu)?.t()?;
         let w_t = crate::randn(&mut rng, (9, 3), &Device::Cpu)?;
         assert!(close(&linear_fused(&x, &w_t, None, None)?, &x.matmul(&w_t)?, 1e-5, 1e-5)? <= 1.0);
+        Ok(())
+    }
+
+    #[test]
+    fn fused_quick_gelu_epilogue_matches_linear_then_activation() -> candle::Result<()> {
+        let mut rng = StdRng::seed_from_u64(4);
+        for (m, k, n) in [(3, 5, 7), (150, 64, 300), (20, 33, 1000)] {
+            let x = crate::randn(&mut rng, (m, k), &Device::Cpu)?;
+            let w_t = crate::randn(&mut rng, (k, n), &Device::Cpu)?;
+            let b = crate::randn(&mut rng, n, &Device::Cpu)?;
+            let ours = linear_fused_with(&x, &w_t, Some(&b), None, Some(crate::activation::quick_gelu_in_place))?;
+            let theirs = crate::activation::quick_gelu_reference(&linear_reference(&x, &w_t, Some(&b), None)?)?;
+            let e = close(&ours, &theirs, 1e-4, 1e-4)?;
+            assert!(e <= 1.0, "[{m},{k}]x[{k},{n}]: off by {e}x");
+        }
         Ok(())
     }
 
