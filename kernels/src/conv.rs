@@ -11,6 +11,10 @@
 //! backward would recompute it. The backward uses two more 2-D gemms:
 //! `dw = gy @ cols^T` and `dcols = w^T @ gy`, then folds `dcols` back onto `x` (col2im, summing overlaps).
 //! conv1d is the same code with `H = KH = 1`.
+//!
+//! That batched layout suits many images of few positions (the U-Net's conv1d, the encoder's 7x7 and 4x4
+//! stages). Batches of larger images take [`per_image`]: the same three gemms one image at a time, so `cols`
+//! stays in cache and the output needs no swap.
 
 use candle_core::{self as candle, CpuStorage, CustomOp2, CustomOp3, Device, Layout, Shape, Tensor};
 
@@ -379,6 +383,9 @@ fn fold_row(src: &[f32], g: &Geom, r: usize, plane: &mut [f32]) {
     let (h_lo, h_hi) = Geom::valid(g.ho, g.h, i, g.ph, g.sh);
     assert!(plane.len() == g.h * g.w && src.len() == g.ho * g.wo, "fold_row: plane or row size");
     let n = w_hi - w_lo;
+    if n == 0 {
+        return; // the kernel column never lands inside the plane (and its start offset would underflow)
+    }
     // SAFETY: the index ranges of `unfold_row`, with the roles of source and destination swapped.
     unsafe {
         for oh in h_lo..h_hi {
