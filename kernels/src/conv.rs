@@ -157,7 +157,7 @@ fn apply_conv(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, g: Geom) -> candle:
 
 /// [`apply_conv`] with the layout chosen by the caller (tests run both).
 fn apply_conv_in(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, g: Geom, per_image: bool) -> candle::Result<Tensor> {
-    let keep_cols = !per_image && (x.track_op() || w.track_op());
+    let keep_cols = x.track_op() || w.track_op();
     let op = Conv { g, keep_cols, per_image, cols: Mutex::new(None) };
     let (x, w) = (x.contiguous()?, w.contiguous()?);
     match bias {
@@ -457,7 +457,11 @@ impl Conv {
             candle::bail!("conv: storage sizes do not match {g:?}");
         }
         if self.per_image {
-            return Ok((CpuStorage::F32(per_image::forward(x, w, bias, g)), g.out_shape()));
+            let (y, cols) = per_image::forward(x, w, bias, g, self.keep_cols);
+            if cols.is_some() {
+                *self.cols.lock().unwrap_or_else(|e| e.into_inner()) = cols;
+            }
+            return Ok((CpuStorage::F32(y), g.out_shape()));
         }
         let cols = im2col(x, g);
         let (ckk, n) = (g.ckk(), g.n());
@@ -482,9 +486,10 @@ impl Conv {
         let (dx, dw, db) = if self.per_image {
             let want_dx = x.track_op();
             let x = x.detach().contiguous()?;
+            let kept = self.cols.lock().unwrap_or_else(|e| e.into_inner()).take();
             with_f32(&x, "conv-bwd", |xs| {
                 with_f32(&w, "conv-bwd", |ws| {
-                    with_f32(&gy, "conv-bwd", |gys| per_image::backward(xs, ws, gys, g, want_dx))
+                    with_f32(&gy, "conv-bwd", |gys| per_image::backward(xs, ws, gys, g, want_dx, kept.as_deref()))
                 })
             })???
         } else {

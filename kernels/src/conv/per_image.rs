@@ -25,39 +25,67 @@ fn images_per_thread(g: &Geom) -> usize {
     g.b.div_ceil(threads().min(g.b).max(1))
 }
 
-/// One image's im2col `[C*KH*KW, HW]` into `cols`.
-fn im2col_image(x: &[f32], g: &Geom, cols: &mut [f32]) {
+/// One image's im2col `[C*KH*KW, HW]` into `cols`, returned as written.
+fn im2col_image<'a>(x: &[f32], g: &Geom, cols: &'a mut [MaybeUninit<f32>]) -> &'a mut [f32] {
     let (hw, plane) = (g.hw_out(), g.h * g.w);
     for (r, row) in cols.chunks_exact_mut(hw).enumerate() {
         let c = r / (g.kh * g.kw);
-        unfold_row(&x[c * plane..][..plane], g, r, as_uninit(row));
+        unfold_row(&x[c * plane..][..plane], g, r, row);
     }
+    // SAFETY: unfold_row wrote every value of every row.
+    unsafe { assume_init(cols) }
 }
 
-/// `y [B, C_out, HW] = w [C_out, C*KH*KW] @ im2col(x_b) (+ bias)` for every image `b`.
-pub(super) fn forward(x: &[f32], w: &[f32], bias: Option<&[f32]>, g: &Geom) -> Vec<f32> {
+/// `y [B, C_out, HW] = w [C_out, C*KH*KW] @ im2col(x_b) (+ bias)` for every image `b`. With `keep_cols` the
+/// images' im2col matrices are returned too, `[B, C*KH*KW, HW]`, for the backward (else it recomputes them).
+pub(super) fn forward(
+    x: &[f32],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    g: &Geom,
+    keep_cols: bool,
+) -> (Vec<f32>, Option<Vec<f32>>) {
     let (ckk, hw) = (g.ckk(), g.hw_out());
-    let (img_in, img_out) = (g.c * g.h * g.w, g.c_out * hw);
+    let (img_in, img_out, img_cols) = (g.c * g.h * g.w, g.c_out * hw, ckk * hw);
     let per = images_per_thread(g);
-    filled_by(g.b * img_out, |y| {
-        let work = |first: usize, ys: &mut [MaybeUninit<f32>]| {
-            let mut cols = vec![0f32; ckk * hw];
-            for (i, yb) in ys.chunks_exact_mut(img_out).enumerate() {
-                im2col_image(&x[(first + i) * img_in..][..img_in], g, &mut cols);
-                // SAFETY: yb holds C_out x HW values, row stride HW; the gemm writes all of them.
-                unsafe {
-                    let (lhs, rhs) = (Operand::row_major(w, ckk), Operand::row_major(&cols, hw));
-                    gemm_into(yb.as_mut_ptr() as *mut f32, hw, g.c_out, hw, ckk, lhs, rhs, false, false);
-                }
-                if let Some(bias) = bias {
-                    // SAFETY: written by the gemm just above.
-                    let yb = unsafe { assume_init(yb) };
-                    yb.chunks_exact_mut(hw).zip(bias).for_each(|(row, b)| row.iter_mut().for_each(|v| *v += b));
-                }
+    // One thread's images from `first`: their outputs `ys` and, when kept, their im2col matrices `kept`.
+    let work = |first: usize, ys: &mut [MaybeUninit<f32>], mut kept: Option<&mut [MaybeUninit<f32>]>| {
+        let mut local = if kept.is_none() { vec![0f32; img_cols] } else { Vec::new() };
+        for (i, yb) in ys.chunks_exact_mut(img_out).enumerate() {
+            let target = match kept.as_deref_mut() {
+                Some(k) => &mut k[i * img_cols..][..img_cols],
+                None => as_uninit(&mut local),
+            };
+            let cols = im2col_image(&x[(first + i) * img_in..][..img_in], g, target);
+            // SAFETY: yb holds C_out x HW values, row stride HW; the gemm writes all of them.
+            unsafe {
+                let (lhs, rhs) = (Operand::row_major(w, ckk), Operand::row_major(cols, hw));
+                gemm_into(yb.as_mut_ptr() as *mut f32, hw, g.c_out, hw, ckk, lhs, rhs, false, false);
             }
-        };
-        on_threads(y, per * img_out, |t, part| work(t * per, part));
-    })
+            if let Some(bias) = bias {
+                // SAFETY: written by the gemm just above.
+                let yb = unsafe { assume_init(yb) };
+                yb.chunks_exact_mut(hw).zip(bias).for_each(|(row, b)| row.iter_mut().for_each(|v| *v += b));
+            }
+        }
+    };
+    let mut kept_all = None;
+    let y = filled_by(g.b * img_out, |y| {
+        if keep_cols {
+            kept_all = Some(filled_by(g.b * img_cols, |kept| {
+                let parts: Vec<_> = y.chunks_mut(per * img_out).zip(kept.chunks_mut(per * img_cols)).collect();
+                std::thread::scope(|s| {
+                    for (t, (ys, ks)) in parts.into_iter().enumerate() {
+                        let work = &work;
+                        s.spawn(move || work(t * per, ys, Some(ks)));
+                    }
+                });
+            }));
+        } else {
+            on_threads(y, per * img_out, |t, part| work(t * per, part, None));
+        }
+    });
+    (y, kept_all)
 }
 
 /// `(dx, dw, db)` of `y = conv(x, w) + bias` for the output gradient `gy [B, C_out, HW]`; `dx` only when asked.
@@ -67,22 +95,26 @@ pub(super) fn backward(
     gy: &[f32],
     g: &Geom,
     want_dx: bool,
+    kept_cols: Option<&[f32]>,
 ) -> (Option<Vec<f32>>, Vec<f32>, Vec<f32>) {
     let (ckk, hw, plane) = (g.ckk(), g.hw_out(), g.h * g.w);
     let (img_in, img_out) = (g.c * plane, g.c_out * hw);
     let per = images_per_thread(g);
     // One thread's images from `first`: fills their dx (when given) and returns their dw and db sums.
     let work = |first: usize, count: usize, mut dx: Option<&mut [MaybeUninit<f32>]>| {
-        let mut cols = vec![0f32; ckk * hw];
+        let mut cols = if kept_cols.is_none() { vec![0f32; ckk * hw] } else { Vec::new() };
         let mut dcols = if dx.is_some() { vec![0f32; ckk * hw] } else { Vec::new() };
         let (mut dw, mut db) = (vec![0f32; g.c_out * ckk], vec![0f32; g.c_out]);
         for i in 0..count {
             let b = first + i;
-            im2col_image(&x[b * img_in..][..img_in], g, &mut cols);
+            let cols: &[f32] = match kept_cols {
+                Some(k) => &k[b * ckk * hw..][..ckk * hw],
+                None => im2col_image(&x[b * img_in..][..img_in], g, as_uninit(&mut cols)),
+            };
             let gy_b = &gy[b * img_out..][..img_out];
             // SAFETY: dw is C_out x CKK (row stride CKK), dcols CKK x HW (row stride HW).
             unsafe {
-                let (lhs, rhs) = (Operand::row_major(gy_b, hw), Operand::transposed(&cols, hw));
+                let (lhs, rhs) = (Operand::row_major(gy_b, hw), Operand::transposed(cols, hw));
                 gemm_into(dw.as_mut_ptr(), ckk, g.c_out, ckk, hw, lhs, rhs, true, false);
             }
             db.iter_mut().zip(gy_b.chunks_exact(hw)).for_each(|(d, row)| *d += row.iter().sum::<f32>());

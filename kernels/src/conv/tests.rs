@@ -241,14 +241,17 @@ fn conv_timing() {
 
 #[test]
 fn second_backward_recomputes_cols_and_agrees() {
-    let mut rng = StdRng::seed_from_u64(9);
-    let x = Var::from_tensor(&crate::randn(&mut rng, (2, 3, 7, 6), &Device::Cpu).unwrap()).unwrap();
-    let w = Var::from_tensor(&crate::randn(&mut rng, (4, 3, 3, 3), &Device::Cpu).unwrap()).unwrap();
-    let loss = conv2d_fused(x.as_tensor(), w.as_tensor(), 1, 2).unwrap().sqr().unwrap().sum_all().unwrap();
-    let (first, second) = (loss.backward().unwrap(), loss.backward().unwrap()); // the second has no kept cols
-    for v in [&x, &w] {
-        let d = rel_diff(first.get(v.as_tensor()).unwrap(), second.get(v.as_tensor()).unwrap());
-        assert!(d < 1e-6, "second backward differs by {d}");
+    // A batched-layout shape and a per-image one (the latter keeps every image's cols from the forward).
+    for (xs, stride) in [([2, 3, 7, 6], 2), ([3, 2, 18, 18], 1)] {
+        let mut rng = StdRng::seed_from_u64(9);
+        let x = Var::from_tensor(&crate::randn(&mut rng, &xs[..], &Device::Cpu).unwrap()).unwrap();
+        let w = Var::from_tensor(&crate::randn(&mut rng, (4, xs[1], 3, 3), &Device::Cpu).unwrap()).unwrap();
+        let loss = conv2d_fused(x.as_tensor(), w.as_tensor(), 1, stride).unwrap().sqr().unwrap().sum_all().unwrap();
+        let (first, second) = (loss.backward().unwrap(), loss.backward().unwrap()); // the second has no kept cols
+        for v in [&x, &w] {
+            let d = rel_diff(first.get(v.as_tensor()).unwrap(), second.get(v.as_tensor()).unwrap());
+            assert!(d < 1e-6, "x {xs:?}: second backward differs by {d}");
+        }
     }
 }
 
