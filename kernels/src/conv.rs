@@ -264,48 +264,101 @@ fn im2col(x: &[f32], g: &Geom) -> Vec<f32> {
         par_rows(cols, n, |part, off| {
             for (ri, row) in part.chunks_exact_mut(n).enumerate() {
                 let r = off / n + ri;
+                let (c, rp) = (r / (g.kh * g.kw), RowPlan::new(g, r));
                 for b in 0..g.b {
-                    let c = r / (g.kh * g.kw);
-                    unfold_row(&x[(b * g.c + c) * plane..][..plane], g, r, &mut row[b * hw..][..hw]);
+                    rp.unfold(g, &x[(b * g.c + c) * plane..][..plane], &mut row[b * hw..][..hw]);
                 }
             }
         })
     })
 }
 
-/// Row `r = (c, i, j)` of one image's im2col: `dst[oh * W_out + ow] = plane[oh*sh + i - ph][ow*sw + j - pw]`
-/// (zero outside the plane), `plane` the image's channel `c`.
+/// Row `r = (c, i, j)` of an image's im2col, `dst[oh * W_out + ow] = plane[oh*sh + i - ph][ow*sw + j - pw]`
+/// (zero outside the plane, `plane` the image's channel `c`), and its fold back (col2im adds `dst` onto
+/// `plane`): which output positions read inside the plane, computed once per row and applied to every image
+/// (the divisions here cost more than a short row's copy).
 ///
-/// Raw-pointer loops: the rows are short (4-28 values in the policy's encoder) and im2col runs over tens of
-/// millions of values per training step, so per-slice bounds checks and iterator setup were most of its cost.
-fn unfold_row(plane: &[f32], g: &Geom, r: usize, dst: &mut [MaybeUninit<f32>]) {
-    let (i, j) = ((r / g.kw) % g.kh, r % g.kw);
-    let (w_lo, w_hi) = Geom::valid(g.wo, g.w, j, g.pw, g.sw);
-    let (h_lo, h_hi) = Geom::valid(g.ho, g.h, i, g.ph, g.sh);
-    assert!(plane.len() == g.h * g.w && dst.len() == g.ho * g.wo, "unfold_row: plane or row size");
-    let (wo, n) = (g.wo, w_hi - w_lo);
-    let d0 = dst.as_mut_ptr() as *mut f32;
-    // SAFETY: `valid` keeps oh in h_lo..h_hi <= H_out and ow in w_lo..w_hi <= W_out with input row
-    // oh*sh + i - ph < H and column ow*sw + j - pw < W, so every read is inside `plane` and every write inside
-    // `dst` (sizes asserted above); all H_out*W_out values of `dst` are written.
-    unsafe {
-        zero(d0, h_lo * wo);
-        zero(d0.add(h_hi * wo), (g.ho - h_hi) * wo);
-        for oh in h_lo..h_hi {
-            let d = d0.add(oh * wo);
-            if n == 0 {
-                zero(d, wo);
-                continue;
+/// The loops use raw pointers: the rows are short (4-28 values in the policy's networks) and im2col runs over
+/// tens of millions of values per training step, so per-slice bounds checks and iterator setup were most of
+/// its cost.
+#[derive(Clone, Copy)]
+struct RowPlan {
+    i: usize,
+    j: usize,
+    w_lo: usize,
+    w_hi: usize,
+    h_lo: usize,
+    h_hi: usize,
+}
+
+impl RowPlan {
+    fn new(g: &Geom, r: usize) -> Self {
+        let (i, j) = ((r / g.kw) % g.kh, r % g.kw);
+        let (w_lo, w_hi) = Geom::valid(g.wo, g.w, j, g.pw, g.sw);
+        let (h_lo, h_hi) = Geom::valid(g.ho, g.h, i, g.ph, g.sh);
+        Self { i, j, w_lo, w_hi, h_lo, h_hi }
+    }
+
+    /// The plane offset of output row `oh`'s first valid position (only when `w_lo < w_hi`).
+    #[inline(always)]
+    fn start(&self, g: &Geom, oh: usize) -> usize {
+        (oh * g.sh + self.i - g.ph) * g.w + self.w_lo * g.sw + self.j - g.pw
+    }
+
+    #[inline(always)]
+    fn unfold(&self, g: &Geom, plane: &[f32], dst: &mut [MaybeUninit<f32>]) {
+        let Self { w_lo, w_hi, h_lo, h_hi, .. } = *self;
+        assert!(plane.len() == g.h * g.w && dst.len() == g.ho * g.wo, "unfold: plane or row size");
+        let (wo, n) = (g.wo, w_hi - w_lo);
+        let d0 = dst.as_mut_ptr() as *mut f32;
+        // SAFETY: `valid` keeps oh in h_lo..h_hi <= H_out and ow in w_lo..w_hi <= W_out with input row
+        // oh*sh + i - ph < H and column ow*sw + j - pw < W, so every read is inside `plane` and every write
+        // inside `dst` (sizes asserted above); all H_out*W_out values of `dst` are written.
+        unsafe {
+            zero(d0, h_lo * wo);
+            zero(d0.add(h_hi * wo), (g.ho - h_hi) * wo);
+            for oh in h_lo..h_hi {
+                let d = d0.add(oh * wo);
+                if n == 0 {
+                    zero(d, wo);
+                    continue;
+                }
+                let src = plane.as_ptr().add(self.start(g, oh));
+                zero(d, w_lo);
+                match g.sw {
+                    1 => std::ptr::copy_nonoverlapping(src, d.add(w_lo), n),
+                    // A constant stride lets the compiler vectorise the gather (the encoder's downsampling).
+                    2 => gather::<2>(src, d.add(w_lo), n),
+                    s => (0..n).for_each(|k| *d.add(w_lo + k) = *src.add(k * s)),
+                }
+                zero(d.add(w_hi), wo - w_hi);
             }
-            let src = plane.as_ptr().add((oh * g.sh + i - g.ph) * g.w + w_lo * g.sw + j - g.pw);
-            zero(d, w_lo);
-            match g.sw {
-                1 => std::ptr::copy_nonoverlapping(src, d.add(w_lo), n),
-                // A constant stride lets the compiler vectorise the gather (the encoder's downsampling convs).
-                2 => gather::<2>(src, d.add(w_lo), n),
-                s => (0..n).for_each(|k| *d.add(w_lo + k) = *src.add(k * s)),
+        }
+    }
+
+    #[inline(always)]
+    fn fold(&self, g: &Geom, src: &[f32], plane: &mut [f32]) {
+        let Self { w_lo, w_hi, h_lo, h_hi, .. } = *self;
+        assert!(plane.len() == g.h * g.w && src.len() == g.ho * g.wo, "fold: plane or row size");
+        let n = w_hi - w_lo;
+        if n == 0 {
+            return; // the kernel column never lands inside the plane (and its start offset would underflow)
+        }
+        // SAFETY: the index ranges of `unfold`, with the roles of source and destination swapped.
+        unsafe {
+            for oh in h_lo..h_hi {
+                let s = src.as_ptr().add(oh * g.wo + w_lo);
+                let d = plane.as_mut_ptr().add(self.start(g, oh));
+                if g.sw == 1 {
+                    for k in 0..n {
+                        *d.add(k) += *s.add(k);
+                    }
+                } else {
+                    for k in 0..n {
+                        *d.add(k * g.sw) += *s.add(k);
+                    }
+                }
             }
-            zero(d.add(w_hi), wo - w_hi);
         }
     }
 }
@@ -353,12 +406,12 @@ fn col2im(cols: &[f32], g: &Geom) -> Vec<f32> {
         let x = x_ptr;
         for c in c0..c1 {
             for r in c * kk..(c + 1) * kk {
-                let row = &cols[r * n..][..n];
+                let (row, rp) = (&cols[r * n..][..n], RowPlan::new(g, r));
                 for b in 0..g.b {
                     // SAFETY: plane (b, c) lies inside x; threads own disjoint channel ranges, so no two write
                     // the same plane.
                     let xs = unsafe { std::slice::from_raw_parts_mut(x.get().add((b * g.c + c) * plane), plane) };
-                    fold_row(&row[b * hw..][..hw], g, r, xs);
+                    rp.fold(g, &row[b * hw..][..hw], xs);
                 }
             }
         }
@@ -373,35 +426,6 @@ fn col2im(cols: &[f32], g: &Geom) -> Vec<f32> {
         channels(0, per.min(g.c));
     });
     x
-}
-
-/// Adds one image's im2col row `r = (c, i, j)` (`src`, H_out*W_out values) back onto channel `c`'s `plane`:
-/// `plane[oh*sh + i - ph][ow*sw + j - pw] += src[oh * W_out + ow]` where that lies inside the plane.
-fn fold_row(src: &[f32], g: &Geom, r: usize, plane: &mut [f32]) {
-    let (i, j) = ((r / g.kw) % g.kh, r % g.kw);
-    let (w_lo, w_hi) = Geom::valid(g.wo, g.w, j, g.pw, g.sw);
-    let (h_lo, h_hi) = Geom::valid(g.ho, g.h, i, g.ph, g.sh);
-    assert!(plane.len() == g.h * g.w && src.len() == g.ho * g.wo, "fold_row: plane or row size");
-    let n = w_hi - w_lo;
-    if n == 0 {
-        return; // the kernel column never lands inside the plane (and its start offset would underflow)
-    }
-    // SAFETY: the index ranges of `unfold_row`, with the roles of source and destination swapped.
-    unsafe {
-        for oh in h_lo..h_hi {
-            let s = src.as_ptr().add(oh * g.wo + w_lo);
-            let d = plane.as_mut_ptr().add((oh * g.sh + i - g.ph) * g.w + w_lo * g.sw + j - g.pw);
-            if g.sw == 1 {
-                for k in 0..n {
-                    *d.add(k) += *s.add(k);
-                }
-            } else {
-                for k in 0..n {
-                    *d.add(k * g.sw) += *s.add(k);
-                }
-            }
-        }
-    }
 }
 
 /// `[d0, d1, inner]` -> `[d1, d0, inner]` (between the gemm layout `[C_out, B, HW]` and `[B, C_out, HW]`),

@@ -5,11 +5,12 @@
 //! the gradient's `dcols` before col2im reads it back (col2im and the memsets were 15-20% of a training step).
 //! Per image the same matrices are `[C*KH*KW, HW]`, about 1 MB, and stay in L2 between im2col, the gemm and
 //! col2im; the output is written straight into `[B, C_out, HW]`, so no swap either. Each thread runs
-//! single-threaded gemms over its images and keeps its own weight and bias gradient sums.
+//! single-threaded gemms over its images and keeps its own weight and bias gradient sums. When gradients are
+//! tracked the forward keeps every image's `cols` for the backward (recomputing them cost more than storing).
 
 use std::mem::MaybeUninit;
 
-use super::{fold_row, unfold_row, Geom};
+use super::{Geom, RowPlan};
 use crate::cpu::{as_uninit, assume_init, filled_by, gemm_into, threads, Operand};
 
 /// Output positions per image from which the per-image gemms are efficient enough to win.
@@ -25,12 +26,17 @@ fn images_per_thread(g: &Geom) -> usize {
     g.b.div_ceil(threads().min(g.b).max(1))
 }
 
+/// Every im2col row's plan, computed once per call rather than once per image.
+fn plans(g: &Geom) -> Vec<RowPlan> {
+    (0..g.ckk()).map(|r| RowPlan::new(g, r)).collect()
+}
+
 /// One image's im2col `[C*KH*KW, HW]` into `cols`, returned as written.
-fn im2col_image<'a>(x: &[f32], g: &Geom, cols: &'a mut [MaybeUninit<f32>]) -> &'a mut [f32] {
+fn im2col_image<'a>(x: &[f32], g: &Geom, plans: &[RowPlan], cols: &'a mut [MaybeUninit<f32>]) -> &'a mut [f32] {
     let (hw, plane) = (g.hw_out(), g.h * g.w);
-    for (r, row) in cols.chunks_exact_mut(hw).enumerate() {
+    for (r, (row, rp)) in cols.chunks_exact_mut(hw).zip(plans).enumerate() {
         let c = r / (g.kh * g.kw);
-        unfold_row(&x[c * plane..][..plane], g, r, row);
+        rp.unfold(g, &x[c * plane..][..plane], row);
     }
     // SAFETY: unfold_row wrote every value of every row.
     unsafe { assume_init(cols) }
@@ -48,6 +54,7 @@ pub(super) fn forward(
     let (ckk, hw) = (g.ckk(), g.hw_out());
     let (img_in, img_out, img_cols) = (g.c * g.h * g.w, g.c_out * hw, ckk * hw);
     let per = images_per_thread(g);
+    let plans = plans(g);
     // One thread's images from `first`: their outputs `ys` and, when kept, their im2col matrices `kept`.
     let work = |first: usize, ys: &mut [MaybeUninit<f32>], mut kept: Option<&mut [MaybeUninit<f32>]>| {
         let mut local = if kept.is_none() { vec![0f32; img_cols] } else { Vec::new() };
@@ -56,7 +63,7 @@ pub(super) fn forward(
                 Some(k) => &mut k[i * img_cols..][..img_cols],
                 None => as_uninit(&mut local),
             };
-            let cols = im2col_image(&x[(first + i) * img_in..][..img_in], g, target);
+            let cols = im2col_image(&x[(first + i) * img_in..][..img_in], g, &plans, target);
             // SAFETY: yb holds C_out x HW values, row stride HW; the gemm writes all of them.
             unsafe {
                 let (lhs, rhs) = (Operand::row_major(w, ckk), Operand::row_major(cols, hw));
@@ -100,6 +107,7 @@ pub(super) fn backward(
     let (ckk, hw, plane) = (g.ckk(), g.hw_out(), g.h * g.w);
     let (img_in, img_out) = (g.c * plane, g.c_out * hw);
     let per = images_per_thread(g);
+    let plans = plans(g);
     // One thread's images from `first`: fills their dx (when given) and returns their dw and db sums.
     let work = |first: usize, count: usize, mut dx: Option<&mut [MaybeUninit<f32>]>| {
         let mut cols = if kept_cols.is_none() { vec![0f32; ckk * hw] } else { Vec::new() };
@@ -109,7 +117,7 @@ pub(super) fn backward(
             let b = first + i;
             let cols: &[f32] = match kept_cols {
                 Some(k) => &k[b * ckk * hw..][..ckk * hw],
-                None => im2col_image(&x[b * img_in..][..img_in], g, as_uninit(&mut cols)),
+                None => im2col_image(&x[b * img_in..][..img_in], g, &plans, as_uninit(&mut cols)),
             };
             let gy_b = &gy[b * img_out..][..img_out];
             // SAFETY: dw is C_out x CKK (row stride CKK), dcols CKK x HW (row stride HW).
@@ -127,9 +135,9 @@ pub(super) fn backward(
                 dx_b.fill(MaybeUninit::new(0f32));
                 // SAFETY: just zeroed.
                 let dx_b = unsafe { assume_init(dx_b) };
-                for (r, row) in dcols.chunks_exact(hw).enumerate() {
+                for (r, (row, rp)) in dcols.chunks_exact(hw).zip(&plans).enumerate() {
                     let c = r / (g.kh * g.kw);
-                    fold_row(row, g, r, &mut dx_b[c * plane..][..plane]);
+                    rp.fold(g, row, &mut dx_b[c * plane..][..plane]);
                 }
             }
         }
