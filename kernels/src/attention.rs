@@ -9,7 +9,7 @@
 use candle_core::{self as candle, Tensor};
 use gemm::{gemm, Parallelism};
 
-use crate::cpu::{threads, with_f32};
+use crate::cpu::{threads, with_f32, SendPtr};
 use crate::profile::record;
 use crate::softmax::softmax_rows;
 use crate::use_fused;
@@ -66,20 +66,6 @@ pub fn self_attention_reference(
     ctx.reshape((b, h, s, dh))?.transpose(1, 2)?.reshape((b * s, h * dh))
 }
 
-/// A raw output pointer that threads writing disjoint blocks may share.
-#[derive(Clone, Copy)]
-struct OutPtr(*mut f32);
-// SAFETY: every thread writes only the rows/columns of its own (image, head) pairs.
-unsafe impl Send for OutPtr {}
-unsafe impl Sync for OutPtr {}
-
-impl OutPtr {
-    /// A method, so closures capture the whole (Sync) wrapper rather than the raw field.
-    fn at(self, offset: usize) -> *mut f32 {
-        self.0.wrapping_add(offset)
-    }
-}
-
 fn self_attention_fused(
     qkv: &Tensor,
     b: usize,
@@ -91,7 +77,8 @@ fn self_attention_fused(
     let qkv = qkv.contiguous()?;
     let mask = mask.map(|m| m.contiguous()).transpose()?;
     let mut out = vec![0f32; b * s * d];
-    let out_ptr = OutPtr(out.as_mut_ptr());
+    // Every thread writes only the rows/columns of its own (image, head) pairs.
+    let out_ptr = SendPtr(out.as_mut_ptr());
     let pairs = b * heads;
     with_f32(&qkv, "attention", |qkv| -> candle::Result<()> {
         let mask_vals = match &mask {
@@ -139,7 +126,7 @@ fn self_attention_fused(
                         s,
                         dh,
                         s,
-                        out_ptr.at(img * s * d + head * dh),
+                        out_ptr.get().wrapping_add(img * s * d + head * dh),
                         1,
                         d as isize,
                         false,

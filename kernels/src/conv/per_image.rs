@@ -11,7 +11,7 @@
 use std::mem::MaybeUninit;
 
 use super::{Geom, RowPlan};
-use crate::cpu::{as_uninit, assume_init, filled_by, gemm_into, threads, Operand};
+use crate::cpu::{as_uninit, assume_init, filled_by, gemm_into, par_chunks, threads, Operand};
 
 /// Output positions per image from which the per-image gemms are efficient enough to win.
 const MIN_POSITIONS: usize = 64;
@@ -89,7 +89,7 @@ pub(super) fn forward(
                 });
             }));
         } else {
-            on_threads(y, per * img_out, |t, part| work(t * per, part, None));
+            par_chunks(y, img_out, |part, off| work(off / img_out, part, None));
         }
     });
     (y, kept_all)
@@ -169,12 +169,8 @@ pub(super) fn backward(
     (dx, dw, db)
 }
 
-/// `f(part_index, part)` over `out` in parts of `chunk` values, one scoped thread per part.
-fn on_threads<T: Send>(out: &mut [T], chunk: usize, f: impl Fn(usize, &mut [T]) + Sync) {
-    on_threads_collect(out, chunk, |t, part| f(t, part));
-}
-
-/// [`on_threads`] returning each part's result, in order.
+/// `f(part_index, part)` over `out` in parts of `chunk` values, one scoped thread per part, returning each
+/// part's result in order.
 fn on_threads_collect<T: Send, R: Send>(
     out: &mut [T],
     chunk: usize,
