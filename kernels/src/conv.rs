@@ -20,7 +20,7 @@ use candle_core::{self as candle, CpuStorage, CustomOp2, CustomOp3, Device, Layo
 
 use std::mem::MaybeUninit;
 
-use crate::cpu::{contiguous_f32, filled_by, matmul, par_chunks, with_f32, Operand, SendPtr};
+use crate::cpu::{contiguous_f32, filled_by, matmul, par_chunks, par_ranges, with_f32, Operand, SendPtr};
 use crate::use_fused;
 use std::sync::Mutex;
 
@@ -417,14 +417,7 @@ fn col2im(cols: &[f32], g: &Geom) -> Vec<f32> {
         }
     };
     let parts = if x.len() < PAR_COPY_MIN { 1 } else { crate::cpu::threads().min(g.c) };
-    let per = g.c.div_ceil(parts.max(1));
-    std::thread::scope(|s| {
-        for t in 1..parts {
-            let channels = &channels;
-            s.spawn(move || channels(t * per, ((t + 1) * per).min(g.c)));
-        }
-        channels(0, per.min(g.c));
-    });
+    par_ranges(g.c, g.c.div_ceil(parts.max(1)), channels);
     x
 }
 

@@ -37,6 +37,19 @@ pub fn par_chunks<T: Send>(out: &mut [T], unit: usize, f: impl Fn(&mut [T], usiz
     });
 }
 
+/// `f(lo, hi)` over `0..n` in ranges of `per` (the last shorter), one scoped thread per range, the first on
+/// the calling thread; the results in range order. For work that writes disjoint parts of a buffer through a
+/// [`SendPtr`] or returns per-thread partial sums.
+pub fn par_ranges<R: Send>(n: usize, per: usize, f: impl Fn(usize, usize) -> R + Sync) -> Vec<R> {
+    let per = per.max(1);
+    std::thread::scope(|s| {
+        let f = &f;
+        let handles: Vec<_> = (per..n).step_by(per).map(|lo| s.spawn(move || f(lo, (lo + per).min(n)))).collect();
+        let first = f(0, per.min(n));
+        std::iter::once(first).chain(handles.into_iter().map(|h| h.join().expect("kernel thread panicked"))).collect()
+    })
+}
+
 /// The f32 values of a contiguous layout, or an error naming `op`.
 pub fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> candle::Result<&'a [f32]> {
     let data = match s {

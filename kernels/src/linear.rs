@@ -6,10 +6,11 @@
 //! crate computes `dst = dst + x W^T` directly, so the epilogue costs one write of `dst` instead of three
 //! passes. Forward only: with gradients tracked the composed ops run (candle's backward).
 
-use crate::cpu::{gemm_into, threads, with_f32, Operand, SendPtr};
+use candle_core::{self as candle, Tensor};
+
+use crate::cpu::{gemm_into, par_ranges, threads, with_f32, Operand, SendPtr};
 use crate::profile::record;
 use crate::use_fused;
-use candle_core::{self as candle, Tensor};
 
 /// Below this many output columns per thread the split is not worth a thread.
 const COLUMNS_PER_THREAD: usize = 128;
@@ -17,10 +18,7 @@ const COLUMNS_PER_THREAD: usize = 128;
 /// `x [M, K] @ w_t [K, N] + bias [N] + residual [M, N]`, with `w_t` the transposed (`[in, out]`) weight.
 pub fn linear(x: &Tensor, w_t: &Tensor, bias: Option<&Tensor>, residual: Option<&Tensor>) -> candle::Result<Tensor> {
     record("linear", &[x.dims(), w_t.dims()], &[bias.is_some() as usize, residual.is_some() as usize]);
-    let tracked =
-        x.track_op() || w_t.track_op() || bias.is_some_and(|b| b.track_op()) || residual.is_some_and(|r| r.track_op());
-    let all_fused = use_fused(x) && use_fused(w_t) && bias.is_none_or(use_fused) && residual.is_none_or(use_fused);
-    if all_fused && !tracked {
+    if takes_fused(&[Some(x), Some(w_t), bias, residual]) {
         linear_fused(x, w_t, bias, residual)
     } else {
         linear_reference(x, w_t, bias, residual)
@@ -31,14 +29,18 @@ pub fn linear(x: &Tensor, w_t: &Tensor, bias: Option<&Tensor>, residual: Option<
 /// right after its gemm, while they are in cache, instead of as another pass over the whole output.
 pub fn linear_quick_gelu(x: &Tensor, w_t: &Tensor, bias: Option<&Tensor>) -> candle::Result<Tensor> {
     record("linear", &[x.dims(), w_t.dims()], &[bias.is_some() as usize, 0]);
-    let tracked = x.track_op() || w_t.track_op() || bias.is_some_and(|b| b.track_op());
-    let all_fused = use_fused(x) && use_fused(w_t) && bias.is_none_or(use_fused);
-    if all_fused && !tracked {
+    if takes_fused(&[Some(x), Some(w_t), bias]) {
         record("quick_gelu", &[&[x.dim(0)?, w_t.dim(1)?]], &[]);
         linear_fused_with(x, w_t, bias, None, Some(crate::activation::quick_gelu_in_place))
     } else {
         crate::activation::quick_gelu(&linear_reference(x, w_t, bias, None)?)
     }
+}
+
+/// Whether the fused path applies: every operand an f32 CPU tensor with fused kernels on, none tracking
+/// gradients (the fused linear has no backward).
+fn takes_fused(operands: &[Option<&Tensor>]) -> bool {
+    operands.iter().flatten().all(|t| use_fused(t) && !t.track_op())
 }
 
 /// The composed reference: candle's matmul and broadcast adds.
@@ -107,8 +109,7 @@ fn linear_fused_with(
             let parts = threads().min(n.div_ceil(COLUMNS_PER_THREAD)).max(1);
             let per = n.div_ceil(parts).div_ceil(16) * 16;
             let dst = SendPtr(dst.as_mut_ptr());
-            let columns = |c0: usize| {
-                let c1 = (c0 + per).min(n);
+            let columns = |c0: usize, c1: usize| {
                 let rhs = Operand { data: &rhs.data[c0..], ..rhs };
                 // SAFETY: columns c0..c1 of dst (m x n, row-major) and of the weight; threads own disjoint
                 // column ranges.
@@ -121,15 +122,7 @@ fn linear_fused_with(
                     }
                 }
             };
-            std::thread::scope(|s| {
-                for t in 1..parts {
-                    let columns = &columns;
-                    if t * per < n {
-                        s.spawn(move || columns(t * per));
-                    }
-                }
-                columns(0);
-            });
+            par_ranges(n, per, columns);
         })
     })??;
     Tensor::from_vec(dst, (m, n), x.device())

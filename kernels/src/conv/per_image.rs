@@ -11,7 +11,7 @@
 use std::mem::MaybeUninit;
 
 use super::{Geom, RowPlan};
-use crate::cpu::{as_uninit, assume_init, filled_by, gemm_into, par_chunks, threads, Operand};
+use crate::cpu::{as_uninit, assume_init, filled_by, gemm_into, par_chunks, par_ranges, threads, Operand};
 
 /// Output positions per image from which the per-image gemms are efficient enough to win.
 const MIN_POSITIONS: usize = 64;
@@ -38,7 +38,7 @@ fn im2col_image<'a>(x: &[f32], g: &Geom, plans: &[RowPlan], cols: &'a mut [Maybe
         let c = r / (g.kh * g.kw);
         rp.unfold(g, &x[c * plane..][..plane], row);
     }
-    // SAFETY: unfold_row wrote every value of every row.
+    // SAFETY: `unfold` wrote every value of every row.
     unsafe { assume_init(cols) }
 }
 
@@ -149,16 +149,7 @@ pub(super) fn backward(
             sums = on_threads_collect(dx, per * img_in, |t, part| work(t * per, part.len() / img_in, Some(part)));
         }))
     } else {
-        let parts = g.b.div_ceil(per);
-        sums = std::thread::scope(|s| {
-            let handles: Vec<_> = (0..parts)
-                .map(|t| {
-                    let work = &work;
-                    s.spawn(move || work(t * per, per.min(g.b - t * per), None))
-                })
-                .collect();
-            handles.into_iter().map(|h| h.join().expect("conv worker panicked")).collect()
-        });
+        sums = par_ranges(g.b, per, |lo, hi| work(lo, hi - lo, None));
         None
     };
     let (mut dw, mut db) = sums.pop().expect("at least one image");
