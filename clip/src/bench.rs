@@ -10,8 +10,8 @@ use candle_nn::{VarBuilder, VarMap};
 use candle_transformers::models::clip as ct;
 
 use crate::config::{Activation, ClipConfig, EncoderConfig};
-use crate::encoder::Linear;
 use crate::vision::ClipVisionTransformer;
+use falcon_kernels::nn::Linear;
 
 /// candle-transformers' config for `cfg`. It hard-codes quick GELU and LayerNorm eps 1e-5, so other configs
 /// are refused.

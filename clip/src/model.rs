@@ -7,9 +7,9 @@ use candle_core::{DType, Device, Result, Tensor, D};
 use candle_nn::{Init, VarBuilder};
 
 use crate::config::ClipConfig;
-use crate::encoder::Linear;
 use crate::text::{ClipTextTransformer, TextOutput};
 use crate::vision::{ClipVisionTransformer, VisionOutput};
+use falcon_kernels::nn::Linear;
 
 #[derive(Debug, Clone)]
 pub struct ClipModel {

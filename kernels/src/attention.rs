@@ -9,7 +9,7 @@
 use candle_core::{self as candle, Tensor};
 use gemm::{gemm, Parallelism};
 
-use crate::cpu::{threads, with_f32, SendPtr};
+use crate::cpu::{par_run, threads, with_f32, SendPtr};
 use crate::profile::record;
 use crate::softmax::softmax_rows;
 use crate::use_fused;
@@ -148,13 +148,7 @@ fn self_attention_fused(
         };
         let n_threads = threads().min(pairs).max(1);
         let per = pairs.div_ceil(n_threads);
-        std::thread::scope(|scope| {
-            for t in 1..n_threads {
-                let run = &run;
-                scope.spawn(move || run(t * per..((t + 1) * per).min(pairs)));
-            }
-            run(0..per.min(pairs));
-        });
+        par_run(n_threads, |t| run(t * per..((t + 1) * per).min(pairs)));
         Ok(())
     })??;
     Tensor::from_vec(out, (b * s, d), qkv.device())

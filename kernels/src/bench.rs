@@ -52,7 +52,7 @@ fn input_shapes(call: &OpCall) -> candle::Result<Vec<Vec<usize>>> {
             need(2)?;
             vec![x.clone(), given(1, x[..2].to_vec()), given(2, x[..2].to_vec())]
         }
-        "linear" => {
+        "linear" | "linear_packed" => {
             if call.shapes.len() < 2 {
                 candle::bail!("linear: needs input and weight shapes");
             }
@@ -98,12 +98,24 @@ fn forward(call: &OpCall, t: &[Tensor]) -> candle::Result<Tensor> {
         "matmul" => t[0].matmul(&t[1]),
         "linear" => {
             let bias = (param(call, 0, 0) == 1).then(|| &t[2]);
-            let residual = (param(call, 1, 0) == 1).then(|| &t[t.len() - 1]);
-            crate::linear(&t[0], &t[1], bias, residual)
+            crate::linear(&t[0], &t[1], bias, linear_residual(call, t))
         }
+        "linear_packed" => packed_linear(call, t)?.forward_with_residual(&t[0], linear_residual(call, t)),
         "attention" => crate::self_attention(&t[0], param(call, 0, 1), param(call, 1, 1), param(call, 2, 1), None),
         other => candle::bail!("bench: unknown op {other}"),
     }
+}
+
+/// The residual input of a recorded linear call (the last tensor when its second parameter is set).
+fn linear_residual<'a>(call: &OpCall, t: &'a [Tensor]) -> Option<&'a Tensor> {
+    (param(call, 1, 0) == 1).then(|| &t[t.len() - 1])
+}
+
+/// The layer of a recorded `linear_packed` call: its `[K, N]` weight packed (where the CPU can) as a frozen
+/// model's [`crate::nn::Linear`] is; with fused kernels off it runs candle's matmul on the unpacked weight.
+fn packed_linear(call: &OpCall, t: &[Tensor]) -> candle::Result<crate::nn::Linear> {
+    let bias = (param(call, 0, 0) == 1).then(|| t[2].clone());
+    crate::nn::Linear::from_parts(t[1].t()?, bias)
 }
 
 /// Median milliseconds of `runs` calls of `f` after one warm-up call, for the composed (`set_fused(false)`) and
@@ -155,8 +167,14 @@ pub fn time_op_forward(call: &OpCall, runs: usize) -> candle::Result<OpTiming> {
         .iter()
         .map(|s| crate::randn(&mut rng, s.as_slice(), &Device::Cpu))
         .collect::<candle::Result<Vec<_>>>()?;
+    // Packed once, as at model load, not inside the timed call.
+    let layer = (call.op == "linear_packed").then(|| packed_linear(call, &ts)).transpose()?;
     let (composed_ms, fused_ms) = median_ms_both(runs, || {
-        std::hint::black_box(forward(call, &ts)?);
+        let y = match &layer {
+            Some(l) => l.forward_with_residual(&ts[0], linear_residual(call, &ts))?,
+            None => forward(call, &ts)?,
+        };
+        std::hint::black_box(y);
         Ok(())
     })?;
     Ok(OpTiming { op: call.op.to_string(), shapes: shapes_label(call), composed_ms, fused_ms })
@@ -271,6 +289,7 @@ mod tests {
         let inference = [
             OpCall { op: "linear", shapes: vec![vec![6, 8], vec![8, 5]], params: vec![1, 1] },
             OpCall { op: "linear", shapes: vec![vec![6, 8], vec![8, 5]], params: vec![0, 0] },
+            OpCall { op: "linear_packed", shapes: vec![vec![6, 8], vec![8, 5]], params: vec![1, 1] },
             OpCall { op: "attention", shapes: vec![vec![6, 3 * 8]], params: vec![2, 3, 2] },
         ];
         for call in &inference {
@@ -308,7 +327,11 @@ mod tests {
                 "conv2d" => {
                     OpCall { op: "conv2d", shapes: vec![vec![2, 3, 6, 6], vec![4, 3, 3, 3]], params: vec![1, 1] }
                 }
-                "linear" => OpCall { op: "linear", shapes: vec![vec![6, 8], vec![8, 5]], params: vec![1, 1] },
+                "linear" | "linear_packed" => OpCall {
+                    op: if name == "linear" { "linear" } else { "linear_packed" },
+                    shapes: vec![vec![6, 8], vec![8, 5]],
+                    params: vec![1, 1],
+                },
                 "attention" => OpCall { op: "attention", shapes: vec![vec![6, 3 * 8]], params: vec![2, 3, 2] },
                 "group_norm" => {
                     OpCall { op: "group_norm", shapes: vec![vec![2, 4, 5], vec![4], vec![4]], params: vec![2] }

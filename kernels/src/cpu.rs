@@ -1,6 +1,7 @@
 //! Shared CPU helpers: f32 slices out of candle storage and work split over threads.
 
 use std::mem::MaybeUninit;
+use std::sync::Mutex;
 
 use candle_core::{self as candle, CpuStorage, Layout, Storage, Tensor};
 
@@ -27,27 +28,56 @@ pub fn par_chunks<T: Send>(out: &mut [T], unit: usize, f: impl Fn(&mut [T], usiz
         f(out, 0);
         return;
     }
-    let units = out.len() / unit;
-    let chunk = units.div_ceil(threads) * unit;
-    std::thread::scope(|s| {
-        for (i, part) in out.chunks_mut(chunk).enumerate() {
-            let f = &f;
-            s.spawn(move || f(part, i * chunk));
-        }
-    });
+    let chunk = (out.len() / unit).div_ceil(threads) * unit;
+    par_parts(out, chunk, |i, part| f(part, i * chunk));
 }
 
-/// `f(lo, hi)` over `0..n` in ranges of `per` (the last shorter), one scoped thread per range, the first on
-/// the calling thread; the results in range order. For work that writes disjoint parts of a buffer through a
-/// [`SendPtr`] or returns per-thread partial sums.
+/// `f(i)` for `i in 0..parts`, the results in order: part 0 on the calling thread, the others on rayon's
+/// pool (the threads the gemm crate already runs on). Handing a part to a pooled thread costs about 10 us
+/// here where spawning a thread cost 40-70 us (`examples/spawn_cost.rs`), and a training step makes hundreds
+/// of these calls. A panic in any part is re-raised on the calling thread.
+pub fn par_run<R: Send>(parts: usize, f: impl Fn(usize) -> R + Sync) -> Vec<R> {
+    if parts <= 1 {
+        return (0..parts).map(f).collect();
+    }
+    let slots: Vec<Mutex<Option<R>>> = (0..parts).map(|_| Mutex::new(None)).collect();
+    let put = |i: usize| *slots[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(f(i));
+    pool().in_place_scope(|s| {
+        let put = &put;
+        for i in 1..parts {
+            s.spawn(move |_| put(i));
+        }
+        put(0);
+    });
+    slots.into_iter().map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()).expect("every part ran")).collect()
+}
+
+/// The kernels' own pool: one thread fewer than the CPUs, since the calling thread runs a part itself (rayon's
+/// global pool has one per CPU, and its idle thread spinning beside two working ones slowed a CLIP forward by
+/// a quarter).
+fn pool() -> &'static rayon::ThreadPool {
+    static POOL: std::sync::OnceLock<rayon::ThreadPool> = std::sync::OnceLock::new();
+    POOL.get_or_init(|| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads().saturating_sub(1).max(1))
+            .thread_name(|i| format!("falcon-kernels-{i}"))
+            .build()
+            .expect("building the kernels' thread pool")
+    })
+}
+
+/// `f(i, part)` over `out` in parts of `chunk` values (the last shorter), as [`par_run`]; each part's result
+/// in order.
+pub fn par_parts<T: Send, R: Send>(out: &mut [T], chunk: usize, f: impl Fn(usize, &mut [T]) -> R + Sync) -> Vec<R> {
+    let parts: Vec<Mutex<&mut [T]>> = out.chunks_mut(chunk.max(1)).map(Mutex::new).collect();
+    par_run(parts.len(), |i| f(i, &mut parts[i].lock().unwrap_or_else(|e| e.into_inner())))
+}
+
+/// `f(lo, hi)` over `0..n` in ranges of `per` (the last shorter), as [`par_run`]; the results in range order.
+/// For work that writes disjoint parts of a buffer through a [`SendPtr`] or returns per-thread partial sums.
 pub fn par_ranges<R: Send>(n: usize, per: usize, f: impl Fn(usize, usize) -> R + Sync) -> Vec<R> {
     let per = per.max(1);
-    std::thread::scope(|s| {
-        let f = &f;
-        let handles: Vec<_> = (per..n).step_by(per).map(|lo| s.spawn(move || f(lo, (lo + per).min(n)))).collect();
-        let first = f(0, per.min(n));
-        std::iter::once(first).chain(handles.into_iter().map(|h| h.join().expect("kernel thread panicked"))).collect()
-    })
+    par_run(n.div_ceil(per).max(1), |i| f(i * per, ((i + 1) * per).min(n)))
 }
 
 /// The f32 values of a contiguous layout, or an error naming `op`.

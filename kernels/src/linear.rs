@@ -9,6 +9,7 @@
 use candle_core::{self as candle, Tensor};
 
 use crate::cpu::{gemm_into, par_ranges, threads, with_f32, Operand, SendPtr};
+use crate::packed::{PackedWeight, PANEL};
 use crate::profile::record;
 use crate::use_fused;
 
@@ -31,10 +32,29 @@ pub fn linear_quick_gelu(x: &Tensor, w_t: &Tensor, bias: Option<&Tensor>) -> can
     record("linear", &[x.dims(), w_t.dims()], &[bias.is_some() as usize, 0]);
     if takes_fused(&[Some(x), Some(w_t), bias]) {
         record("quick_gelu", &[&[x.dim(0)?, w_t.dim(1)?]], &[]);
-        linear_fused_with(x, w_t, bias, None, Some(crate::activation::quick_gelu_in_place))
+        linear_fused_with(x, Weights::Plain(w_t), bias, None, Some(crate::activation::quick_gelu_in_place))
     } else {
         crate::activation::quick_gelu(&linear_reference(x, w_t, bias, None)?)
     }
+}
+
+/// `x [M, K] @ W + bias [N] + residual [M, N]` over a weight packed at load ([`PackedWeight`]), with `epilogue`
+/// on the output (`None`, or quick GELU for CLIP's fc1). Forward only: the caller takes the composed path
+/// when `x` tracks gradients ([`crate::nn::Linear`] does).
+pub fn linear_packed(
+    x: &Tensor,
+    w: &PackedWeight,
+    bias: Option<&Tensor>,
+    residual: Option<&Tensor>,
+    quick_gelu: bool,
+) -> candle::Result<Tensor> {
+    let (k, n) = w.dims();
+    record("linear_packed", &[x.dims(), &[k, n]], &[bias.is_some() as usize, residual.is_some() as usize]);
+    let epilogue = quick_gelu.then_some(crate::activation::quick_gelu_in_place as Epilogue);
+    if quick_gelu {
+        record("quick_gelu", &[&[x.dim(0)?, n]], &[]);
+    }
+    linear_fused_with(x, Weights::Packed(w), bias, residual, epilogue)
 }
 
 /// Whether the fused path applies: every operand an f32 CPU tensor with fused kernels on, none tracking
@@ -61,7 +81,14 @@ pub fn linear_reference(
 }
 
 fn linear_fused(x: &Tensor, w_t: &Tensor, bias: Option<&Tensor>, residual: Option<&Tensor>) -> candle::Result<Tensor> {
-    linear_fused_with(x, w_t, bias, residual, None)
+    linear_fused_with(x, Weights::Plain(w_t), bias, residual, None)
+}
+
+/// The weight operand: a `[K, N]` tensor for the gemm crate, or packed panels for the AVX-512 microkernel.
+#[derive(Clone, Copy)]
+enum Weights<'a> {
+    Plain(&'a Tensor),
+    Packed(&'a PackedWeight),
 }
 
 /// An element-wise function applied to the output in place.
@@ -69,16 +96,65 @@ type Epilogue = fn(&mut [f32]);
 
 fn linear_fused_with(
     x: &Tensor,
-    w_t: &Tensor,
+    w: Weights,
     bias: Option<&Tensor>,
     residual: Option<&Tensor>,
     epilogue: Option<Epilogue>,
 ) -> candle::Result<Tensor> {
     let (m, k) = x.dims2()?;
-    let (k2, n) = w_t.dims2()?;
+    let (k2, n) = match w {
+        Weights::Plain(w_t) => w_t.dims2()?,
+        Weights::Packed(p) => p.dims(),
+    };
     if k != k2 {
         candle::bail!("linear: x is [{m}, {k}] but the weight is [{k2}, {n}]");
     }
+    let mut dst = prefilled(m, n, bias, residual)?;
+    let x = x.contiguous()?;
+    let parts = threads().min(n.div_ceil(COLUMNS_PER_THREAD)).max(1);
+    let dst_ptr = SendPtr(dst.as_mut_ptr());
+    // Output columns split over threads (each its own columns of dst), an epilogue on each thread's columns
+    // while they are in cache.
+    let finish = |c0: usize, c1: usize| {
+        if let Some(f) = epilogue {
+            for r in 0..m {
+                // SAFETY: row r, columns c0..c1 of dst (m x n), this thread's own.
+                f(unsafe { std::slice::from_raw_parts_mut(dst_ptr.get().add(r * n + c0), c1 - c0) });
+            }
+        }
+    };
+    with_f32(&x, "linear", |xs| match w {
+        Weights::Plain(w_t) => {
+            let w_t = w_t.contiguous()?;
+            with_f32(&w_t, "linear", |ws| {
+                let (lhs, rhs) = (Operand::row_major(xs, k), Operand::row_major(ws, n));
+                // Each thread a single-threaded gemm over its slice of the weight: 3-7% faster than the gemm
+                // crate's own threading on ViT-B/32's linears (examples/linear_split.rs).
+                let per = n.div_ceil(parts).div_ceil(16) * 16;
+                par_ranges(n, per, |c0, c1| {
+                    let rhs = Operand { data: &rhs.data[c0..], ..rhs };
+                    // SAFETY: columns c0..c1 of dst (m x n, row-major) and of the weight; threads own
+                    // disjoint column ranges.
+                    unsafe { gemm_into(dst_ptr.get().add(c0), n, m, c1 - c0, k, lhs, rhs, true, parts == 1) };
+                    finish(c0, c1);
+                });
+            })
+        }
+        Weights::Packed(p) => {
+            let panels = p.panels();
+            par_ranges(panels, panels.div_ceil(parts), |p0, p1| {
+                // SAFETY: dst is m x n, prefilled; threads own disjoint panel (column) ranges.
+                unsafe { p.multiply_panels(dst_ptr.get(), xs, m, p0, p1) };
+                finish(p0 * PANEL, (p1 * PANEL).min(n));
+            });
+            Ok(())
+        }
+    })??;
+    Tensor::from_vec(dst, (m, n), x.device())
+}
+
+/// The output before the product is accumulated into it: `residual` (or zeros) plus `bias` on every row.
+fn prefilled(m: usize, n: usize, bias: Option<&Tensor>, residual: Option<&Tensor>) -> candle::Result<Vec<f32>> {
     if let Some(b) = bias {
         if b.dims() != [n] {
             candle::bail!("linear: bias is {:?}, expected [{n}]", b.dims());
@@ -100,32 +176,7 @@ fn linear_fused_with(
             }
         })?;
     }
-    let (x, w_t) = (x.contiguous()?, w_t.contiguous()?);
-    with_f32(&x, "linear", |xs| {
-        with_f32(&w_t, "linear", |ws| {
-            let (lhs, rhs) = (Operand::row_major(xs, k), Operand::row_major(ws, n));
-            // Output columns split over threads, each a single-threaded gemm over its slice of the weight:
-            // 3-7% faster than the gemm crate's own threading on ViT-B/32's linears (examples/linear_split.rs).
-            let parts = threads().min(n.div_ceil(COLUMNS_PER_THREAD)).max(1);
-            let per = n.div_ceil(parts).div_ceil(16) * 16;
-            let dst = SendPtr(dst.as_mut_ptr());
-            let columns = |c0: usize, c1: usize| {
-                let rhs = Operand { data: &rhs.data[c0..], ..rhs };
-                // SAFETY: columns c0..c1 of dst (m x n, row-major) and of the weight; threads own disjoint
-                // column ranges.
-                unsafe {
-                    gemm_into(dst.get().add(c0), n, m, c1 - c0, k, lhs, rhs, true, parts == 1);
-                    if let Some(f) = epilogue {
-                        for r in 0..m {
-                            f(std::slice::from_raw_parts_mut(dst.get().add(r * n + c0), c1 - c0));
-                        }
-                    }
-                }
-            };
-            par_ranges(n, per, columns);
-        })
-    })??;
-    Tensor::from_vec(dst, (m, n), x.device())
+    Ok(dst)
 }
 
 #[cfg(test)]
@@ -169,10 +220,57 @@ mod tests {
             let x = crate::randn(&mut rng, (m, k), &Device::Cpu)?;
             let w_t = crate::randn(&mut rng, (k, n), &Device::Cpu)?;
             let b = crate::randn(&mut rng, n, &Device::Cpu)?;
-            let ours = linear_fused_with(&x, &w_t, Some(&b), None, Some(crate::activation::quick_gelu_in_place))?;
+            let ours = linear_fused_with(
+                &x,
+                Weights::Plain(&w_t),
+                Some(&b),
+                None,
+                Some(crate::activation::quick_gelu_in_place),
+            )?;
             let theirs = crate::activation::quick_gelu_reference(&linear_reference(&x, &w_t, Some(&b), None)?)?;
             let e = close(&ours, &theirs, 1e-4, 1e-4)?;
             assert!(e <= 1.0, "[{m},{k}]x[{k},{n}]: off by {e}x");
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn packed_linear_matches_candle_on_tile_and_panel_tails() -> candle::Result<()> {
+        let mut rng = StdRng::seed_from_u64(5);
+        // Token counts around the 6-row tile, feature counts around the 64-column panel, K not a multiple
+        // of the 4-step unroll, and ViT-B/32's fc2.
+        for (m, k, n) in [(1, 1, 1), (5, 7, 63), (7, 13, 65), (13, 33, 130), (150, 3072, 768), (6, 4, 64)] {
+            let x = crate::randn(&mut rng, (m, k), &Device::Cpu)?;
+            let w_t = crate::randn(&mut rng, (k, n), &Device::Cpu)?;
+            let Some(packed) = PackedWeight::pack(&w_t)? else {
+                assert!(!crate::packed::available());
+                return Ok(());
+            };
+            let b = crate::randn(&mut rng, n, &Device::Cpu)?;
+            let r = crate::randn(&mut rng, (m, n), &Device::Cpu)?;
+            // Both sum K products in f32, in different orders: rounding grows like sqrt(K).
+            let tol = 1e-4 * (k as f32 / 256.0).sqrt().max(1.0);
+            for (bias, residual) in [(None, None), (Some(&b), None), (None, Some(&r)), (Some(&b), Some(&r))] {
+                let ours = linear_packed(&x, &packed, bias, residual, false)?;
+                let theirs = linear_reference(&x, &w_t, bias, residual)?;
+                let e = close(&ours, &theirs, tol, tol)?;
+                assert!(
+                    e <= 1.0,
+                    "[{m},{k}]x[{k},{n}] bias {} residual {}: off by {e}x",
+                    bias.is_some(),
+                    residual.is_some()
+                );
+            }
+            let ours = linear_packed(&x, &packed, Some(&b), None, true)?;
+            let theirs = crate::activation::quick_gelu_reference(&linear_reference(&x, &w_t, Some(&b), None)?)?;
+            assert!(close(&ours, &theirs, tol, tol)? <= 1.0, "[{m},{k}]x[{k},{n}] with quick GELU");
+        }
+        let x = Tensor::ones((2, 3), candle::DType::F32, &Device::Cpu)?;
+        if let Some(packed) = PackedWeight::pack(&Tensor::ones((4, 5), candle::DType::F32, &Device::Cpu)?)? {
+            assert!(linear_packed(&x, &packed, None, None, false)
+                .unwrap_err()
+                .to_string()
+                .contains("weight is [4, 5]"));
         }
         Ok(())
     }

@@ -74,9 +74,8 @@ fn sum_and_dot_dev(g: &[f32], x: &[f32], m: f32) -> (f32, f32) {
 }
 
 /// Below this many output values the fused kernels stay on the calling thread: they take 1-5 ns a value, and
-/// a thread spawn costs tens of microseconds on an idle machine and milliseconds when the cores are busy
-/// (measured: quick GELU on 460k values was faster on one thread than on two with `1 << 18`).
-const PAR_MIN_FUSED: usize = 1 << 20;
+/// handing a part to a pooled thread costs about 10 us on an idle machine and more when the cores are busy.
+const PAR_MIN_FUSED: usize = 1 << 17;
 
 /// `cpu::par_chunks` with the fused kernels' higher threshold ([`PAR_MIN_FUSED`]).
 pub(crate) fn par_rows(out: &mut [f32], unit: usize, f: impl Fn(&mut [f32], usize) + Sync) {
@@ -90,7 +89,7 @@ pub(crate) fn par_rows(out: &mut [f32], unit: usize, f: impl Fn(&mut [f32], usiz
 }
 
 /// Like [`par_rows`], but every thread also gets its own zeroed accumulator of `acc.len()` values
-/// (per-channel gradient sums), added into `acc` at the end. The first part runs on the calling thread.
+/// (per-channel gradient sums), added into `acc` at the end.
 pub(crate) fn par_chunks_acc(
     out: &mut [f32],
     unit: usize,
@@ -104,22 +103,10 @@ pub(crate) fn par_chunks_acc(
     }
     let chunk = (out.len() / unit).div_ceil(threads) * unit;
     let n = acc.len();
-    let partials: Vec<Vec<f32>> = std::thread::scope(|s| {
-        let mut parts = out.chunks_mut(chunk);
-        let first = parts.next().expect("non-empty output");
-        let f = &f;
-        let handles: Vec<_> = parts
-            .enumerate()
-            .map(|(i, part)| {
-                s.spawn(move || {
-                    let mut a = vec![0f32; n];
-                    f(part, (i + 1) * chunk, &mut a);
-                    a
-                })
-            })
-            .collect();
-        f(first, 0, acc);
-        handles.into_iter().map(|h| h.join().expect("kernel thread panicked")).collect()
+    let partials = crate::cpu::par_parts(out, chunk, |i, part| {
+        let mut a = vec![0f32; n];
+        f(part, i * chunk, &mut a);
+        a
     });
     for p in partials {
         for (a, v) in acc.iter_mut().zip(p) {

@@ -11,7 +11,7 @@
 use std::mem::MaybeUninit;
 
 use super::{Geom, RowPlan};
-use crate::cpu::{as_uninit, assume_init, filled_by, gemm_into, par_chunks, par_ranges, threads, Operand};
+use crate::cpu::{as_uninit, assume_init, filled_by, gemm_into, par_chunks, par_parts, par_ranges, threads, Operand};
 
 /// Output positions per image from which the per-image gemms are efficient enough to win.
 const MIN_POSITIONS: usize = 64;
@@ -80,12 +80,10 @@ pub(super) fn forward(
     let y = filled_by(g.b * img_out, |y| {
         if keep_cols {
             kept_all = Some(filled_by(g.b * img_cols, |kept| {
-                let parts: Vec<_> = y.chunks_mut(per * img_out).zip(kept.chunks_mut(per * img_cols)).collect();
-                std::thread::scope(|s| {
-                    for (t, (ys, ks)) in parts.into_iter().enumerate() {
-                        let work = &work;
-                        s.spawn(move || work(t * per, ys, Some(ks)));
-                    }
+                let mut parts: Vec<_> = y.chunks_mut(per * img_out).zip(kept.chunks_mut(per * img_cols)).collect();
+                par_parts(&mut parts, 1, |t, p| {
+                    let (ys, ks) = &mut p[0];
+                    work(t * per, ys, Some(ks))
                 });
             }));
         } else {
@@ -146,7 +144,7 @@ pub(super) fn backward(
     let mut sums = Vec::new();
     let dx = if want_dx {
         Some(filled_by(g.b * img_in, |dx| {
-            sums = on_threads_collect(dx, per * img_in, |t, part| work(t * per, part.len() / img_in, Some(part)));
+            sums = par_parts(dx, per * img_in, |t, part| work(t * per, part.len() / img_in, Some(part)));
         }))
     } else {
         sums = par_ranges(g.b, per, |lo, hi| work(lo, hi - lo, None));
@@ -158,24 +156,4 @@ pub(super) fn backward(
         db.iter_mut().zip(db_t).for_each(|(a, b)| *a += b);
     }
     (dx, dw, db)
-}
-
-/// `f(part_index, part)` over `out` in parts of `chunk` values, one scoped thread per part, returning each
-/// part's result in order.
-fn on_threads_collect<T: Send, R: Send>(
-    out: &mut [T],
-    chunk: usize,
-    f: impl Fn(usize, &mut [T]) -> R + Sync,
-) -> Vec<R> {
-    std::thread::scope(|s| {
-        let handles: Vec<_> = out
-            .chunks_mut(chunk.max(1))
-            .enumerate()
-            .map(|(t, part)| {
-                let f = &f;
-                s.spawn(move || f(t, part))
-            })
-            .collect();
-        handles.into_iter().map(|h| h.join().expect("conv worker panicked")).collect()
-    })
 }
