@@ -85,11 +85,20 @@ pub fn frozen_random_weights(
     dev: &Device,
     build: impl FnOnce(VarBuilder) -> candle_core::Result<()>,
 ) -> Result<VarBuilder<'static>> {
+    Ok(frozen_random_weights_named(dev, build)?.0)
+}
+
+/// [`frozen_random_weights`], with every weight's name and number of values (parameter counts).
+pub fn frozen_random_weights_named(
+    dev: &Device,
+    build: impl FnOnce(VarBuilder) -> candle_core::Result<()>,
+) -> Result<(VarBuilder<'static>, Vec<(String, usize)>)> {
     let varmap = VarMap::new();
     build(VarBuilder::from_varmap(&varmap, DType::F32, dev))?;
     let weights: HashMap<String, Tensor> =
         varmap.data().lock().expect("varmap lock").iter().map(|(k, v)| (k.clone(), v.as_tensor().detach())).collect();
-    Ok(VarBuilder::from_tensors(weights, DType::F32, dev))
+    let sizes = weights.iter().map(|(k, t)| (k.clone(), t.elem_count())).collect();
+    Ok((VarBuilder::from_tensors(weights, DType::F32, dev), sizes))
 }
 
 /// Median milliseconds (after one warm-up, runs alternating) of ViT-B/32 image features for three 224x224 views on the CPU:

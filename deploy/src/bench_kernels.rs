@@ -7,8 +7,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Instant;
 
-use candle_core::{DType, Device};
-use candle_nn::{VarBuilder, VarMap};
+use candle_core::Device;
 use clap::Args;
 use falcon_kernels::bench::{
     run_torch_script, shapes_label, standard_shapes, time_op_call, time_op_forward, torch_timings, OpTiming,
@@ -197,18 +196,17 @@ fn clip_workload(args: &KernelBenchArgs, torch: Option<(f64, u64)>) -> anyhow::R
         theirs / ours_fused
     );
     let dev = Device::Cpu;
-    let varmap = VarMap::new();
     let cfg = falcon_clip::ClipConfig::vit_b_32();
-    let model = falcon_clip::ClipModel::new(VarBuilder::from_varmap(&varmap, DType::F32, &dev), &cfg)?;
+    // Frozen weights, as the coordinator loads them: the profile then records the packed linears that run.
+    let (vb, sizes) =
+        falcon_clip::bench::frozen_random_weights_named(&dev, |vb| falcon_clip::ClipModel::new(vb, &cfg).map(drop))?;
+    let model = falcon_clip::ClipModel::new(vb, &cfg)?;
     let s = cfg.vision.image_size;
     let pixels = falcon_kernels::randn(&mut StdRng::seed_from_u64(1), (3, 3, s, s), &dev)?;
-    let vision_params: usize = varmap
-        .data()
-        .lock()
-        .unwrap()
+    let vision_params: usize = sizes
         .iter()
         .filter(|(name, _)| name.starts_with("vision_model") || name.starts_with("visual_projection"))
-        .map(|(_, v)| v.elem_count())
+        .map(|(_, n)| n)
         .sum();
     println!("  {}", torch_line(torch, ours_fused, vision_params));
     profile::start();
