@@ -18,6 +18,10 @@ pub const PANEL: usize = 64;
 /// Tokens (rows of `x`) per microkernel tile: 6 x 4 accumulators plus 4 weight vectors and a broadcast fit
 /// the 32 vector registers.
 const TILE_ROWS: usize = 6;
+/// Reduction rows per block: the x slice of a block (`m x 768` values, 460 KB for CLIP's 150 tokens) stays in
+/// L2 while every panel of the thread passes over it; without blocks fc2 (K = 3072) re-read all of x from L3
+/// for every panel and ran about 8% slower than fc1 of the same size.
+const BLOCK_K: usize = 768;
 /// Floats per cache line.
 const LINE: usize = 16;
 
@@ -124,7 +128,7 @@ impl PackedWeight {
 mod avx512 {
     use std::arch::x86_64::*;
 
-    use super::{PackedWeight, LINE, PANEL, TILE_ROWS};
+    use super::{PackedWeight, BLOCK_K, LINE, PANEL, TILE_ROWS};
 
     /// One `R x 64` tile: `dst[r][0..64] += sum_k x[r][k] * panel[k][0..64]`, columns past `mask`'s set
     /// lanes left untouched. Every fourth `k` it prefetches the next of `prefetch_lines` cache lines from
@@ -205,37 +209,51 @@ mod avx512 {
         })
     }
 
-    /// See [`PackedWeight::multiply_panels`]: panel by panel, tile by tile; each tile prefetches an equal
-    /// share of the next panel so that it is in L2 when its turn comes.
+    /// See [`PackedWeight::multiply_panels`]: reduction block by block, then panel by panel and tile by tile;
+    /// each tile prefetches an equal share of the block that comes next so that it is in L2 when its turn
+    /// comes.
     #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn multiply_panels(w: &PackedWeight, dst: *mut f32, x: &[f32], m: usize, p0: usize, p1: usize) {
         let (k, n) = (w.k, w.n);
+        let kc = BLOCK_K.min(k).max(1);
+        let blocks = k.div_ceil(kc);
         let tiles = m.div_ceil(TILE_ROWS);
-        let lines = k * PANEL / LINE;
-        let per_tile = lines.div_ceil(tiles.max(1));
-        for p in p0..p1 {
-            let panel = w.panel_slice(p).as_ptr();
-            let next = w.panel_slice(if p + 1 < p1 { p + 1 } else { p }).as_ptr();
-            let mask = masks(PANEL.min(n - p * PANEL));
-            for t in 0..tiles {
-                let rows = TILE_ROWS.min(m - t * TILE_ROWS);
-                let first_line = (t * per_tile).min(lines);
-                let prefetch_lines = per_tile.min(lines - first_line);
-                // SAFETY: rows t*6.. of x and dst, columns of panel p (the caller's contract); the prefetch
-                // pointer stays inside the next panel.
-                unsafe {
-                    let (xs, ds, pf) = (
-                        x.as_ptr().add(t * TILE_ROWS * k),
-                        dst.add(t * TILE_ROWS * n + p * PANEL),
-                        next.add(first_line * LINE),
-                    );
-                    match rows {
-                        6 => tile::<6>(k, panel, xs, k, ds, n, mask, pf, prefetch_lines),
-                        5 => tile::<5>(k, panel, xs, k, ds, n, mask, pf, prefetch_lines),
-                        4 => tile::<4>(k, panel, xs, k, ds, n, mask, pf, prefetch_lines),
-                        3 => tile::<3>(k, panel, xs, k, ds, n, mask, pf, prefetch_lines),
-                        2 => tile::<2>(k, panel, xs, k, ds, n, mask, pf, prefetch_lines),
-                        _ => tile::<1>(k, panel, xs, k, ds, n, mask, pf, prefetch_lines),
+        let block_lines = |kb: usize| kb * PANEL / LINE;
+        for blk in 0..blocks {
+            let (k0, kb) = (blk * kc, kc.min(k - blk * kc));
+            let per_tile = block_lines(kb).div_ceil(tiles.max(1));
+            for p in p0..p1 {
+                let panel = unsafe { w.panel_slice(p).as_ptr().add(k0 * PANEL) };
+                // The block that comes next: the same rows of the next panel, or the next rows of the first.
+                let next = if p + 1 < p1 {
+                    unsafe { w.panel_slice(p + 1).as_ptr().add(k0 * PANEL) }
+                } else if blk + 1 < blocks {
+                    unsafe { w.panel_slice(p0).as_ptr().add((k0 + kc) * PANEL) }
+                } else {
+                    panel
+                };
+                let next_lines = if blk + 1 < blocks || p + 1 < p1 { block_lines(kc.min(k - k0)) } else { 0 };
+                let mask = masks(PANEL.min(n - p * PANEL));
+                for t in 0..tiles {
+                    let rows = TILE_ROWS.min(m - t * TILE_ROWS);
+                    let first_line = (t * per_tile).min(next_lines);
+                    let prefetch_lines = per_tile.min(next_lines - first_line);
+                    // SAFETY: rows t*6.. of x and dst, columns of panel p, reduction k0..k0+kb (the caller's
+                    // contract); the prefetch pointer stays inside the next block.
+                    unsafe {
+                        let (xs, ds, pf) = (
+                            x.as_ptr().add(t * TILE_ROWS * k + k0),
+                            dst.add(t * TILE_ROWS * n + p * PANEL),
+                            next.add(first_line * LINE),
+                        );
+                        match rows {
+                            6 => tile::<6>(kb, panel, xs, k, ds, n, mask, pf, prefetch_lines),
+                            5 => tile::<5>(kb, panel, xs, k, ds, n, mask, pf, prefetch_lines),
+                            4 => tile::<4>(kb, panel, xs, k, ds, n, mask, pf, prefetch_lines),
+                            3 => tile::<3>(kb, panel, xs, k, ds, n, mask, pf, prefetch_lines),
+                            2 => tile::<2>(kb, panel, xs, k, ds, n, mask, pf, prefetch_lines),
+                            _ => tile::<1>(kb, panel, xs, k, ds, n, mask, pf, prefetch_lines),
+                        }
                     }
                 }
             }
