@@ -3,7 +3,7 @@
 
 use candle_core::{bail, Module, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
-use falcon_kernels::nn::{Conv2d, LayerNorm};
+use falcon_kernels::nn::{LayerNorm, Linear};
 
 use crate::config::ClipVisionConfig;
 use crate::encoder::Encoder;
@@ -19,7 +19,9 @@ pub struct VisionOutput {
 
 #[derive(Debug, Clone)]
 pub struct ClipVisionTransformer {
-    patch_embedding: Conv2d,
+    /// The stride-32 32x32 convolution as a linear over flattened patches (`[D, C*P*P]`): frozen weights are
+    /// then packed like the encoder's (the convolution path took 6.8 ms of a 3-view forward, this 4-5 ms).
+    patch_embedding: Linear,
     class_embedding: Tensor,
     position_embedding: Tensor,
     pre_layrnorm: LayerNorm,
@@ -35,7 +37,14 @@ impl ClipVisionTransformer {
         let eps = cfg.encoder.layer_norm_eps;
         let emb = vb.pp("embeddings");
         let p = cfg.patch_size;
-        let patch_embedding = Conv2d::new(emb.pp("patch_embedding"), cfg.num_channels, d, p, 0, p, false)?;
+        let c = cfg.num_channels;
+        let bound = 1.0 / ((c * p * p) as f64).sqrt();
+        let conv_weight = emb.pp("patch_embedding").get_with_hints(
+            (d, c, p, p),
+            "weight",
+            Init::Uniform { lo: -bound, up: bound },
+        )?;
+        let patch_embedding = Linear::from_parts(conv_weight.reshape((d, c * p * p))?, None)?;
         let std = (d as f64).powf(-0.5);
         let class_embedding = emb.get_with_hints(d, "class_embedding", Init::Randn { mean: 0.0, stdev: std })?;
         let position_embedding = emb.pp("position_embedding").get_with_hints(
@@ -68,7 +77,11 @@ impl ClipVisionTransformer {
         }
         let d = self.cfg.encoder.hidden_size;
         let s = self.cfg.num_positions();
-        let patches = self.patch_embedding.forward(pixels)?.flatten_from(2)?.transpose(1, 2)?; // [B, P, D]
+        let (p, grid) = (self.cfg.patch_size, size / self.cfg.patch_size);
+        // [B, C, gy, p, gx, p] -> [B, gy, gx, C, p, p]: one row per patch, in the conv weight's (c, y, x) order.
+        let rows = pixels.reshape((b, c, grid, p, grid, p))?.permute((0, 2, 4, 1, 3, 5))?.contiguous()?;
+        let patches = self.patch_embedding.forward(&rows.reshape((b * grid * grid, c * p * p))?)?;
+        let patches = patches.reshape((b, grid * grid, d))?;
         let cls = self.class_embedding.reshape((1, 1, d))?.expand((b, 1, d))?;
         let x = Tensor::cat(&[cls, patches], 1)?.broadcast_add(&self.position_embedding)?;
         let x = self.pre_layrnorm.forward(&x.reshape((b * s, d))?)?;

@@ -196,4 +196,17 @@ fn profile_sees_the_matmuls() {
     let heads = cfg.vision.encoder.num_attention_heads;
     let attention = calls.iter().filter(|c| c.op == "attention" && c.params == [2, tokens / 2, heads]).count();
     assert!(attention >= cfg.vision.encoder.num_hidden_layers, "{calls:?}");
+
+    // Frozen weights (a loaded checkpoint) take the packed linear where the CPU has AVX-512.
+    let vb = falcon_clip::bench::frozen_random_weights(&Device::Cpu, |vb| ClipModel::new(vb, &cfg).map(drop)).unwrap();
+    let frozen = ClipModel::new(vb, &cfg).unwrap();
+    falcon_kernels::profile::start();
+    frozen.image_features(&pixels).unwrap();
+    let calls = falcon_kernels::profile::stop();
+    let packed = calls.iter().filter(|c| c.op == "linear_packed" && c.shapes == qkv).count();
+    if falcon_kernels::packed::available() {
+        assert!(packed >= cfg.vision.encoder.num_hidden_layers, "{calls:?}");
+    } else {
+        assert_eq!(packed, 0);
+    }
 }

@@ -239,7 +239,9 @@ mod tests {
         let mut rng = StdRng::seed_from_u64(5);
         // Token counts around the 6-row tile, feature counts around the 64-column panel, K not a multiple
         // of the 4-step unroll or of the 768-row reduction block, and ViT-B/32's fc2.
-        for (m, k, n) in [(1, 1, 1), (5, 7, 63), (7, 13, 65), (13, 33, 130), (150, 3072, 768), (6, 4, 64), (9, 1001, 70)] {
+        for (m, k, n) in
+            [(1, 1, 1), (5, 7, 63), (7, 13, 65), (13, 33, 130), (150, 3072, 768), (6, 4, 64), (9, 1001, 70)]
+        {
             let x = crate::randn(&mut rng, (m, k), &Device::Cpu)?;
             let w_t = crate::randn(&mut rng, (k, n), &Device::Cpu)?;
             let Some(packed) = PackedWeight::pack(&w_t)? else {
