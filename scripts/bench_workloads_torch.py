@@ -14,7 +14,10 @@ the Rust side (`falcon bench kernels` prints it too). Prints one JSON line per w
 
     {"workload": "policy_train_step", "torch_ms": 95.1, "params": 2420000}
 
-Usage: python3 scripts/bench_workloads_torch.py [--runs 5] [--threads 2]
+Usage: python3 scripts/bench_workloads_torch.py [--runs 5] [--threads 2] [--only WORKLOAD]
+
+`falcon bench kernels` runs it once per round and workload (`--only`), alternating with its own timings, so
+that a change of load on the machine between the two sides shows as spread across rounds, not as a ratio.
 """
 import argparse
 import json
@@ -280,9 +283,13 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--threads", type=int, default=2)
+    workloads = {"policy_train_step": policy_train_step, "clip_vit_b32_3views": clip_forward}
+    ap.add_argument("--only", choices=sorted(workloads), help="run this workload alone")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    for name, f in [("policy_train_step", policy_train_step), ("clip_vit_b32_3views", clip_forward)]:
+    for name, f in workloads.items():
+        if args.only and name != args.only:
+            continue
         ms, params = f(args.runs)
         print(json.dumps({"workload": name, "torch_ms": round(ms, 3), "params": params}), flush=True)
 

@@ -101,34 +101,67 @@ pub fn frozen_random_weights_named(
     Ok((VarBuilder::from_tensors(weights, DType::F32, dev), sizes))
 }
 
-/// Median milliseconds (after one warm-up, runs alternating) of ViT-B/32 image features for three 224x224 views on the CPU:
-/// `(ours, candle_transformers)`. Only the vision tower and its projection are built (random weights).
-pub fn vit_b32_three_view_forward_ms(runs: usize) -> Result<(f64, f64)> {
-    falcon_kernels::allocator::tune_for_tensors();
-    let dev = Device::Cpu;
-    let cfg = ClipConfig::vit_b_32();
-    let (d, p) = (cfg.vision.encoder.hidden_size, cfg.projection_dim);
-    let vb = frozen_random_weights(&dev, |vb| {
-        ClipVisionTransformer::new(vb.pp("vision_model"), &cfg.vision)?;
-        Linear::new(vb.pp("visual_projection"), d, p, false)?;
+/// ViT-B/32 image features of three 224x224 views on the CPU, ours and candle-transformers' on the same random
+/// frozen weights; only the vision tower and its projection are built. Built once, timed as often as asked.
+pub struct VitB32Bench {
+    ours: ClipVisionTransformer,
+    ours_proj: Linear,
+    theirs: ct::vision_model::ClipVisionTransformer,
+    theirs_proj: candle_nn::Linear,
+    pixels: Tensor,
+}
+
+impl VitB32Bench {
+    pub fn new() -> Result<Self> {
+        falcon_kernels::allocator::tune_for_tensors();
+        let dev = Device::Cpu;
+        let cfg = ClipConfig::vit_b_32();
+        let (d, p) = (cfg.vision.encoder.hidden_size, cfg.projection_dim);
+        let vb = frozen_random_weights(&dev, |vb| {
+            ClipVisionTransformer::new(vb.pp("vision_model"), &cfg.vision)?;
+            Linear::new(vb.pp("visual_projection"), d, p, false)?;
+            Ok(())
+        })?;
+        let ct_cfg = candle_transformers_config(&cfg)?;
+        let s = cfg.vision.image_size;
+        Ok(Self {
+            ours: ClipVisionTransformer::new(vb.pp("vision_model"), &cfg.vision)?,
+            ours_proj: Linear::new(vb.pp("visual_projection"), d, p, false)?,
+            theirs: ct::vision_model::ClipVisionTransformer::new(vb.pp("vision_model"), &ct_cfg.vision_config)?,
+            theirs_proj: candle_nn::linear_no_bias(d, p, vb.pp("visual_projection"))?,
+            pixels: Tensor::randn(0f32, 1f32, (3, 3, s, s), &dev)?,
+        })
+    }
+
+    fn run_ours(&self) -> Result<()> {
+        self.ours_proj.forward(&self.ours.forward(&self.pixels)?.pooled)?;
         Ok(())
-    })?;
-    let ours = ClipVisionTransformer::new(vb.pp("vision_model"), &cfg.vision)?;
-    let ours_proj = Linear::new(vb.pp("visual_projection"), d, p, false)?;
-    let ct_cfg = candle_transformers_config(&cfg)?;
-    let theirs = ct::vision_model::ClipVisionTransformer::new(vb.pp("vision_model"), &ct_cfg.vision_config)?;
-    let theirs_proj = candle_nn::linear_no_bias(d, p, vb.pp("visual_projection"))?;
-    let s = cfg.vision.image_size;
-    let pixels = Tensor::randn(0f32, 1f32, (3, 3, s, s), &dev)?;
-    median_ms_interleaved(
-        runs,
-        || {
-            ours_proj.forward(&ours.forward(&pixels)?.pooled)?;
-            Ok(())
-        },
-        || {
-            theirs_proj.forward(&theirs.forward(&pixels)?)?;
-            Ok(())
-        },
-    )
+    }
+
+    fn run_theirs(&self) -> Result<()> {
+        self.theirs_proj.forward(&self.theirs.forward(&self.pixels)?)?;
+        Ok(())
+    }
+
+    /// Median milliseconds of ours over `runs` runs after a warm-up.
+    pub fn ours_ms(&self, runs: usize) -> Result<f64> {
+        self.run_ours()?;
+        let mut ms = Vec::new();
+        for _ in 0..runs.max(1) {
+            let t = Instant::now();
+            self.run_ours()?;
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        Ok(median(ms))
+    }
+
+    /// `(ours, candle_transformers)` median milliseconds, runs alternating.
+    pub fn both_ms(&self, runs: usize) -> Result<(f64, f64)> {
+        median_ms_interleaved(runs, || self.run_ours(), || self.run_theirs())
+    }
+}
+
+/// [`VitB32Bench::both_ms`] on a fresh build.
+pub fn vit_b32_three_view_forward_ms(runs: usize) -> Result<(f64, f64)> {
+    VitB32Bench::new()?.both_ms(runs)
 }

@@ -37,6 +37,55 @@ pub struct KernelBenchArgs {
     /// Profile rows to print per workload (largest composed time first).
     #[arg(long, default_value_t = 12)]
     pub top: usize,
+    /// Rounds of PyTorch against ours per workload, alternating (each round `--runs` runs of each side): the
+    /// ratio is the median of the rounds' ratios, so load that comes and goes on the machine hits both.
+    #[arg(long, default_value_t = 3)]
+    pub rounds: usize,
+}
+
+/// PyTorch's whole-workload timings, measured in rounds that alternate with ours.
+struct TorchRounds {
+    /// `(torch_ms, ours_ms)` per round.
+    rounds: Vec<(f64, f64)>,
+    params: u64,
+}
+
+impl TorchRounds {
+    /// `rounds` x (the PyTorch script on `workload` alone, then `ours`), or `None` without a PyTorch.
+    fn measure(
+        args: &KernelBenchArgs,
+        workload: &str,
+        mut ours: impl FnMut() -> anyhow::Result<f64>,
+    ) -> anyhow::Result<Option<Self>> {
+        let mut rounds = Vec::new();
+        let mut params = 0;
+        for _ in 0..args.rounds.max(1) {
+            let out = run_torch_script(&args.python, &args.torch_workloads, args.runs, &["--only", workload]);
+            let Some(&(torch_ms, p)) = out.as_deref().map(parse_workloads).unwrap_or_default().get(workload) else {
+                return Ok(None);
+            };
+            params = p;
+            rounds.push((torch_ms, ours()?));
+        }
+        Ok(Some(Self { rounds, params }))
+    }
+
+    /// The PyTorch line of a workload: times and ratio (median over rounds), every round's ratio, and
+    /// whether the ported model has our size.
+    fn line(&self, our_params: usize) -> String {
+        let ratios: Vec<f64> = self.rounds.iter().map(|(t, o)| o / t).collect();
+        let each: Vec<String> = ratios.iter().map(|r| format!("{r:.2}x")).collect();
+        format!(
+            "PyTorch {:.0} ms, ours fused {:.0} ms (ours / PyTorch = {:.2}x, median of {} alternating rounds: {}; PyTorch model {} parameters{})",
+            median(self.rounds.iter().map(|r| r.0).collect()),
+            median(self.rounds.iter().map(|r| r.1).collect()),
+            median(ratios),
+            self.rounds.len(),
+            each.join(" "),
+            self.params,
+            if self.params as usize == our_params { ", same as ours" } else { ", DIFFERENT from ours" }
+        )
+    }
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -160,7 +209,7 @@ fn profile_table(
     Ok(())
 }
 
-fn policy_workload(args: &KernelBenchArgs, torch: Option<(f64, u64)>) -> anyhow::Result<()> {
+fn policy_workload(args: &KernelBenchArgs, with_torch: bool) -> anyhow::Result<()> {
     let cfg = falcon_policy::model::synthetic::training_workload_config();
     let dev = Device::Cpu;
     let mut rng = StdRng::seed_from_u64(0);
@@ -177,17 +226,25 @@ fn policy_workload(args: &KernelBenchArgs, torch: Option<(f64, u64)>) -> anyhow:
         b as f64 / whole.0 * 1e3,
         b as f64 / whole.1 * 1e3
     );
-    println!("  {}", torch_line(torch, whole.1, falcon_policy::model::param_count(&varmap)));
+    let torch = if with_torch {
+        TorchRounds::measure(args, "policy_train_step", || {
+            Ok(both(args.runs, || Ok(step.run(&policy, &mut rng, 1e-5)?)).map(|(_, fused)| fused)?)
+        })?
+    } else {
+        None
+    };
+    println!("  {}", torch_line(torch.as_ref(), falcon_policy::model::param_count(&varmap)));
     profile::start();
     let _ = policy.compute_loss(&step.batch, &mut rng)?;
     let calls = group(profile::stop());
     profile_table("diffusion policy train step", &calls, false, args.runs, args.top, whole)
 }
 
-fn clip_workload(args: &KernelBenchArgs, torch: Option<(f64, u64)>) -> anyhow::Result<()> {
-    let (ours_fused, theirs) = falcon_clip::bench::vit_b32_three_view_forward_ms(args.runs)?;
+fn clip_workload(args: &KernelBenchArgs, with_torch: bool) -> anyhow::Result<()> {
+    let vit = falcon_clip::bench::VitB32Bench::new()?;
+    let (ours_fused, theirs) = vit.both_ms(args.runs)?;
     falcon_kernels::set_fused(false);
-    let composed = falcon_clip::bench::vit_b32_three_view_forward_ms(args.runs);
+    let composed = vit.both_ms(args.runs);
     falcon_kernels::set_fused(true);
     let (ours_composed, theirs2) = composed?;
     let theirs = theirs.min(theirs2);
@@ -208,7 +265,10 @@ fn clip_workload(args: &KernelBenchArgs, torch: Option<(f64, u64)>) -> anyhow::R
         .filter(|(name, _)| name.starts_with("vision_model") || name.starts_with("visual_projection"))
         .map(|(_, n)| n)
         .sum();
-    println!("  {}", torch_line(torch, ours_fused, vision_params));
+    let torch =
+        if with_torch { TorchRounds::measure(args, "clip_vit_b32_3views", || vit.ours_ms(args.runs))? } else { None };
+    drop(vit);
+    println!("  {}", torch_line(torch.as_ref(), vision_params));
     profile::start();
     let _ = model.image_features(&pixels)?;
     let calls = group(profile::stop());
@@ -230,15 +290,9 @@ pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {
         );
     }
     op_table("ops, forward + backward", &rows, torch.as_deref());
-    let workloads = torch
-        .is_some()
-        .then(|| run_torch_script(&args.python, &args.torch_workloads, args.runs))
-        .flatten()
-        .map(|out| parse_workloads(&out))
-        .unwrap_or_default();
-    policy_workload(args, workloads.get("policy_train_step").copied())?;
+    policy_workload(args, torch.is_some())?;
     if !args.skip_clip {
-        clip_workload(args, workloads.get("clip_vit_b32_3views").copied())?;
+        clip_workload(args, torch.is_some())?;
     }
     Ok(())
 }
@@ -251,15 +305,7 @@ fn parse_workloads(out: &str) -> BTreeMap<String, (f64, u64)> {
         .collect()
 }
 
-/// The PyTorch line of a workload: its time, our ratio to it, and whether the ported model has our size.
-fn torch_line(torch: Option<(f64, u64)>, ours_ms: f64, our_params: usize) -> String {
-    match torch {
-        Some((ms, params)) => format!(
-            "PyTorch {ms:.0} ms (ours fused / PyTorch = {:.2}x; PyTorch model {} parameters{})",
-            ours_ms / ms,
-            params,
-            if params as usize == our_params { ", same as ours" } else { ", DIFFERENT from ours" }
-        ),
-        None => "PyTorch: not measured".to_string(),
-    }
+/// The PyTorch line of a workload, or why there is none.
+fn torch_line(torch: Option<&TorchRounds>, our_params: usize) -> String {
+    torch.map_or_else(|| "PyTorch: not measured".to_string(), |t| t.line(our_params))
 }

@@ -229,12 +229,17 @@ pub fn has_torch(python: &str) -> bool {
     std::process::Command::new(python).args(["-c", "import torch"]).output().is_ok_and(|o| o.status.success())
 }
 
-/// Stdout of `python script --runs N` if the interpreter has torch and the script succeeds.
-pub fn run_torch_script(python: &str, script: &Path, runs: usize) -> Option<String> {
+/// Stdout of `python script --runs N [extra_args]` if the interpreter has torch and the script succeeds.
+pub fn run_torch_script(python: &str, script: &Path, runs: usize, extra_args: &[&str]) -> Option<String> {
     if !has_torch(python) {
         return None;
     }
-    let out = std::process::Command::new(python).arg(script).args(["--runs", &runs.to_string()]).output().ok()?;
+    let out = std::process::Command::new(python)
+        .arg(script)
+        .args(["--runs", &runs.to_string()])
+        .args(extra_args)
+        .output()
+        .ok()?;
     if !out.status.success() {
         eprintln!("{} failed: {}", script.display(), String::from_utf8_lossy(&out.stderr));
         return None;
@@ -245,7 +250,7 @@ pub fn run_torch_script(python: &str, script: &Path, runs: usize) -> Option<Stri
 /// Run the PyTorch op script at `script` (median of `runs`) if `python` can import torch; `None` otherwise or
 /// when the script fails. Lines are matched to [`OpTiming`]s by `(op, shapes)`.
 pub fn torch_timings(python: &str, script: &Path, runs: usize) -> Option<Vec<TorchTiming>> {
-    Some(run_torch_script(python, script, runs)?.lines().filter_map(parse_torch_line).collect())
+    Some(run_torch_script(python, script, runs, &[])?.lines().filter_map(parse_torch_line).collect())
 }
 
 /// Parse `{"op": "..", "shapes": "..", "torch_ms": 1.5}` (the script's `json.dumps`; labels have no quotes).

@@ -6,6 +6,7 @@
 
 use candle_core::{self as candle, CpuStorage, CustomOp3, Layout, Shape, Tensor, D};
 
+use crate::activation::with_simd;
 use crate::cpu::{contiguous_f32, par_chunks, par_map, threads, PAR_MIN};
 use crate::profile::record;
 use crate::use_fused;
@@ -161,18 +162,20 @@ impl CustomOp3 for GroupNormOp {
         let gs = cpg * s;
         let mut out = vec![0f32; x.len()];
         par_rows(&mut out, gs, |part, off| {
-            for (k, yg) in part.chunks_exact_mut(gs).enumerate() {
-                let gi = off / gs + k;
-                let xg = &x[gi * gs..(gi + 1) * gs];
-                let (mean, rstd) = stats(xg, eps);
-                let c0 = (gi % groups) * cpg;
-                for (j, (yc, xc)) in yg.chunks_exact_mut(s).zip(xg.chunks_exact(s)).enumerate() {
-                    let (a, b) = (rstd * gamma[c0 + j], beta[c0 + j]);
-                    for (y, &v) in yc.iter_mut().zip(xc) {
-                        *y = (v - mean) * a + b;
+            with_simd(|| {
+                for (k, yg) in part.chunks_exact_mut(gs).enumerate() {
+                    let gi = off / gs + k;
+                    let xg = &x[gi * gs..(gi + 1) * gs];
+                    let (mean, rstd) = stats(xg, eps);
+                    let c0 = (gi % groups) * cpg;
+                    for (j, (yc, xc)) in yg.chunks_exact_mut(s).zip(xg.chunks_exact(s)).enumerate() {
+                        let (a, b) = (rstd * gamma[c0 + j], beta[c0 + j]);
+                        for (y, &v) in yc.iter_mut().zip(xc) {
+                            *y = (v - mean) * a + b;
+                        }
                     }
                 }
-            }
+            })
         });
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
@@ -217,35 +220,37 @@ impl CustomOp3 for GroupNormGrad {
         let mut out = vec![0f32; n + 2 * c];
         let (dx, dgb) = out.split_at_mut(n);
         par_chunks_acc(dx, gs, dgb, |part, off, acc| {
-            let (dgamma, dbeta) = acc.split_at_mut(c);
-            let mut sg = vec![0f32; cpg]; // per channel: sum g
-            let mut sgx = vec![0f32; cpg]; // per channel: sum g * (x - mean)
-            for (k, dxg) in part.chunks_exact_mut(gs).enumerate() {
-                let gi = off / gs + k;
-                let (xg, gg) = (&x[gi * gs..(gi + 1) * gs], &g[gi * gs..(gi + 1) * gs]);
-                let (mean, rstd) = stats(xg, eps);
-                let c0 = (gi % groups) * cpg;
-                let (mut m1, mut m2) = (0f32, 0f32);
-                for j in 0..cpg {
-                    let range = j * s..(j + 1) * s;
-                    (sg[j], sgx[j]) = sum_and_dot_dev(&gg[range.clone()], &xg[range], mean);
-                    dbeta[c0 + j] += sg[j];
-                    dgamma[c0 + j] += rstd * sgx[j];
-                    m1 += gamma[c0 + j] * sg[j];
-                    m2 += gamma[c0 + j] * sgx[j];
-                }
-                // dx = rstd * (g gamma - mean(g gamma) - xhat mean(g gamma xhat)), xhat = (x - mean) rstd.
-                let inv_n = 1.0 / gs as f32;
-                let bx = -rstd * rstd * rstd * m2 * inv_n;
-                let c_ = -rstd * m1 * inv_n;
-                for j in 0..cpg {
-                    let a = rstd * gamma[c0 + j];
-                    let range = j * s..(j + 1) * s;
-                    for ((d, &gv), &xv) in dxg[range.clone()].iter_mut().zip(&gg[range.clone()]).zip(&xg[range]) {
-                        *d = gv * a + (xv - mean) * bx + c_;
+            with_simd(|| {
+                let (dgamma, dbeta) = acc.split_at_mut(c);
+                let mut sg = vec![0f32; cpg]; // per channel: sum g
+                let mut sgx = vec![0f32; cpg]; // per channel: sum g * (x - mean)
+                for (k, dxg) in part.chunks_exact_mut(gs).enumerate() {
+                    let gi = off / gs + k;
+                    let (xg, gg) = (&x[gi * gs..(gi + 1) * gs], &g[gi * gs..(gi + 1) * gs]);
+                    let (mean, rstd) = stats(xg, eps);
+                    let c0 = (gi % groups) * cpg;
+                    let (mut m1, mut m2) = (0f32, 0f32);
+                    for j in 0..cpg {
+                        let range = j * s..(j + 1) * s;
+                        (sg[j], sgx[j]) = sum_and_dot_dev(&gg[range.clone()], &xg[range], mean);
+                        dbeta[c0 + j] += sg[j];
+                        dgamma[c0 + j] += rstd * sgx[j];
+                        m1 += gamma[c0 + j] * sg[j];
+                        m2 += gamma[c0 + j] * sgx[j];
+                    }
+                    // dx = rstd * (g gamma - mean(g gamma) - xhat mean(g gamma xhat)), xhat = (x - mean) rstd.
+                    let inv_n = 1.0 / gs as f32;
+                    let bx = -rstd * rstd * rstd * m2 * inv_n;
+                    let c_ = -rstd * m1 * inv_n;
+                    for j in 0..cpg {
+                        let a = rstd * gamma[c0 + j];
+                        let range = j * s..(j + 1) * s;
+                        for ((d, &gv), &xv) in dxg[range.clone()].iter_mut().zip(&gg[range.clone()]).zip(&xg[range]) {
+                            *d = gv * a + (xv - mean) * bx + c_;
+                        }
                     }
                 }
-            }
+            })
         });
         Ok((CpuStorage::F32(out), Shape::from(n + 2 * c)))
     }
@@ -319,12 +324,14 @@ impl CustomOp3 for LayerNormOp {
         let Self { d, eps } = *self;
         let mut out = vec![0f32; x.len()];
         par_rows(&mut out, d, |part, off| {
-            for (yr, xr) in part.chunks_exact_mut(d).zip(x[off..].chunks_exact(d)) {
-                let (mean, rstd) = stats(xr, eps);
-                for (((y, &v), &ga), &be) in yr.iter_mut().zip(xr).zip(gamma).zip(beta) {
-                    *y = (v - mean) * rstd * ga + be;
+            with_simd(|| {
+                for (yr, xr) in part.chunks_exact_mut(d).zip(x[off..].chunks_exact(d)) {
+                    let (mean, rstd) = stats(xr, eps);
+                    for (((y, &v), &ga), &be) in yr.iter_mut().zip(xr).zip(gamma).zip(beta) {
+                        *y = (v - mean) * rstd * ga + be;
+                    }
                 }
-            }
+            })
         });
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
@@ -368,25 +375,28 @@ impl CustomOp3 for LayerNormGrad {
         let mut out = vec![0f32; n + 2 * d];
         let (dx, dgb) = out.split_at_mut(n);
         par_chunks_acc(dx, d, dgb, |part, off, acc| {
-            let (dgamma, dbeta) = acc.split_at_mut(d);
-            let mut gg = vec![0f32; d]; // g * gamma of the current row
-            for ((dxr, xr), gr) in part.chunks_exact_mut(d).zip(x[off..].chunks_exact(d)).zip(g[off..].chunks_exact(d))
-            {
-                let (mean, rstd) = stats(xr, eps);
-                for ((p, &gv), &ga) in gg.iter_mut().zip(gr).zip(gamma) {
-                    *p = gv * ga;
+            with_simd(|| {
+                let (dgamma, dbeta) = acc.split_at_mut(d);
+                let mut gg = vec![0f32; d]; // g * gamma of the current row
+                for ((dxr, xr), gr) in
+                    part.chunks_exact_mut(d).zip(x[off..].chunks_exact(d)).zip(g[off..].chunks_exact(d))
+                {
+                    let (mean, rstd) = stats(xr, eps);
+                    for ((p, &gv), &ga) in gg.iter_mut().zip(gr).zip(gamma) {
+                        *p = gv * ga;
+                    }
+                    let (s1, s2) = sum_and_dot_dev(&gg, xr, mean);
+                    let inv_d = 1.0 / d as f32;
+                    let (m1, m2) = (s1 * inv_d, s2 * rstd * inv_d);
+                    let iter = dxr.iter_mut().zip(xr).zip(gr).zip(&gg).zip(dgamma.iter_mut()).zip(dbeta.iter_mut());
+                    for (((((dv, &xv), &gv), &ggv), dga), dbe) in iter {
+                        let xhat = (xv - mean) * rstd;
+                        *dv = rstd * (ggv - m1 - xhat * m2);
+                        *dga += gv * xhat;
+                        *dbe += gv;
+                    }
                 }
-                let (s1, s2) = sum_and_dot_dev(&gg, xr, mean);
-                let inv_d = 1.0 / d as f32;
-                let (m1, m2) = (s1 * inv_d, s2 * rstd * inv_d);
-                let iter = dxr.iter_mut().zip(xr).zip(gr).zip(&gg).zip(dgamma.iter_mut()).zip(dbeta.iter_mut());
-                for (((((dv, &xv), &gv), &ggv), dga), dbe) in iter {
-                    let xhat = (xv - mean) * rstd;
-                    *dv = rstd * (ggv - m1 - xhat * m2);
-                    *dga += gv * xhat;
-                    *dbe += gv;
-                }
-            }
+            })
         });
         Ok((CpuStorage::F32(out), Shape::from(n + 2 * d)))
     }
