@@ -32,10 +32,10 @@ pub fn par_chunks<T: Send>(out: &mut [T], unit: usize, f: impl Fn(&mut [T], usiz
     par_parts(out, chunk, |i, part| f(part, i * chunk));
 }
 
-/// `f(i)` for `i in 0..parts`, the results in order: part 0 on the calling thread, the others on rayon's
-/// pool (the threads the gemm crate already runs on). Handing a part to a pooled thread costs about 10 us
-/// here where spawning a thread cost 40-70 us (`examples/spawn_cost.rs`), and a training step makes hundreds
-/// of these calls. A panic in any part is re-raised on the calling thread.
+/// `f(i)` for `i in 0..parts`, the results in order: part 0 on the calling thread, the others on the kernels'
+/// thread pool. Handing a part to a pooled thread costs about 10 us here where spawning a thread cost 40-70 us
+/// (`examples/spawn_cost.rs`), and a training step makes hundreds of these calls. A panic in any part is
+/// re-raised on the calling thread.
 pub fn par_run<R: Send>(parts: usize, f: impl Fn(usize) -> R + Sync) -> Vec<R> {
     if parts <= 1 {
         return (0..parts).map(f).collect();
@@ -52,9 +52,8 @@ pub fn par_run<R: Send>(parts: usize, f: impl Fn(usize) -> R + Sync) -> Vec<R> {
     slots.into_iter().map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()).expect("every part ran")).collect()
 }
 
-/// The kernels' own pool: one thread fewer than the CPUs, since the calling thread runs a part itself (rayon's
-/// global pool has one per CPU, and its idle thread spinning beside two working ones slowed a CLIP forward by
-/// a quarter).
+/// The kernels' own pool: one thread fewer than the CPUs, since the calling thread runs a part itself (with
+/// rayon's global pool, one thread per CPU, an idle third thread would wait beside the two working ones).
 fn pool() -> &'static rayon::ThreadPool {
     static POOL: std::sync::OnceLock<rayon::ThreadPool> = std::sync::OnceLock::new();
     POOL.get_or_init(|| {
@@ -230,5 +229,28 @@ impl SendPtr {
     /// The pointer (a method, so closures capture the whole `SendPtr`, not its raw field).
     pub fn get(self) -> *mut f32 {
         self.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parts_run_once_each_in_order_and_panics_reach_the_caller() {
+        assert_eq!(par_run(5, |i| i * 10), vec![0, 10, 20, 30, 40]);
+        assert!(par_run(0, |i| i).is_empty());
+        assert_eq!(par_ranges(10, 4, |lo, hi| (lo, hi)), vec![(0, 4), (4, 8), (8, 10)]);
+        let mut v = vec![0u32; 7];
+        let sums = par_parts(&mut v, 3, |i, part| {
+            part.iter_mut().for_each(|x| *x = i as u32);
+            part.len()
+        });
+        assert_eq!((v, sums), (vec![0, 0, 0, 1, 1, 1, 2], vec![3, 3, 1]));
+        // Nested calls (a kernel inside a pooled part) finish too.
+        assert_eq!(par_run(2, |i| par_run(2, |j| i * 2 + j)), vec![vec![0, 1], vec![2, 3]]);
+        let caught = std::panic::catch_unwind(|| par_run(3, |i| if i == 2 { panic!("part 2 failed") } else { i }));
+        assert!(caught.is_err());
+        assert_eq!(par_run(2, |i| i), vec![0, 1], "the pool still works after a panic");
     }
 }
