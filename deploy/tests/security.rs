@@ -41,33 +41,43 @@ fn open(config: zenoh::Config) -> zenoh::Result<zenoh::Session> {
     zenoh::open(config).wait()
 }
 
-/// A router with the generated secure config listening on `tls/127.0.0.1:PORT` (plus `extra_listen`, to
-/// model a misconfigured deployment), and its certificate directory.
+/// A router with the generated secure config listening on `tls/127.0.0.1:PORT` (plus, with `plain_tcp`, on
+/// `tcp/127.0.0.1:TCP_PORT`, to model a misconfigured deployment), and its certificate directory.
 struct Lab {
     dir: tempfile::TempDir,
     port: u16,
+    /// The plain TCP listener's port, when asked for.
+    tcp_port: Option<u16>,
     keys: Keys,
     _router: zenoh::Session,
 }
 
 impl Lab {
-    fn start(test: &str, extra_listen: &[String]) -> Lab {
+    fn start(test: &str, plain_tcp: bool) -> Lab {
         let dir = tempfile::tempdir().unwrap();
         issue_certs(dir.path());
-        let port = free_port();
-        let mut value = security::router_config(
-            dir.path(),
-            &[format!("127.0.0.1:{port}")],
-            &[],
-            &known_identities(),
-            &AclScope::AllRobots,
-        )
-        .unwrap();
-        for e in extra_listen {
-            value["listen"]["endpoints"].as_array_mut().unwrap().push(json!(e));
+        // A free port can be taken by another test between `free_port` and the router's bind: try fresh ones.
+        let mut last_error = String::new();
+        for _ in 0..5 {
+            let (port, tcp_port) = (free_port(), plain_tcp.then(free_port));
+            let mut value = security::router_config(
+                dir.path(),
+                &[format!("127.0.0.1:{port}")],
+                &[],
+                &known_identities(),
+                &AclScope::AllRobots,
+            )
+            .unwrap();
+            if let Some(p) = tcp_port {
+                value["listen"]["endpoints"].as_array_mut().unwrap().push(json!(format!("tcp/127.0.0.1:{p}")));
+            }
+            match open(security::to_zenoh_config(&value).unwrap()) {
+                Ok(router) => return Lab { dir, port, tcp_port, keys: robot(test), _router: router },
+                Err(e) if e.to_string().contains("Address already in use") => last_error = e.to_string(),
+                Err(e) => panic!("opening the secure router: {e}"),
+            }
         }
-        let router = open(security::to_zenoh_config(&value).unwrap()).expect("opening the secure router");
-        Lab { dir, port, keys: robot(test), _router: router }
+        panic!("opening the secure router: no free port in 5 tries ({last_error})")
     }
 
     fn client_value(&self, role: &str) -> Value {
@@ -134,7 +144,7 @@ const ENOUGH: usize = 5;
 
 #[test]
 fn only_the_coordinator_may_publish_the_latent_and_only_each_side_its_commands() {
-    let lab = Lab::start("acl-put", &[]);
+    let lab = Lab::start("acl-put", false);
     let k = &lab.keys;
     let coordinator = lab.client("coordinator");
     let agent_arm = lab.client("agent-arm");
@@ -173,7 +183,7 @@ fn only_the_coordinator_may_publish_the_latent_and_only_each_side_its_commands()
 
 #[test]
 fn a_valid_certificate_does_not_let_a_role_read_keys_it_does_not_own() {
-    let lab = Lab::start("acl-sub", &[]);
+    let lab = Lab::start("acl-sub", false);
     let k = &lab.keys;
     let coordinator = lab.client("coordinator");
     let agent_arm = lab.client("agent-arm");
@@ -204,7 +214,7 @@ fn a_valid_certificate_does_not_let_a_role_read_keys_it_does_not_own() {
 
 #[test]
 fn clients_without_a_certificate_of_this_ca_cannot_connect() {
-    let lab = Lab::start("mtls", &[]);
+    let lab = Lab::start("mtls", false);
     // Positive control: the same settings with a valid certificate connect.
     drop(lab.client("agent-arm"));
 
@@ -239,8 +249,8 @@ fn clients_without_a_certificate_of_this_ca_cannot_connect() {
 #[test]
 fn a_transport_without_a_certificate_identity_gets_nothing_from_the_router() {
     // A router that (by mistake) also listens on plain TCP: the ACL still denies by default.
-    let tcp_port = free_port();
-    let lab = Lab::start("default-deny", &[format!("tcp/127.0.0.1:{tcp_port}")]);
+    let lab = Lab::start("default-deny", true);
+    let tcp_port = lab.tcp_port.expect("a plain TCP listener");
     let k = &lab.keys;
     let coordinator = lab.client("coordinator");
     let agent_arm = lab.client("agent-arm");
