@@ -47,11 +47,10 @@ impl Linear {
 
     /// From a `[out, in]` weight (PyTorch's layout).
     pub fn from_parts(weight: Tensor, bias: Option<Tensor>) -> candle::Result<Self> {
-        let weight_t = weight.t()?.contiguous()?;
-        let packed = if weight.track_op() { None } else { PackedWeight::pack(&weight_t)?.map(Arc::new) };
+        let packed = if weight.track_op() { None } else { PackedWeight::pack_out_in(&weight)?.map(Arc::new) };
         let plain = OnceLock::new();
         if packed.is_none() {
-            let _ = plain.set(weight_t);
+            let _ = plain.set(weight.t()?.contiguous()?);
         }
         Ok(Self { weight_t: plain, packed, bias, device: weight.device().clone() })
     }

@@ -6,8 +6,9 @@
 //! between blocks (about a tenth of a CLIP forward went to its packing loop). Here the weights are packed at
 //! load into `[panel][K][64]` (one contiguous stream per panel) and the microkernel, while it computes a
 //! 6-token x 64-feature tile from the current panel (in L2), prefetches its share of the next panel, so
-//! memory traffic overlaps the arithmetic: 10-17% faster than the gemm crate on ViT-B/32's 48 linears,
-//! interleaved on this 2-core machine (`examples/packed_kernel.rs`).
+//! memory traffic overlaps the arithmetic: 1.07x-1.29x faster than the gemm crate on ViT-B/32's 48 linears
+//! over several runs, interleaved, on this 2-core machine (`examples/packed_kernel.rs`). With the weights in
+//! cache the microkernel reaches about 146 GFLOP/s on one core against a measured 150 GFLOP/s FMA peak.
 
 use candle_core::{self as candle, Device, Tensor};
 
@@ -61,20 +62,34 @@ impl PackedWeight {
             return Ok(None);
         }
         let (k, n) = w_t.dims2()?;
-        let w_t = w_t.contiguous()?;
-        with_f32(&w_t, "packed linear", |w| {
-            let panels = n.div_ceil(PANEL);
-            let mut buf = vec![0f32; panels * k * PANEL + LINE];
-            let offset = (LINE - (buf.as_ptr() as usize / 4) % LINE) % LINE;
-            for p in 0..panels {
-                let cols = PANEL.min(n - p * PANEL);
-                for kk in 0..k {
-                    let to = offset + (p * k + kk) * PANEL;
-                    buf[to..to + cols].copy_from_slice(&w[kk * n + p * PANEL..][..cols]);
+        with_f32(&w_t.contiguous()?, "packed linear", |w| Some(Self::from_fn(k, n, |kk, col| w[kk * n + col])))
+    }
+
+    /// [`PackedWeight::pack`] from PyTorch's `[N, K]` layout (`[out, in]`), without the transposed copy
+    /// (candle's strided transpose of CLIP's weights took longer than loading them).
+    pub fn pack_out_in(weight: &Tensor) -> candle::Result<Option<Self>> {
+        if !available() || !crate::use_fused(weight) {
+            return Ok(None);
+        }
+        let (n, k) = weight.dims2()?;
+        with_f32(&weight.contiguous()?, "packed linear", |w| Some(Self::from_fn(k, n, |kk, col| w[col * k + kk])))
+    }
+
+    /// Panels of the `[K, N]` matrix whose value at `(kk, col)` is `value(kk, col)`.
+    fn from_fn(k: usize, n: usize, value: impl Fn(usize, usize) -> f32) -> Self {
+        let panels = n.div_ceil(PANEL);
+        let mut buf = vec![0f32; panels * k * PANEL + LINE];
+        let offset = (LINE - (buf.as_ptr() as usize / 4) % LINE) % LINE;
+        for p in 0..panels {
+            let cols = PANEL.min(n - p * PANEL);
+            for kk in 0..k {
+                let to = offset + (p * k + kk) * PANEL;
+                for (c, v) in buf[to..to + cols].iter_mut().enumerate() {
+                    *v = value(kk, p * PANEL + c);
                 }
             }
-            Some(Self { buf, offset, k, n })
-        })
+        }
+        Self { buf, offset, k, n }
     }
 
     /// `(K, N)`.
@@ -271,13 +286,17 @@ mod tests {
         let mut rng = StdRng::seed_from_u64(1);
         for (k, n) in [(1, 1), (3, 64), (5, 65), (17, 130)] {
             let w = crate::randn(&mut rng, (k, n), &Device::Cpu)?;
-            match PackedWeight::pack(&w)? {
-                Some(p) => {
+            let from_out_in = PackedWeight::pack_out_in(&w.t()?)?;
+            match (PackedWeight::pack(&w)?, from_out_in) {
+                (Some(p), Some(q)) => {
                     assert_eq!(p.dims(), (k, n));
                     assert_eq!(p.unpack(&Device::Cpu)?.to_vec2::<f32>()?, w.to_vec2::<f32>()?);
                     assert_eq!(p.buf[p.offset..].as_ptr() as usize % 64, 0, "panels are cache-line aligned");
+                    let values = |w: &PackedWeight| w.buf[w.offset..][..w.panels() * k * PANEL].to_vec();
+                    assert_eq!(values(&p), values(&q), "both layouts pack alike");
                 }
-                None => assert!(!available()),
+                (None, None) => assert!(!available()),
+                _ => panic!("one layout packed and the other not"),
             }
         }
         let f64_weight = Tensor::zeros((4, 4), candle::DType::F64, &Device::Cpu)?;
