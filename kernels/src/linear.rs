@@ -4,7 +4,9 @@
 //! candle's matmul zero-fills its output and the bias and the transformer's residual are then two more
 //! element-wise passes, each with its own allocation (`Tensor::add` was about 10% of a CLIP forward). The gemm
 //! crate computes `dst = dst + x W^T` directly, so the epilogue costs one write of `dst` instead of three
-//! passes. Forward only: with gradients tracked the composed ops run (candle's backward).
+//! passes. Forward only: with gradients tracked the composed ops run (candle's backward). A frozen weight can
+//! instead be packed once ([`crate::packed`]) for an AVX-512 microkernel; both share the prefill, the column
+//! split over threads and the epilogue here.
 
 use candle_core::{self as candle, Tensor};
 
@@ -38,9 +40,9 @@ pub fn linear_quick_gelu(x: &Tensor, w_t: &Tensor, bias: Option<&Tensor>) -> can
     }
 }
 
-/// `x [M, K] @ W + bias [N] + residual [M, N]` over a weight packed at load ([`PackedWeight`]), with `epilogue`
-/// on the output (`None`, or quick GELU for CLIP's fc1). Forward only: the caller takes the composed path
-/// when `x` tracks gradients ([`crate::nn::Linear`] does).
+/// `x [M, K] @ W + bias [N] + residual [M, N]` over a weight packed at load ([`PackedWeight`]), and quick GELU
+/// on the output with `quick_gelu` (CLIP's fc1). Forward only: the caller takes the composed path when `x`
+/// tracks gradients ([`crate::nn::Linear`] does).
 pub fn linear_packed(
     x: &Tensor,
     w: &PackedWeight,
