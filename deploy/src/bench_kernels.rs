@@ -113,6 +113,18 @@ fn both(runs: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow::Resul
     Ok((median(a), median(b)))
 }
 
+/// Median ms of `f` with fused kernels on, after a warm-up (the rounds against PyTorch time only these).
+fn fused_ms(runs: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow::Result<f64> {
+    f()?;
+    let mut t = Vec::new();
+    for _ in 0..runs.max(1) {
+        let start = Instant::now();
+        f()?;
+        t.push(start.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok(median(t))
+}
+
 fn op_table(title: &str, rows: &[OpTiming], torch: Option<&[falcon_kernels::bench::TorchTiming]>) {
     println!("\n{title}");
     println!(
@@ -228,7 +240,7 @@ fn policy_workload(args: &KernelBenchArgs, with_torch: bool) -> anyhow::Result<(
     );
     let torch = if with_torch {
         TorchRounds::measure(args, "policy_train_step", || {
-            Ok(both(args.runs, || Ok(step.run(&policy, &mut rng, 1e-5)?)).map(|(_, fused)| fused)?)
+            fused_ms(args.runs, || Ok(step.run(&policy, &mut rng, 1e-5)?))
         })?
     } else {
         None

@@ -240,14 +240,14 @@ mod avx512 {
             for p in p0..p1 {
                 let panel = unsafe { w.panel_slice(p).as_ptr().add(k0 * PANEL) };
                 // The block that comes next: the same rows of the next panel, or the next rows of the first.
-                let next = if p + 1 < p1 {
-                    unsafe { w.panel_slice(p + 1).as_ptr().add(k0 * PANEL) }
+                let (next, next_rows) = if p + 1 < p1 {
+                    (unsafe { w.panel_slice(p + 1).as_ptr().add(k0 * PANEL) }, kb)
                 } else if blk + 1 < blocks {
-                    unsafe { w.panel_slice(p0).as_ptr().add((k0 + kc) * PANEL) }
+                    (unsafe { w.panel_slice(p0).as_ptr().add((k0 + kc) * PANEL) }, kc.min(k - k0 - kc))
                 } else {
-                    panel
+                    (panel, 0)
                 };
-                let next_lines = if blk + 1 < blocks || p + 1 < p1 { block_lines(kc.min(k - k0)) } else { 0 };
+                let next_lines = block_lines(next_rows);
                 let mask = masks(PANEL.min(n - p * PANEL));
                 for t in 0..tiles {
                     let rows = TILE_ROWS.min(m - t * TILE_ROWS);
