@@ -5,9 +5,11 @@
 //! the gripper. Script channels: `x y z yaw gripper` (absolute; yaw relative to the starting orientation).
 
 use falcon_common::msg::Pose;
-use falcon_common::teleop::{Axis, TeleopEvent};
+use falcon_agent::teleop::{Axis, TeleopEvent};
+use falcon_agent::TeleopMapping;
+use falcon_robot::ArmAction;
 
-use crate::ArmAction;
+use crate::side::ArmSide;
 
 pub const CHANNELS: [&str; 5] = ["x", "y", "z", "yaw", "gripper"];
 const JOG: f32 = 0.01;
@@ -86,6 +88,20 @@ impl ArmTeleop {
         self.yaw += self.rates[3] * dt;
         let pose = Pose { position: self.position, orientation: start.orientation }.rotated_about_z(self.yaw);
         Some(ArmAction { pose, gripper: self.gripper })
+    }
+}
+
+impl TeleopMapping<ArmSide> for ArmTeleop {
+    fn seed(&mut self, current: ArmAction) {
+        ArmTeleop::seed(self, current);
+    }
+
+    fn apply(&mut self, event: &TeleopEvent) -> bool {
+        ArmTeleop::apply(self, event)
+    }
+
+    fn goal(&mut self, dt: f32) -> Option<ArmAction> {
+        self.target(dt)
     }
 }
 

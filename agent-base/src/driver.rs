@@ -6,6 +6,9 @@ use falcon_common::limits::clamp_base;
 use falcon_common::msg::{BaseCommand, BaseState, CommandSource};
 use falcon_common::safety::SafetyState;
 
+use falcon_agent::SideDriver;
+
+use crate::side::BaseSide;
 use crate::BaseAction;
 
 pub struct BaseDriver {
@@ -77,6 +80,37 @@ impl BaseDriver {
             self.hold = (cmd.pitch, cmd.height);
         }
         cmd
+    }
+}
+
+impl SideDriver<BaseSide> for BaseDriver {
+    fn observe(&mut self, state: &BaseState) {
+        BaseDriver::observe(self, state);
+    }
+
+    /// The base's teleop mapping is set-point style and needs no seed.
+    fn current(&self) -> Option<BaseAction> {
+        None
+    }
+
+    fn set_goal(&mut self, action: BaseAction, source: CommandSource) {
+        BaseDriver::set_goal(self, action, source);
+    }
+
+    fn clear_goal(&mut self) {
+        BaseDriver::clear_goal(self);
+    }
+
+    fn has_goal(&self) -> bool {
+        BaseDriver::has_goal(self)
+    }
+
+    fn step(&mut self, safety: SafetyState, _dt: f32, now_ns: u64) -> Option<BaseCommand> {
+        Some(self.command(safety, now_ns))
+    }
+
+    fn status(&self) -> serde_json::Value {
+        serde_json::json!({ "clamped": self.clamped, "rejected": self.rejected })
     }
 }
 

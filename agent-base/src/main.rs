@@ -1,3 +1,3 @@
 fn main() -> std::process::ExitCode {
-    falcon_agent_base::cli::main()
+    falcon_agent::cli::main_from::<falcon_agent_base::BaseSide, _, _>(std::env::args_os())
 }

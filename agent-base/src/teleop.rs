@@ -5,8 +5,10 @@
 //! wz, d-pad up/down height, left/right pitch. Script channels: `vx vy wz pitch height` (absolute).
 
 use falcon_common::config::BaseLimits;
-use falcon_common::teleop::{Axis, TeleopEvent};
+use falcon_agent::teleop::{Axis, TeleopEvent};
+use falcon_agent::TeleopMapping;
 
+use crate::side::BaseSide;
 use crate::BaseAction;
 
 pub const CHANNELS: [&str; 5] = ["vx", "vy", "wz", "pitch", "height"];
@@ -78,6 +80,19 @@ impl BaseTeleop {
         for (v, r) in self.setpoint.iter_mut().zip([l.vx, l.vy, l.wz, l.pitch, l.height]) {
             *v = v.clamp(r[0], r[1]);
         }
+    }
+}
+
+impl TeleopMapping<BaseSide> for BaseTeleop {
+    /// Set-points are absolute; nothing to seed.
+    fn seed(&mut self, _current: BaseAction) {}
+
+    fn apply(&mut self, event: &TeleopEvent) -> bool {
+        BaseTeleop::apply(self, event)
+    }
+
+    fn goal(&mut self, dt: f32) -> Option<BaseAction> {
+        Some(self.setpoint(dt))
     }
 }
 

@@ -133,28 +133,6 @@ impl Runtime {
     }
 }
 
-/// Who drives an agent's side.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum ControlMode {
-    /// The side's diffusion policy (needs --policy or the config's policy path).
-    Policy,
-    /// A human, through the same driver, clamps and estop as the policy (see --input).
-    Teleop,
-}
-
-/// Flags shared by both agents.
-#[derive(Debug, Clone, clap::Args)]
-pub struct ControlArgs {
-    #[arg(long, value_enum, default_value = "policy")]
-    pub control: ControlMode,
-    /// Policy checkpoint directory (overrides the config's agent_arm/agent_base.policy).
-    #[arg(long)]
-    pub policy: Option<PathBuf>,
-    /// Teleop input: keyboard, gamepad, or script:PATH.
-    #[arg(long, default_value = "keyboard")]
-    pub input: String,
-}
-
 /// The resolved config, or None after printing it for `--print-config`.
 pub fn config_or_print(common: &CommonArgs) -> anyhow::Result<Option<FalconConfig>> {
     let config = common.resolve()?;

@@ -1,8 +1,6 @@
 //! FALCON common: the wire types, the codec, key expressions, configuration, clocks, rate loops and
 //! watchdogs shared by every program. No ML lives here.
 
-pub mod agent;
-pub mod chunk;
 pub mod cli;
 pub mod clock;
 pub mod codec;
@@ -12,7 +10,6 @@ pub mod limits;
 pub mod msg;
 pub mod rate;
 pub mod safety;
-pub mod teleop;
 pub mod transport;
 
 pub use clock::Clock;

@@ -461,7 +461,7 @@ fn the_shared_samples_are_accepted_so_the_properties_can_fail() {
 #[test]
 fn a_teleop_script_time_beyond_duration_is_refused_not_a_panic() {
     for text in ["1e30 vx=1\n", "0 vx=1\n2e19 vx=0\n"] {
-        let Err(err) = falcon_common::teleop::ScriptInput::parse(text, "regression") else {
+        let Err(err) = falcon_agent::teleop::ScriptInput::parse(text, "regression") else {
             panic!("{text:?} accepted")
         };
         assert!(err.to_string().contains("line"), "{err}");

@@ -21,10 +21,6 @@ pub struct Args {
     /// Task id (overrides coordinator.task).
     #[arg(long)]
     pub task: Option<String>,
-    /// Test-only encoder double with K phases, e.g. `phases=4`. Present only with the `test-doubles` feature.
-    #[cfg(feature = "test-doubles")]
-    #[arg(long)]
-    pub encoder_double: Option<String>,
 }
 
 pub fn main() -> ExitCode {
@@ -37,12 +33,28 @@ where
     I: IntoIterator<Item = T>,
     T: Into<std::ffi::OsString> + Clone,
 {
-    let args = Args::parse_from(argv);
-    init_logging(&args.common.log);
-    exit_status("falcon-coordinator", start(args))
+    main_with(argv, |args, config| load_encoder(args.model.clone().or_else(|| config.coordinator.model.clone())))
 }
 
-fn start(args: Args) -> anyhow::Result<()> {
+/// [`main_from`] with the encoder made by `make_encoder` (test binaries run the real loop with an encoder
+/// double this way; shipped binaries never do).
+pub fn main_with<I, T>(
+    argv: I,
+    make_encoder: impl FnOnce(&Args, &falcon_common::FalconConfig) -> anyhow::Result<Box<dyn LatentEncoder>>,
+) -> ExitCode
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    let args = Args::parse_from(argv);
+    init_logging(&args.common.log);
+    exit_status("falcon-coordinator", start(args, make_encoder))
+}
+
+fn start(
+    args: Args,
+    make_encoder: impl FnOnce(&Args, &falcon_common::FalconConfig) -> anyhow::Result<Box<dyn LatentEncoder>>,
+) -> anyhow::Result<()> {
     let mut config = args.common.resolve()?;
     if let Some(task) = &args.task {
         config.coordinator.task = task.clone();
@@ -51,13 +63,7 @@ fn start(args: Args) -> anyhow::Result<()> {
         print!("{}", config.to_toml());
         return Ok(());
     }
-    #[cfg(feature = "test-doubles")]
-    if let Some(spec) = &args.encoder_double {
-        let encoder = Box::new(crate::doubles::StateEncoder::parse(spec, &config.coordinator.task)?);
-        return run(Runtime::start(config, Role::Coordinator, Shutdown::install()?)?, encoder);
-    }
-    let model = args.model.clone().or_else(|| config.coordinator.model.clone());
-    let encoder = load_encoder(model)?;
+    let encoder = make_encoder(&args, &config)?;
     run(Runtime::start(config, Role::Coordinator, Shutdown::install()?)?, encoder)
 }
 

@@ -3,8 +3,6 @@
 
 pub mod cli;
 pub mod coordinator;
-#[cfg(feature = "test-doubles")]
-pub mod doubles;
 pub mod encoder;
 pub mod phase_head;
 

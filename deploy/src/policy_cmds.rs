@@ -5,10 +5,13 @@ use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args;
-use falcon_agent_arm::diffusion::ArmDiffusionPolicy;
-use falcon_agent_base::diffusion::BaseDiffusionPolicy;
+use falcon_agent::cli::SidePolicy;
+use falcon_agent::diffusion::DiffusionPolicy;
+use falcon_agent::Side as AgentSide;
+use falcon_agent_arm::ArmSide;
+use falcon_agent_base::BaseSide;
 use falcon_common::config::FalconConfig;
-use falcon_eval::{run_episode, SideControl, StageTable};
+use falcon_eval::{run_episode, SideBy, StageTable};
 use falcon_policy::dataset::{DatasetConfig, Side};
 use falcon_policy::model::PolicyConfig;
 use falcon_policy::train::{train, TrainConfig, TrainJob};
@@ -145,8 +148,10 @@ pub fn eval_policy(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Resu
 pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<StageTable> {
     let task = TaskDef::load(&args.task)?;
     task.region(&args.region)?;
-    let mut base = (args.base != "expert").then(|| BaseDiffusionPolicy::load(Path::new(&args.base))).transpose()?;
-    let mut arm = (args.arm != "expert").then(|| ArmDiffusionPolicy::load(Path::new(&args.arm))).transpose()?;
+    // Loaded once here so a bad checkpoint is refused before any episode; each episode loads its own copy (the
+    // runtime moves a policy onto its worker thread), so every episode starts from the same sampler state.
+    side_by::<BaseSide>(&args.base)?;
+    side_by::<ArmSide>(&args.arm)?;
     let image_size = match args.image_size {
         Some(s) => s,
         None => checkpoint_image_side(&args.base).or_else(|| checkpoint_image_side(&args.arm)).unwrap_or(96),
@@ -157,16 +162,10 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
     let started = Instant::now();
     for i in 0..args.episodes {
         let spec = EpisodeSpec { task: task.clone(), region: args.region.clone(), seed: args.seed + i };
-        let base_ctl = match base.as_mut() {
-            Some(p) => SideControl::Policy(p),
-            None => SideControl::Expert,
-        };
-        let arm_ctl = match arm.as_mut() {
-            Some(p) => SideControl::Policy(p),
-            None => SideControl::Expert,
-        };
-        let report = run_episode(&spec, config, image_size, base_ctl, arm_ctl)?;
-        tracing::debug!(seed = spec.seed, success = report.success, reason = %report.reason, "episode");
+        let run = run_episode(&spec, config, image_size, side_by(&args.base)?, side_by(&args.arm)?)?;
+        let report = run.report;
+        tracing::debug!(seed = spec.seed, success = report.success, reason = %report.reason,
+            commands = %run.commands, "episode");
         table.push(report);
         bar.set_message(format!("{} ok", table.successes()));
         bar.inc(1);
@@ -174,6 +173,15 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
     bar.finish_and_clear();
     tracing::info!(wall_s = started.elapsed().as_secs_f64(), "evaluation done");
     Ok(table)
+}
+
+/// `expert`, or the side's diffusion policy loaded from the checkpoint at `path`.
+fn side_by<S: AgentSide>(path: &str) -> anyhow::Result<SideBy<S>> {
+    if path == "expert" {
+        return Ok(SideBy::Expert);
+    }
+    let policy: SidePolicy<S> = Box::new(DiffusionPolicy::<S>::load(Path::new(path))?);
+    Ok(SideBy::Policy(policy))
 }
 
 /// The image side a checkpoint was trained on (`None` for `expert` or an unreadable checkpoint).

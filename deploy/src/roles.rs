@@ -17,8 +17,8 @@ pub fn main() -> ExitCode {
     let rest = || std::iter::once(OsString::from(format!("falcon {program}"))).chain(argv[2..].iter().cloned());
     match program.as_str() {
         "sim" => falcon_sim::cli::main_from(rest()),
-        "agent-arm" => falcon_agent_arm::cli::main_from(rest()),
-        "agent-base" => falcon_agent_base::cli::main_from(rest()),
+        "agent-arm" => falcon_agent::cli::main_from::<falcon_agent_arm::ArmSide, _, _>(rest()),
+        "agent-base" => falcon_agent::cli::main_from::<falcon_agent_base::BaseSide, _, _>(rest()),
         "coordinator" => falcon_coordinator::cli::main_from(rest()),
         _ => crate::cli::main(),
     }

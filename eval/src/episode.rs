@@ -1,148 +1,234 @@
-//! One episode with each side driven by its policy (or, to isolate one side, by the scripted expert).
+//! One episode on the simulator, each side driven by its policy through the deployed agent runtime — the same
+//! [`SideControl`] (policy runner, action queue, stop reasons, safety monitor) and the same side drivers
+//! (clamps, interpolation, IK) as `falcon-agent-arm` / `falcon-agent-base` — on the simulator's clock, at the
+//! config's rates. To isolate one side, the other can be the scripted expert (through its side's driver too).
 
-use std::collections::VecDeque;
-
-use falcon_agent_arm::{ArmAction, ArmObservation};
-use falcon_agent_base::{BaseAction, BaseObservation};
-use falcon_common::agent::Policy;
+use falcon_agent::cli::SidePolicy;
+use falcon_agent::{Control, Inference, Perception, Received, Side, SideControl, SideDriver};
+use falcon_agent_arm::ArmSide;
+use falcon_agent_base::BaseSide;
 use falcon_common::config::FalconConfig;
-use falcon_common::msg::{ArmTarget, Camera, CameraFrame, CommandSource};
+use falcon_common::msg::{ArmState, BaseState, Camera, CameraFrame, CommandSource};
+use falcon_common::safety::SafetyState;
+use falcon_common::WireMessage;
 use falcon_sim::collect::RigRenderer;
-use falcon_sim::episode::{report, step_ns, ArmSide, EpisodeReport, BASE_EVERY, POLICY_EVERY};
+use falcon_sim::bridge::{due, CLOCK_START_NS, DT_NS, STATE_HZ};
+use falcon_sim::episode::{report, EpisodeReport};
 use falcon_sim::experts::{ArmExpert, BaseExpert};
-use falcon_sim::sim::{EpisodeSpec, SimWorld};
+use falcon_robot::ArmAction;
+use falcon_sim::sim::{EpisodeSpec, SimWorld, DT};
+use sha2::{Digest, Sha256};
 
 /// Who drives a side.
-pub enum SideControl<'p, O, A> {
-    /// The scripted expert (for evaluating the other side alone).
+pub enum SideBy<S: Side> {
+    /// The scripted expert (privileged: it reads the world), for evaluating the other side alone.
     Expert,
-    Policy(&'p mut dyn Policy<O, A>),
+    /// A policy, run by the agent runtime exactly as the agent program runs it.
+    Policy(SidePolicy<S>),
 }
 
-/// A policy's receding horizon: the observation window, and the chunk being executed.
-struct Horizon<O, A> {
-    window: VecDeque<O>,
-    chunk: Vec<A>,
-    next: usize,
-    inferences: usize,
+/// An episode's result and a digest of every command each side sent, per stream and in order: two runs that
+/// command the robot identically have equal digests.
+#[derive(Debug, Clone)]
+pub struct EpisodeRun {
+    pub report: EpisodeReport,
+    pub commands: CommandDigests,
 }
 
-impl<O: Clone, A: Clone> Horizon<O, A> {
-    fn new() -> Self {
-        Self { window: VecDeque::new(), chunk: Vec::new(), next: 0, inferences: 0 }
-    }
+/// One digest per command stream (the streams of the keys `base/cmd`, `arm/target`, `arm/joint_cmd`).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct CommandDigests {
+    pub base: StreamDigest,
+    pub arm_target: StreamDigest,
+    pub arm_joints: StreamDigest,
+}
 
-    /// Push this tick's observation and return the action for this tick, re-planning when the executed part
-    /// of the chunk (`n_execute`) is used up. The window is padded with the first observation at the start,
-    /// as the dataset pads episode starts.
-    fn act(&mut self, policy: &mut dyn Policy<O, A>, obs: O) -> anyhow::Result<A> {
-        let h = policy.obs_horizon().max(1);
-        while self.window.len() < h - 1 {
-            self.window.push_back(obs.clone());
-        }
-        self.window.push_back(obs);
-        while self.window.len() > h {
-            self.window.pop_front();
-        }
-        if self.next >= self.chunk.len().min(policy.n_execute()) {
-            let window: Vec<O> = self.window.iter().cloned().collect();
-            self.chunk = policy.infer(&window)?;
-            anyhow::ensure!(!self.chunk.is_empty(), "policy {} returned an empty chunk", policy.name());
-            self.next = 0;
-            self.inferences += 1;
-        }
-        self.next += 1;
-        Ok(self.chunk[self.next - 1].clone())
+impl CommandDigests {
+    pub fn count(&self) -> u64 {
+        self.base.count + self.arm_target.count + self.arm_joints.count
     }
 }
 
-/// Latest frame of each camera.
+impl std::fmt::Display for CommandDigests {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "base/cmd {}, arm/target {}, arm/joint_cmd {}", self.base, self.arm_target, self.arm_joints)
+    }
+}
+
+/// SHA-256 over the wire encoding of every message of one stream, in order, and their count.
+#[derive(Clone, Default)]
+pub struct StreamDigest {
+    hasher: Sha256,
+    pub count: u64,
+}
+
+impl StreamDigest {
+    pub fn add<M: WireMessage>(&mut self, message: &M) -> anyhow::Result<()> {
+        self.hasher.update(falcon_common::encode(message)?);
+        self.count += 1;
+        Ok(())
+    }
+
+    pub fn hex(&self) -> String {
+        hex::encode(self.hasher.clone().finalize())
+    }
+}
+
+impl PartialEq for StreamDigest {
+    fn eq(&self, other: &Self) -> bool {
+        self.count == other.count && self.hex() == other.hex()
+    }
+}
+
+impl Eq for StreamDigest {}
+
+impl std::fmt::Debug for StreamDigest {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{self}")
+    }
+}
+
+impl std::fmt::Display for StreamDigest {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} messages, sha256 {}", self.count, &self.hex()[..16])
+    }
+}
+
+/// World steps per driver tick of a side at `hz` (the 100 Hz world must divide into it).
+fn steps_per_tick(hz: f64, field: &str) -> anyhow::Result<u64> {
+    let steps = 1.0 / (hz * DT as f64);
+    let rounded = steps.round();
+    anyhow::ensure!(
+        rounded >= 1.0 && (steps - rounded).abs() < 1e-6,
+        "{field} = {hz} Hz is not a whole number of simulator steps of {} ms",
+        DT * 1000.0
+    );
+    Ok(rounded as u64)
+}
+
+/// What the sides have received so far, as the simulator's Zenoh bridge delivers it in lockstep: states at
+/// [`STATE_HZ`], cameras at their rates, each received while the side's clock still read the previous tick
+/// (the bridge publishes a step's streams before that step's clock tick). Mirroring this makes an in-process
+/// run command the robot exactly as the distributed lockstep run does.
 #[derive(Default)]
-struct Frames {
-    wrist: Option<CameraFrame>,
-    head: Option<CameraFrame>,
-    body: Option<CameraFrame>,
+struct Inbox {
+    frames: Vec<(Camera, Received<CameraFrame>)>,
+    arm: Option<Received<ArmState>>,
+    base: Option<Received<BaseState>>,
 }
 
-impl Frames {
-    fn update(&mut self, frames: Vec<CameraFrame>) {
-        for f in frames {
-            match f.camera {
-                Camera::Wrist => self.wrist = Some(f),
-                Camera::Head => self.head = Some(f),
-                Camera::Body => self.body = Some(f),
-            }
+impl Inbox {
+    fn deliver(&mut self, world: &SimWorld, rig: &mut RigRenderer, g: u64, now: u64, received: u64) {
+        if due(g, STATE_HZ) {
+            self.arm = Some(Received { value: world.arm_state(g, now), received_ns: received });
+            self.base = Some(Received { value: world.base_state(g, now), received_ns: received });
+        }
+        for f in rig.render_due(world, now) {
+            self.frames.retain(|(c, _)| *c != f.camera);
+            self.frames.push((f.camera, Received { value: f, received_ns: received }));
+        }
+    }
+
+    fn perception<S: Clone>(&self, cameras: &[Camera], state: &Option<Received<S>>) -> Perception<S> {
+        Perception {
+            state: state.clone(),
+            cameras: cameras
+                .iter()
+                .map(|c| (*c, self.frames.iter().find(|(l, _)| l == c).map(|(_, f)| f.clone())))
+                .collect(),
+            latent: None,
+            estop: false,
         }
     }
 }
 
-/// Runs one episode of `spec`; cameras render at their rates at `image_size`. Policies see no `z_t`
-/// (the coordinator is not part of this loop).
+/// One side in the loop: the runtime's control for a policy, or the expert through the side's driver.
+enum Pilot<S: Side> {
+    Expert(S::Driver),
+    Policy(SideControl<S>),
+}
+
+impl<S: Side> Pilot<S> {
+    fn new(config: &FalconConfig, by: SideBy<S>) -> anyhow::Result<Self> {
+        Ok(match by {
+            SideBy::Expert => Pilot::Expert(S::driver(config)?),
+            // Simulated time stands still while the policy thinks: chunks land in the tick that asked.
+            SideBy::Policy(policy) => Pilot::Policy(SideControl::new(config, Control::Policy(policy), Inference::InTick)?),
+        })
+    }
+}
+
+/// Runs one episode of `spec`; cameras render at their rates at `image_size`. Simulated time runs as in a
+/// lockstep run of `falcon-sim run` (from [`CLOCK_START_NS`], one [`DT_NS`] per step), so the commands are the
+/// ones the agent programs send over Zenoh for the same seed. The sides see no `z_t` (the coordinator is not
+/// part of this loop yet).
 pub fn run_episode(
     spec: &EpisodeSpec,
     config: &FalconConfig,
     image_size: u32,
-    mut base: SideControl<BaseObservation, BaseAction>,
-    mut arm: SideControl<ArmObservation, ArmAction>,
-) -> anyhow::Result<EpisodeReport> {
+    base: SideBy<BaseSide>,
+    arm: SideBy<ArmSide>,
+) -> anyhow::Result<EpisodeRun> {
+    let base_every = steps_per_tick(BaseSide::driver_hz(config), "rates.base_cmd_hz")?;
+    let arm_every = steps_per_tick(ArmSide::driver_hz(config), "rates.arm_driver_hz")?;
+    let expert_arm_every = steps_per_tick(config.rates.policy_hz, "rates.policy_hz")?;
     let mut world = SimWorld::new(spec, config.limits.base.clone())?;
     let mut rig = RigRenderer::new(image_size);
-    let mut frames = Frames::default();
+    let mut inbox = Inbox::default();
     let (mut base_expert, mut arm_expert) = (BaseExpert::new(), ArmExpert::new());
-    let mut arm_side = ArmSide::new(config, &world)?;
-    let (mut base_h, mut arm_h) = (Horizon::new(), Horizon::new());
-    let mut a_quad = [0.0, 0.0, 0.0, 0.0, 0.30];
-    let mut tick = 0u64;
+    let mut base = Pilot::new(config, base)?;
+    let mut arm = Pilot::new(config, arm)?;
+    let mut digests = CommandDigests::default();
+    let mut a_quad = [0.0, 0.0, 0.0, 0.0, config.limits.base.nominal_height];
+    // The sides' clock before the first tick reads 0, as a lockstep controller's does.
+    let mut previous_tick_ns = 0;
     while !world.done() {
-        let stamp_ns = step_ns(world.steps);
-        frames.update(rig.render_due(&world, stamp_ns));
-        let policy_tick = world.steps % POLICY_EVERY == 0;
-        match &mut base {
-            SideControl::Expert if world.steps % BASE_EVERY == 0 => a_quad = base_expert.act(&world),
-            SideControl::Policy(p) if policy_tick => {
-                let obs = BaseObservation {
-                    tick,
-                    stamp_ns,
-                    head: frames.head.clone(),
-                    body: frames.body.clone(),
-                    state: world.base_state(tick, stamp_ns),
-                    latent: None,
-                };
-                a_quad = base_h.act(&mut **p, obs)?;
-                let pose = world.base_pose();
-                tracing::trace!(tick, x = pose.x, y = pose.y, yaw = pose.yaw, ?a_quad, "base policy");
-            }
-            _ => {}
-        }
-        if policy_tick {
-            let goal = match &mut arm {
-                SideControl::Expert => arm_expert.act(&world),
-                SideControl::Policy(p) => {
-                    let obs = ArmObservation {
-                        tick,
-                        stamp_ns,
-                        wrist: frames.wrist.clone(),
-                        body: frames.body.clone(),
-                        state: world.arm_state(tick, stamp_ns),
-                        latent: None,
-                    };
-                    let a = arm_h.act(&mut **p, obs)?;
-                    Some(ArmTarget {
-                        seq: tick,
-                        stamp_ns,
-                        source: CommandSource::Policy,
-                        pose: a.pose,
-                        gripper: a.gripper,
-                    })
+        let g = world.steps;
+        let now = CLOCK_START_NS + g * DT_NS;
+        inbox.deliver(&world, &mut rig, g, now, previous_tick_ns);
+        previous_tick_ns = now;
+        if g % base_every == 0 {
+            let command = match &mut base {
+                Pilot::Expert(driver) => {
+                    if let Some(state) = &inbox.base {
+                        driver.observe(&state.value);
+                    }
+                    driver.set_goal(base_expert.act(&world), CommandSource::Policy);
+                    driver.step(SafetyState::Running, DT * base_every as f32, now)
                 }
+                Pilot::Policy(side) => side.tick(now, &inbox.perception(&BaseSide::CAMERAS, &inbox.base), &[]).command,
             };
-            if let Some(target) = goal {
-                arm_side.set_goal(&target);
+            if let Some(cmd) = command {
+                digests.base.add(&cmd)?;
+                a_quad = cmd.as_array();
             }
-            tick += 1;
         }
-        arm_side.drive(&mut world);
+        if g % arm_every == 0 {
+            let command = match &mut arm {
+                Pilot::Expert(driver) => {
+                    if let Some(state) = &inbox.arm {
+                        driver.observe(&state.value);
+                    }
+                    if g % expert_arm_every == 0 {
+                        if let Some(t) = arm_expert.act(&world) {
+                            driver.set_goal(ArmAction { pose: t.pose, gripper: t.gripper }, CommandSource::Policy);
+                        }
+                    }
+                    driver.step(SafetyState::Running, DT * arm_every as f32, now)
+                }
+                Pilot::Policy(side) => side.tick(now, &inbox.perception(&ArmSide::CAMERAS, &inbox.arm), &[]).command,
+            };
+            if let Some((target, joints)) = command {
+                digests.arm_target.add(&target)?;
+                digests.arm_joints.add(&joints)?;
+                world.command_arm(joints.positions, joints.gripper);
+            }
+        }
         world.step(a_quad);
     }
-    Ok(report(&world, arm_side.joints.ik_failures))
+    let ik_failures = match &arm {
+        Pilot::Expert(driver) => driver.ik_failures(),
+        Pilot::Policy(side) => side.driver().ik_failures(),
+    };
+    Ok(EpisodeRun { report: report(&world, ik_failures), commands: digests })
 }

@@ -1,19 +1,24 @@
-//! In-process evaluation: the expert pair through this loop succeeds like the scripted episode does, and a
-//! policy that never moves the base never reaches the Navigation stage.
+//! In-process evaluation: the expert pair through this loop succeeds like the scripted episode does, a
+//! policy that never moves the base never reaches the Navigation stage, and a run is deterministic down to
+//! every command.
 
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
+
+use falcon_agent::Policy;
 use falcon_agent_arm::{ArmAction, ArmObservation};
 use falcon_agent_base::{BaseAction, BaseObservation};
-use falcon_common::agent::Policy;
 use falcon_common::config::FalconConfig;
-use falcon_eval::{run_episode, SideControl, StageTable};
+use falcon_common::msg::Camera;
+use falcon_eval::{run_episode, SideBy, StageTable};
 use falcon_sim::sim::EpisodeSpec;
 use falcon_sim::task::TaskDef;
 
-/// Stands still, counting what it saw.
-#[derive(Default)]
+/// Stands still, counting what it saw (the counters outlive the policy, which the runtime owns).
+#[derive(Default, Clone)]
 struct StandStill {
-    calls: usize,
-    frames_seen: usize,
+    calls: Arc<AtomicUsize>,
+    frames_seen: Arc<AtomicUsize>,
 }
 
 impl Policy<BaseObservation, BaseAction> for StandStill {
@@ -31,8 +36,9 @@ impl Policy<BaseObservation, BaseAction> for StandStill {
     }
     fn infer(&mut self, window: &[BaseObservation]) -> anyhow::Result<Vec<BaseAction>> {
         assert_eq!(window.len(), 2);
-        self.calls += 1;
-        self.frames_seen += window.iter().filter(|o| o.head.is_some() && o.body.is_some()).count();
+        self.calls.fetch_add(1, Ordering::SeqCst);
+        let seen = window.iter().filter(|o| o.camera(Camera::Head).is_some() && o.camera(Camera::Body).is_some());
+        self.frames_seen.fetch_add(seen.count(), Ordering::SeqCst);
         Ok(vec![[0.0, 0.0, 0.0, 0.0, 0.30]; 16])
     }
 }
@@ -55,7 +61,7 @@ impl Policy<ArmObservation, ArmAction> for HoldArm {
     }
     fn infer(&mut self, window: &[ArmObservation]) -> anyhow::Result<Vec<ArmAction>> {
         let now = window.last().unwrap();
-        assert!(now.wrist.is_some() && now.body.is_some(), "the arm policy sees its cameras");
+        assert!(now.camera(Camera::Wrist).is_some() && now.camera(Camera::Body).is_some(), "the arm sees its cameras");
         Ok(vec![ArmAction { pose: now.state.ee_pose, gripper: now.state.gripper }; 8])
     }
 }
@@ -65,20 +71,29 @@ fn experts_succeed_and_a_standing_base_never_navigates() {
     let config = FalconConfig::default();
     let task = TaskDef::load("t2").unwrap();
     let spec = EpisodeSpec { task: task.clone(), region: "center".into(), seed: 3 };
-    let expert = run_episode(&spec, &config, 32, SideControl::Expert, SideControl::Expert).unwrap();
+    let expert = run_episode(&spec, &config, 32, SideBy::Expert, SideBy::Expert).unwrap().report;
     assert!(expert.success, "{expert:?}");
 
     let mut short = task.clone();
     short.time_limit_s = 3.0;
     let spec = EpisodeSpec { task: short, region: "center".into(), seed: 3 };
-    let (mut base, mut arm) = (StandStill::default(), HoldArm);
-    let report =
-        run_episode(&spec, &config, 32, SideControl::Policy(&mut base), SideControl::Policy(&mut arm)).unwrap();
+    let base = StandStill::default();
+    let run = |base: &StandStill| {
+        run_episode(&spec, &config, 32, SideBy::Policy(Box::new(base.clone())), SideBy::Policy(Box::new(HoldArm)))
+            .unwrap()
+    };
+    let first = run(&base);
+    let report = first.report.clone();
     assert!(!report.success && !report.reached("Navigation"), "{report:?}");
     assert!(report.reason.contains("time limit"), "{}", report.reason);
     // 3 s at 10 Hz, re-planning every 8 ticks: 4 inferences, every window with both cameras.
-    assert_eq!(base.calls, 4);
-    assert_eq!(base.frames_seen, 2 * base.calls);
+    let calls = base.calls.load(Ordering::SeqCst);
+    assert_eq!(calls, 4);
+    assert_eq!(base.frames_seen.load(Ordering::SeqCst), 2 * calls);
+    // Every driver tick commanded: 3 s of base commands at 50 Hz, arm set-points and joint targets at 100 Hz.
+    assert_eq!((first.commands.base.count, first.commands.arm_joints.count), (150, 300), "{}", first.commands);
+    let again = run(&StandStill::default());
+    assert_eq!(again.commands, first.commands, "the same seed commands the robot identically");
 
     let mut table = StageTable::new("t2", task.stages().iter().map(|s| s.name().to_string()).collect());
     table.push(expert);

@@ -32,6 +32,29 @@ pub fn orientation_error(gravity: &[f32; 3], roll: f32, pitch: f32) -> f32 {
     (gravity[0] - d[0]).powi(2) + (gravity[1] - d[1]).powi(2)
 }
 
+/// Leg joint targets from a policy's action: offsets (scaled by `action_scale`, radians per unit) from the
+/// robot's standing pose, so a zero action stands — the usual parameterisation of legged RL policies.
+pub struct JointTargets {
+    standing: [f32; LEG_JOINTS],
+    action_scale: f32,
+}
+
+impl JointTargets {
+    /// The standing pose of the robot model (from its URDF geometry).
+    pub fn new(robot: &falcon_robot::RobotModel, action_scale: f32) -> Self {
+        Self { standing: robot.standing_legs(), action_scale }
+    }
+
+    pub fn standing(&self) -> [f32; LEG_JOINTS] {
+        self.standing
+    }
+
+    /// `q_target = q_standing + scale * action`, in the order of [`falcon_robot::LEG_JOINT_NAMES`].
+    pub fn targets(&self, action: &[f32; LEG_JOINTS]) -> [f32; LEG_JOINTS] {
+        std::array::from_fn(|i| self.standing[i] + self.action_scale * action[i])
+    }
+}
+
 /// A controller that turns `s_LLC` into leg joint targets at its own rate (typically 50 Hz).
 pub trait LocomotionController: Send {
     fn name(&self) -> String;
@@ -41,6 +64,17 @@ pub trait LocomotionController: Send {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn zero_action_stands_in_the_robot_models_pose() {
+        let robot = falcon_robot::RobotModel::embedded().unwrap();
+        let targets = JointTargets::new(&robot, 0.25);
+        assert_eq!(targets.targets(&[0.0; LEG_JOINTS]), robot.standing_legs());
+        let bent = targets.targets(&[1.0; LEG_JOINTS]);
+        assert!((bent[1] - robot.standing_legs()[1] - 0.25).abs() < 1e-6);
+        // Thigh and calf of a standing leg are bent (not a straight leg): the pose comes from the geometry.
+        assert!(robot.standing_legs()[2] < -0.5, "{:?}", robot.standing_legs());
+    }
 
     #[test]
     fn level_body_sees_gravity_straight_down() {

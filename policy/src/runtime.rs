@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use anyhow::{ensure, Context};
+use anyhow::{bail, ensure, Context};
 use candle_core::{Device, Tensor};
 use falcon_common::msg::CameraFrame;
 use rand::{rngs::StdRng, SeedableRng};
@@ -102,10 +102,12 @@ impl PolicyRuntime {
         }
         stats.proprio.normalize(&mut proprio);
         let proprio = Tensor::from_vec(proprio, (1, to, cfg.proprio_dim), &self.device)?;
-        let latent = if cfg.latent_dim > 0 && window.iter().all(|s| s.latent.is_some()) {
+        let latent = if cfg.latent_dim > 0 {
             let mut z = Vec::with_capacity(to * cfg.latent_dim);
             for step in window {
-                let l = step.latent.expect("checked above");
+                let Some(l) = step.latent else {
+                    bail!("this checkpoint is conditioned on z_t and an observation has none: hold until z_t arrives")
+                };
                 ensure!(l.len() == cfg.latent_dim, "z_t has {} values, the policy takes {}", l.len(), cfg.latent_dim);
                 z.extend_from_slice(l);
             }

@@ -2,10 +2,7 @@
 //! The arm side goes through the same driver path as the arm agent: end-effector targets -> [`ArmDriver`]
 //! (workspace clamp, 100 Hz interpolation) -> [`JointDriver`] (IK) -> joint targets.
 
-use falcon_agent_arm::driver::ArmDriver;
-use falcon_agent_arm::joint_driver::JointDriver;
-use falcon_agent_arm::kinematics::ArmKinematics;
-use falcon_agent_arm::ArmAction;
+use falcon_robot::{ArmAction, ArmDriver, ArmKinematics, JointDriver};
 use falcon_common::config::FalconConfig;
 use falcon_common::msg::{ArmJointCommand, ArmTarget, StageResult};
 use falcon_common::safety::SafetyState;

@@ -10,7 +10,6 @@ pub mod experts;
 pub mod geom;
 pub mod picture;
 pub mod render;
-pub mod robot;
 pub mod scene;
 pub mod sim;
 pub mod stages;

@@ -9,7 +9,7 @@ use falcon_common::msg::{Camera, CameraFrame};
 
 use crate::geom::{Iso, Obb};
 use crate::render::{CameraIntrinsics, Material, Mesh, Renderer, Scene, Texture};
-use crate::robot::Geometry;
+use falcon_robot::model::Geometry;
 use crate::sim::SimWorld;
 use crate::world::{cabinet, toy, ROOM_HALF, WALL_HEIGHT};
 
@@ -22,12 +22,9 @@ pub fn intrinsics(camera: Camera, side: u32) -> CameraIntrinsics {
     }
 }
 
+/// The link the camera is mounted on (the robot model's camera mounts).
 pub fn frame_name(camera: Camera) -> &'static str {
-    match camera {
-        Camera::Wrist => "wrist_camera",
-        Camera::Head => "head_camera",
-        Camera::Body => "body_camera",
-    }
+    falcon_robot::camera_link(camera)
 }
 
 /// The world as renderable items; moving parts are re-posed each frame, meshes are built once.

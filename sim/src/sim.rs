@@ -6,13 +6,13 @@ use nalgebra::{Point3, Translation3, UnitQuaternion, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-use falcon_agent_arm::kinematics::{pose_to_iso, ArmKinematics};
+use falcon_robot::{pose_to_iso, ArmKinematics};
 use falcon_common::config::BaseLimits;
 use falcon_common::msg::{ArmState, BaseState, StageResult, ARM_JOINTS};
 
 use crate::base::{BaseDynamics, BasePose, TrackingBase};
 use crate::geom::{Iso, Obb};
-use crate::robot::{Geometry, RobotModel};
+use falcon_robot::model::{Geometry, RobotModel};
 use crate::stages::{self, Stage, StageFacts};
 use crate::task::TaskDef;
 use crate::world::{cabinet, toy, Cabinet, Toy, ToyState};

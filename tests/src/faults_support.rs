@@ -333,9 +333,9 @@ pub fn status_field(c: &Cluster, role: Role, field: &str) -> Option<serde_json::
 /// Default z_t (and camera) timeout, 300 ms, plus 100 ms for delivery and the driver's tick.
 pub const SAFE_STOP_BUDGET: Duration = Duration::from_millis(400);
 
-pub const ARM: &str = "falcon-agent-arm";
-pub const BASE: &str = "falcon-agent-base";
-pub const COORD: &str = "falcon-coordinator";
+pub const ARM: &str = "test-agent-arm";
+pub const BASE: &str = "test-agent-base";
+pub const COORD: &str = "test-coordinator";
 
 /// Both agents with constant policy doubles (base vx=0.2, wz=0.1), plus `extra` arguments for each.
 pub fn spawn_agents(c: &mut Cluster, extra: &[&str]) -> (Proc, Proc) {

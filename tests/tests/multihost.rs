@@ -235,21 +235,21 @@ fn deploy(mut lab: Lab) -> Deployment {
     procs.push(spawn(
         &workstation.b_ns,
         "coordinator",
-        "falcon-coordinator",
+        "test-coordinator",
         &client_cfg,
         &["--connect", &coordinator_endpoint, "--encoder-double", "phases=4"],
     ));
     procs.push(spawn(
         &arm.b_ns,
         "agent-arm",
-        "falcon-agent-arm",
+        "test-agent-arm",
         &client_cfg,
         &["--connect", &router_at(&arm), "--policy-double", "x=0.35,z=0.28"],
     ));
     procs.push(spawn(
         &base.b_ns,
         "agent-base",
-        "falcon-agent-base",
+        "test-agent-base",
         &client_cfg,
         &["--connect", &router_at(&base), "--policy-double", "vx=0.2,wz=0.1"],
     ));

@@ -7,9 +7,9 @@ use falcon_common::msg::CommandSource;
 use falcon_common::Role;
 use falcon_tests::harness::{first_after, wait_for, Cluster, Proc};
 
-const ARM: &str = "falcon-agent-arm";
-const BASE: &str = "falcon-agent-base";
-const COORD: &str = "falcon-coordinator";
+const ARM: &str = "test-agent-arm";
+const BASE: &str = "test-agent-base";
+const COORD: &str = "test-coordinator";
 const RIG: &str = "falcon-test-rig";
 /// Default z_t timeout (300 ms) plus the 100 ms the issue allows.
 const SAFE_STOP_BUDGET: Duration = Duration::from_millis(400);

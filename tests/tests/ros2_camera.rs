@@ -12,9 +12,9 @@ use falcon_common::Role;
 use falcon_tests::harness::{first_after, wait_for, Cluster};
 use zenoh::Wait;
 
-const ARM: &str = "falcon-agent-arm";
-const BASE: &str = "falcon-agent-base";
-const COORD: &str = "falcon-coordinator";
+const ARM: &str = "test-agent-arm";
+const BASE: &str = "test-agent-base";
+const COORD: &str = "test-coordinator";
 const RIG: &str = "falcon-test-rig";
 
 /// A ROS namespace unique to this test process (ROS names allow [A-Za-z0-9_] only).

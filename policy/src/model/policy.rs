@@ -17,7 +17,8 @@ pub struct PolicyObs {
     pub images: Vec<Tensor>,
     /// `[B, obs_horizon, proprio_dim]`, normalised.
     pub proprio: Tensor,
-    /// `[B, obs_horizon, latent_dim]` (`z_t`), or `None` (zero embedding when the policy has `latent_dim > 0`).
+    /// `[B, obs_horizon, latent_dim]` (`z_t`), or `None` for a policy with `latent_dim = 0`
+    /// (a policy conditioned on `z_t` refuses to run without it).
     pub latent: Option<Tensor>,
 }
 

@@ -187,15 +187,20 @@ fn model_runs_with_and_without_latent() -> anyhow::Result<()> {
     let obs = fixed_obs(&cfg0, 2, 5, false);
     assert_eq!(p0.sample_seeded(&obs, 0)?.dims(), &[2, 8, 2]);
     assert!(p0.compute_loss(&fixed_batch(&cfg0, 2, 5), &mut StdRng::seed_from_u64(0))?.to_scalar::<f32>()?.is_finite());
-    // latent_dim = 512 + K + 1 with K = 3: with z_t, and without it (zero embedding).
+    // latent_dim = 512 + K + 1 with K = 3: z_t conditions the sample, and without z_t the policy refuses
+    // (a zero embedding is an input it never saw in training).
     let cfg = tiny_config(512 + 3 + 1);
     let (_vm, p) = DiffusionPolicy::init(&cfg, &Device::Cpu)?;
     let with = fixed_obs(&cfg, 2, 5, true);
-    let without = PolicyObs { latent: None, ..with.clone() };
+    let other = fixed_obs(&cfg, 2, 6, true);
+    let other_z = PolicyObs { latent: other.latent.clone(), ..with.clone() };
     let a = p.sample_seeded(&with, 0)?;
-    let b = p.sample_seeded(&without, 0)?;
+    let b = p.sample_seeded(&other_z, 0)?;
     assert_eq!(b.dims(), &[2, 8, 2]);
     assert!(max_abs_diff(&a, &b) > 0.0, "z_t must condition the sample");
+    let without = PolicyObs { latent: None, ..with.clone() };
+    let err = p.sample_seeded(&without, 0).unwrap_err();
+    assert!(err.to_string().contains("conditioned on z_t"), "{err}");
     Ok(())
 }
 

@@ -211,11 +211,11 @@ impl ObsEncoder {
                     }
                     feats.push(mlp.forward(z)?);
                 }
-                None => feats.push(Tensor::zeros(
-                    (b, to, self.cfg.latent_embed_dim),
-                    obs.proprio.dtype(),
-                    obs.proprio.device(),
-                )?),
+                // A zero embedding would be an input the policy never saw: refuse, the side holds instead.
+                None => candle::bail!(
+                    "this policy is conditioned on z_t ({} values) and got none",
+                    self.cfg.latent_dim
+                ),
             }
         }
         Tensor::cat(&feats, 2)?.reshape((b, to * self.cfg.obs_feature_dim()))

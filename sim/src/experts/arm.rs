@@ -7,7 +7,7 @@ use std::collections::VecDeque;
 
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
-use falcon_agent_arm::kinematics::iso_to_pose;
+use falcon_robot::iso_to_pose;
 use falcon_common::msg::{ArmTarget, CommandSource};
 
 use crate::geom::Iso;

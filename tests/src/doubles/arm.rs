@@ -1,19 +1,18 @@
-//! Test doubles (feature `test-doubles` only): a policy that steers to a fixed end-effector target.
+//! An arm policy double that steers to a fixed end-effector target.
 
 use std::time::Duration;
 
-use falcon_common::agent::Policy;
+use falcon_agent::Policy;
+use falcon_agent_arm::{ArmAction, ArmObservation};
 use falcon_common::msg::Pose;
 
-use crate::{ArmAction, ArmObservation};
-
-pub struct ConstantPolicy {
+pub struct ConstantArmPolicy {
     position: [Option<f32>; 3],
     gripper: Option<f32>,
     delay: Duration,
 }
 
-impl ConstantPolicy {
+impl ConstantArmPolicy {
     /// `x=0.35,y=0,z=0.25,gripper=0.04,delay_ms=20`; unspecified coordinates keep the measured ones.
     pub fn parse(spec: &str) -> anyhow::Result<Self> {
         let mut p = Self { position: [None; 3], gripper: None, delay: Duration::ZERO };
@@ -33,7 +32,7 @@ impl ConstantPolicy {
     }
 }
 
-impl Policy<ArmObservation, ArmAction> for ConstantPolicy {
+impl Policy<ArmObservation, ArmAction> for ConstantArmPolicy {
     fn name(&self) -> String {
         "test-double:constant".into()
     }

@@ -1,7 +1,7 @@
 //! Operator input for the teleoperation mode of either agent: a terminal keyboard, a gamepad (feature
 //! `gamepad`, through gilrs), or a timed script file (tests and reproducible mixed-autonomy runs).
 //!
-//! Sources only report events; each side maps them to its own command (see the agents' `teleop` modules).
+//! Sources only report events; each side maps them to its own goal (the agents' `teleop` modules).
 
 use std::path::Path;
 use std::time::Duration;

@@ -8,18 +8,10 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use anyhow::{anyhow, bail, Context};
-use falcon_agent_arm::kinematics::{ARM_JOINT_NAMES, EMBEDDED_URDF};
+use crate::{ARM_JOINT_NAMES, EMBEDDED_URDF, FINGER_JOINTS, FRAMES, LEGS, LEG_JOINT_NAMES, STANDING_HEIGHT};
 use falcon_common::msg::{ARM_JOINTS, LEG_JOINTS};
 use nalgebra::Isometry3;
 
-/// Legs in the order of the 12 leg joint values (3 per leg: hip, thigh, calf).
-pub const LEGS: [&str; 4] = ["FL", "FR", "RL", "RR"];
-/// Prismatic finger joints; each opens by half the gripper opening.
-pub const FINGER_JOINTS: [&str; 2] = ["gripper_left_joint", "gripper_right_joint"];
-/// Named frames `frame` always knows for the embedded robot.
-pub const FRAMES: [&str; 5] = ["arm_base", "ee", "wrist_camera", "head_camera", "body_camera"];
-/// Trunk centre height above the floor when standing, metres.
-pub const STANDING_HEIGHT: f32 = 0.30;
 
 /// Primitive shapes; cylinders have their axis along the visual frame's z (URDF convention), all centred on
 /// the visual origin.
@@ -66,7 +58,7 @@ impl std::fmt::Debug for RobotModel {
 }
 
 impl RobotModel {
-    /// The embedded simulator robot (`assets/urdf/falcon_go2_arm.urdf`), the same description the arm's
+    /// The embedded simulator robot (`robot/urdf/falcon_go2_arm.urdf`), the same description the arm's
     /// kinematics use by default.
     pub fn embedded() -> anyhow::Result<Self> {
         Self::from_urdf_str(EMBEDDED_URDF).context("embedded robot description")
@@ -97,12 +89,7 @@ impl RobotModel {
         }
         let joint =
             |name: &str| chain.find(name).cloned().ok_or_else(|| anyhow!("robot description has no joint `{name}`"));
-        let mut leg_nodes = Vec::with_capacity(LEG_JOINTS);
-        for leg in LEGS {
-            for part in ["hip", "thigh", "calf"] {
-                leg_nodes.push(joint(&format!("{leg}_{part}_joint"))?);
-            }
-        }
+        let leg_nodes = LEG_JOINT_NAMES.iter().map(|n| joint(n)).collect::<anyhow::Result<Vec<_>>>()?;
         let arm_nodes = ARM_JOINT_NAMES.iter().map(|n| joint(n)).collect::<anyhow::Result<Vec<_>>>()?;
         let finger_nodes = FINGER_JOINTS.iter().map(|n| joint(n)).collect::<anyhow::Result<Vec<_>>>()?;
         let finger_limit =
@@ -281,7 +268,7 @@ fn standing_from_geometry(robot: &urdf_rs::Robot) -> anyhow::Result<[f32; LEG_JO
 #[cfg(test)]
 mod tests {
     use super::*;
-    use falcon_agent_arm::kinematics::ArmKinematics;
+    use crate::kinematics::ArmKinematics;
     use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
     #[test]

@@ -1,17 +1,17 @@
-//! Test doubles (feature `test-doubles` only): a constant policy with optional inference delay.
+//! A base policy double: a constant `a_quad` with optional inference delay.
 
 use std::time::Duration;
 
-use falcon_common::agent::Policy;
+use falcon_agent::Policy;
+use falcon_agent_base::teleop::CHANNELS;
+use falcon_agent_base::{BaseAction, BaseObservation};
 
-use crate::{BaseAction, BaseObservation};
-
-pub struct ConstantPolicy {
+pub struct ConstantBasePolicy {
     action: BaseAction,
     delay: Duration,
 }
 
-impl ConstantPolicy {
+impl ConstantBasePolicy {
     /// `vx=0.2,vy=0,wz=0.1,pitch=0,height=0.3,delay_ms=20`; unspecified channels are zero (height 0.3).
     pub fn parse(spec: &str) -> anyhow::Result<Self> {
         let mut action = [0.0, 0.0, 0.0, 0.0, 0.3];
@@ -22,7 +22,7 @@ impl ConstantPolicy {
             match k {
                 "delay_ms" => delay = Duration::from_millis(v as u64),
                 _ => {
-                    let i = crate::teleop::CHANNELS
+                    let i = CHANNELS
                         .iter()
                         .position(|c| *c == k)
                         .ok_or_else(|| anyhow::anyhow!("policy double: unknown channel `{k}`"))?;
@@ -34,7 +34,7 @@ impl ConstantPolicy {
     }
 }
 
-impl Policy<BaseObservation, BaseAction> for ConstantPolicy {
+impl Policy<BaseObservation, BaseAction> for ConstantBasePolicy {
     fn name(&self) -> String {
         "test-double:constant".into()
     }

@@ -11,18 +11,11 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use falcon_common::msg::{Pose, ARM_JOINTS};
+
+use crate::pose::{iso_to_pose, pose_to_iso};
+use crate::{ARM_BASE_LINK, ARM_JOINT_NAMES, EE_LINK, EMBEDDED_URDF};
 use k::prelude::*;
 use nalgebra as na;
-
-/// The embedded default robot (the simulator's): Go2-sized quadruped with a 6-DoF arm.
-pub const EMBEDDED_URDF: &str = include_str!("../../assets/urdf/falcon_go2_arm.urdf");
-/// Root link of the arm chain; poses are expressed in its frame.
-pub const ARM_BASE_LINK: &str = "arm_base";
-/// Tool-centre-point link, between the fingertips.
-pub const EE_LINK: &str = "ee";
-/// The arm's actuated joints, base to tool.
-pub const ARM_JOINT_NAMES: [&str; ARM_JOINTS] =
-    ["arm_joint1", "arm_joint2", "arm_joint3", "arm_joint4", "arm_joint5", "arm_joint6"];
 
 /// Why a robot description cannot serve as the arm's kinematics.
 #[derive(Debug)]
@@ -151,7 +144,7 @@ impl Clone for ArmKinematics {
 }
 
 impl ArmKinematics {
-    /// The embedded simulator robot (`assets/urdf/falcon_go2_arm.urdf`, compiled in).
+    /// The embedded simulator robot (`robot/urdf/falcon_go2_arm.urdf`, compiled in).
     pub fn embedded() -> Result<Self, KinematicsError> {
         Self::from_urdf_str(EMBEDDED_URDF)
     }
@@ -388,21 +381,6 @@ impl ArmKinematics {
 
 fn to_array(v: &[f32]) -> [f32; ARM_JOINTS] {
     std::array::from_fn(|i| v[i])
-}
-
-/// `Pose` (position, quaternion `[x, y, z, w]`) to an isometry; the quaternion is normalised.
-pub fn pose_to_iso(pose: &Pose) -> na::Isometry3<f32> {
-    let [x, y, z, w] = pose.orientation;
-    let q = na::UnitQuaternion::from_quaternion(na::Quaternion::new(w, x, y, z));
-    na::Isometry3::from_parts(na::Translation3::new(pose.position[0], pose.position[1], pose.position[2]), q)
-}
-
-/// Isometry to `Pose`, with the quaternion's `w >= 0`.
-pub fn iso_to_pose(iso: &na::Isometry3<f32>) -> Pose {
-    let q = iso.rotation.quaternion();
-    let s = if q.w < 0.0 { -1.0 } else { 1.0 };
-    let t = iso.translation.vector;
-    Pose { position: [t.x, t.y, t.z], orientation: [s * q.i, s * q.j, s * q.k, s * q.w] }
 }
 
 /// Small deterministic generator for IK restarts (xorshift64*).

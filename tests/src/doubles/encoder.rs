@@ -1,9 +1,8 @@
-//! Test doubles (feature `test-doubles` only): an encoder that derives `z_t` from the states, deterministic
-//! and cheap, so the integration tests can exercise the real coordinator loop.
+//! An encoder double that derives `z_t` from the states, deterministic and cheap, so the integration tests can
+//! exercise the real coordinator loop.
 
 use falcon_common::msg::LATENT_DIM;
-
-use crate::encoder::{CoordinatorObservation, LatentEncoder, LatentParts};
+use falcon_coordinator::{CoordinatorObservation, LatentEncoder, LatentParts};
 
 pub struct StateEncoder {
     phases: usize,

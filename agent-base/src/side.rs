@@ -1,0 +1,70 @@
+//! The base side's definition for the agent runtime (paper Sec. IV-B): head + body cameras, the base state,
+//! `a_quad` actions, commands to the low-level locomotion controller at 50 Hz.
+
+use std::path::PathBuf;
+
+use falcon_agent::Side;
+use falcon_common::config::FalconConfig;
+use falcon_common::msg::{BaseCommand, BaseState, Camera};
+use falcon_common::transport::{Node, Publisher};
+use falcon_common::{Keys, Role};
+use falcon_policy::dataset::spaces::base_proprio;
+
+use crate::driver::BaseDriver;
+use crate::teleop::BaseTeleop;
+use crate::BaseAction;
+
+pub struct BaseSide;
+
+impl Side for BaseSide {
+    type State = BaseState;
+    type Action = BaseAction;
+    type Command = BaseCommand;
+    type Driver = BaseDriver;
+    type Teleop = BaseTeleop;
+    type Outputs = Publisher<BaseCommand>;
+
+    const NAME: &'static str = "base";
+    const PROGRAM: &'static str = "falcon-agent-base";
+    const ABOUT: &'static str = "FALCON base agent: head + body cameras and z_t in, a_quad out";
+    const CAMERAS: [Camera; 2] = [Camera::Head, Camera::Body];
+    const POLICY_ROLE: Role = Role::AgentBase;
+    const TELEOP_ROLE: Role = Role::TeleopBase;
+    const POLICY_SIDE: falcon_policy::Side = falcon_policy::Side::Base;
+
+    fn state_key(keys: &Keys) -> String {
+        keys.base_state()
+    }
+
+    fn driver_hz(config: &FalconConfig) -> f64 {
+        config.rates.base_cmd_hz
+    }
+
+    fn configured_policy(config: &FalconConfig) -> Option<PathBuf> {
+        config.agent_base.policy.clone()
+    }
+
+    fn driver(config: &FalconConfig) -> anyhow::Result<BaseDriver> {
+        Ok(BaseDriver::new(config.limits.base.clone()))
+    }
+
+    fn teleop(config: &FalconConfig) -> BaseTeleop {
+        BaseTeleop::new(config.limits.base.clone())
+    }
+
+    fn outputs(node: &Node) -> anyhow::Result<Publisher<BaseCommand>> {
+        node.publisher(node.keys().base_cmd())
+    }
+
+    fn publish(outputs: &Publisher<BaseCommand>, command: &BaseCommand) -> anyhow::Result<()> {
+        outputs.put(command)
+    }
+
+    fn proprio(state: &BaseState) -> Vec<f32> {
+        base_proprio(state).to_vec()
+    }
+
+    fn action_from_row(row: &[f32]) -> BaseAction {
+        [row[0], row[1], row[2], row[3], row[4]]
+    }
+}

@@ -1,0 +1,20 @@
+//! The policy interface both agents run: an observation window in, an action chunk out.
+
+/// A visuomotor policy: observation window in, action chunk out. Implemented by the diffusion policy (and, in
+/// tests only, by doubles).
+pub trait Policy<O, A>: Send {
+    fn name(&self) -> String;
+    /// Content hash of the checkpoint, reported in status and recordings.
+    fn checkpoint_hash(&self) -> String;
+    /// Observations per inference (paper: 2).
+    fn obs_horizon(&self) -> usize;
+    /// Actions executed from each chunk before re-planning (paper: 8).
+    fn n_execute(&self) -> usize;
+    /// Whether the policy is conditioned on `z_t`. Such a policy never runs without it: the side holds in
+    /// safe-stop until `z_t` arrives (a zero embedding would be an input it never saw in training).
+    fn needs_latent(&self) -> bool {
+        false
+    }
+    /// Predicts a chunk whose first action belongs to the tick of the newest observation in `window`.
+    fn infer(&mut self, window: &[O]) -> anyhow::Result<Vec<A>>;
+}

@@ -1,0 +1,292 @@
+//! The policy runner: executes action chunks with a receding horizon while inference runs on its own thread
+//! (so a slow policy never stalls the driver loop), or, on a simulated clock, within the tick that asked.
+
+use std::collections::VecDeque;
+use std::sync::mpsc;
+use std::time::Instant;
+
+use crate::chunk::ChunkQueue;
+use crate::policy::Policy;
+
+struct Request<O> {
+    window: Vec<O>,
+    tick: u64,
+    epoch: u64,
+}
+
+struct Response<A> {
+    result: anyhow::Result<Vec<A>>,
+    tick: u64,
+    epoch: u64,
+    millis: f64,
+}
+
+/// What the driver should do after [`PolicyRunner::step`].
+#[derive(Debug, Clone, PartialEq)]
+pub enum PolicyStep<A> {
+    /// Not a policy tick (or no observation yet): keep the current goal.
+    NotDue,
+    /// Follow this action.
+    Act(A),
+    /// No action for this tick (stopped, or the chunk ran out): drop the goal and hold.
+    Hold,
+}
+
+/// When a requested chunk becomes available.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Inference {
+    /// On the worker thread while the driver keeps ticking (wall clock): a chunk lands some ticks later and
+    /// its overdue actions are skipped (latency-aware alignment).
+    Background,
+    /// Within the tick that asked for it (simulated clock): simulated time does not advance while the policy
+    /// thinks, so the chunk belongs to the tick of its observation and a run is deterministic.
+    InTick,
+}
+
+impl Inference {
+    /// The mode a program's clock calls for.
+    pub fn for_clock(source: falcon_common::config::ClockSource) -> Self {
+        match source {
+            falcon_common::config::ClockSource::Wall => Inference::Background,
+            falcon_common::config::ClockSource::Sim => Inference::InTick,
+        }
+    }
+}
+
+/// Runs a policy on a worker thread and hands out one action per policy tick.
+pub struct PolicyRunner<O, A> {
+    requests: mpsc::Sender<Request<O>>,
+    responses: mpsc::Receiver<Response<A>>,
+    queue: ChunkQueue<A>,
+    window: VecDeque<O>,
+    obs_horizon: usize,
+    inference: Inference,
+    in_flight: bool,
+    /// Bumped on reset: a chunk planned before the reset is discarded when it arrives.
+    epoch: u64,
+    needs_latent: bool,
+    pub last_inference_ms: f64,
+    pub inferences: u64,
+    pub failures: u64,
+}
+
+impl<O: Clone + Send + 'static, A: Clone + Send + 'static> PolicyRunner<O, A> {
+    pub fn spawn(mut policy: Box<dyn Policy<O, A>>, inference: Inference) -> Self {
+        let (req_tx, req_rx) = mpsc::channel::<Request<O>>();
+        let (resp_tx, resp_rx) = mpsc::channel::<Response<A>>();
+        let obs_horizon = policy.obs_horizon().max(1);
+        let n_execute = policy.n_execute();
+        let needs_latent = policy.needs_latent();
+        std::thread::Builder::new()
+            .name("policy".into())
+            .spawn(move || {
+                while let Ok(req) = req_rx.recv() {
+                    let t0 = Instant::now();
+                    let result = policy.infer(&req.window);
+                    let millis = t0.elapsed().as_secs_f64() * 1e3;
+                    if resp_tx.send(Response { result, tick: req.tick, epoch: req.epoch, millis }).is_err() {
+                        break;
+                    }
+                }
+            })
+            .expect("spawning the policy thread");
+        Self {
+            requests: req_tx,
+            responses: resp_rx,
+            queue: ChunkQueue::new(n_execute),
+            window: VecDeque::new(),
+            obs_horizon,
+            inference,
+            in_flight: false,
+            epoch: 0,
+            needs_latent,
+            last_inference_ms: 0.0,
+            inferences: 0,
+            failures: 0,
+        }
+    }
+
+    /// Whether the policy is conditioned on `z_t` (the side then stops without it).
+    pub fn needs_latent(&self) -> bool {
+        self.needs_latent
+    }
+
+    /// Advances to policy tick `tick` with the observation taken now; returns the action for this tick, if any.
+    /// The window starts padded with the first observation, as the training data pads episode starts.
+    pub fn tick(&mut self, tick: u64, obs: O) -> Option<A> {
+        while self.window.len() + 1 < self.obs_horizon {
+            self.window.push_back(obs.clone());
+        }
+        self.window.push_back(obs);
+        while self.window.len() > self.obs_horizon {
+            self.window.pop_front();
+        }
+        while let Ok(resp) = self.responses.try_recv() {
+            self.receive(resp, tick);
+        }
+        if self.inference == Inference::InTick && self.queue.needs_refill() && !self.in_flight && self.request(tick) {
+            match self.responses.recv() {
+                Ok(resp) => self.receive(resp, tick),
+                Err(_) => self.in_flight = false,
+            }
+        }
+        let action = self.queue.pop(tick);
+        if self.inference == Inference::Background && self.queue.needs_refill() && !self.in_flight {
+            self.request(tick);
+        }
+        action
+    }
+
+    fn request(&mut self, tick: u64) -> bool {
+        let window: Vec<O> = self.window.iter().cloned().collect();
+        self.in_flight = self.requests.send(Request { window, tick, epoch: self.epoch }).is_ok();
+        self.in_flight
+    }
+
+    fn receive(&mut self, resp: Response<A>, tick: u64) {
+        self.in_flight = false;
+        self.last_inference_ms = resp.millis;
+        if resp.epoch != self.epoch {
+            return;
+        }
+        match resp.result {
+            Ok(chunk) => {
+                self.inferences += 1;
+                self.queue.install(chunk, resp.tick, tick);
+            }
+            Err(e) => {
+                self.failures += 1;
+                tracing::error!("policy inference failed: {e:#}");
+            }
+        }
+    }
+
+    /// One control-loop pass of a policy-driven side: on each policy tick, runs the policy when nothing stops the
+    /// side (`clear`) and an observation exists, and forgets the plan while the side is stopped, so it never
+    /// resumes from a plan made before the stop.
+    pub fn step(
+        &mut self,
+        ticker: &mut PolicyTicker,
+        now_ns: u64,
+        clear: bool,
+        observe: impl FnOnce(u64) -> Option<O>,
+    ) -> PolicyStep<A> {
+        let Some(tick) = ticker.due(now_ns) else { return PolicyStep::NotDue };
+        if !clear {
+            self.reset();
+            return PolicyStep::Hold;
+        }
+        match observe(tick) {
+            Some(obs) => self.tick(tick, obs).map_or(PolicyStep::Hold, PolicyStep::Act),
+            None => PolicyStep::NotDue,
+        }
+    }
+
+    /// Forgets the queued chunk and history (after a safe-stop or an episode reset), so stale plans never run.
+    pub fn reset(&mut self) {
+        self.queue.clear();
+        self.window.clear();
+        self.epoch += 1;
+    }
+
+    pub fn skipped_late(&self) -> u64 {
+        self.queue.skipped_late
+    }
+}
+
+/// Policy ticks on the program clock (`now / period`), so lockstep simulation and wall time behave alike.
+#[derive(Debug, Clone)]
+pub struct PolicyTicker {
+    period_ns: u64,
+    last: Option<u64>,
+}
+
+impl PolicyTicker {
+    pub fn new(hz: f64) -> Self {
+        Self { period_ns: (1e9 / hz) as u64, last: None }
+    }
+
+    /// The new tick number when a policy tick boundary was crossed since the last call.
+    pub fn due(&mut self, now_ns: u64) -> Option<u64> {
+        let tick = now_ns / self.period_ns;
+        (self.last != Some(tick)).then(|| {
+            self.last = Some(tick);
+            tick
+        })
+    }
+}
+
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Returns `[first observation's tick * 100 + i]` for i in 0..16, so a test sees which window planned what.
+    struct Echo {
+        horizon: usize,
+        windows: std::sync::Arc<std::sync::Mutex<Vec<Vec<u64>>>>,
+    }
+
+    impl Policy<u64, u64> for Echo {
+        fn name(&self) -> String {
+            "echo".into()
+        }
+        fn checkpoint_hash(&self) -> String {
+            "none".into()
+        }
+        fn obs_horizon(&self) -> usize {
+            self.horizon
+        }
+        fn n_execute(&self) -> usize {
+            8
+        }
+        fn infer(&mut self, window: &[u64]) -> anyhow::Result<Vec<u64>> {
+            self.windows.lock().unwrap().push(window.to_vec());
+            let last = *window.last().unwrap();
+            Ok((0..16).map(|i| last * 100 + i).collect())
+        }
+    }
+
+    fn runner(inference: Inference) -> (PolicyRunner<u64, u64>, std::sync::Arc<std::sync::Mutex<Vec<Vec<u64>>>>) {
+        let windows = std::sync::Arc::default();
+        let policy = Echo { horizon: 2, windows: std::sync::Arc::clone(&windows) };
+        (PolicyRunner::spawn(Box::new(policy), inference), windows)
+    }
+
+    #[test]
+    fn in_tick_inference_acts_on_the_tick_that_asked_and_replans_every_n_execute() {
+        let (mut r, windows) = runner(Inference::InTick);
+        let actions: Vec<Option<u64>> = (0..17).map(|t| r.tick(t, t)).collect();
+        assert_eq!(actions[0], Some(0), "the first chunk belongs to the first tick");
+        assert_eq!(actions[7], Some(7));
+        assert_eq!(actions[8], Some(800), "a new chunk from tick 8's window");
+        assert_eq!(actions[16], Some(1600));
+        // The window starts padded with the first observation, like the training data's episode starts.
+        assert_eq!(windows.lock().unwrap()[..2], [vec![0, 0], vec![7, 8]]);
+    }
+
+    #[test]
+    fn background_inference_never_blocks_and_skips_what_is_overdue() {
+        let (mut r, _) = runner(Inference::Background);
+        assert_eq!(r.tick(0, 0), None, "nothing to act on until the first chunk lands");
+        let mut got = None;
+        for t in 1..1000 {
+            if let Some(a) = r.tick(t, t) {
+                got = Some((t, a));
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        let (t, a) = got.expect("a chunk landed");
+        assert_eq!(a, t.min(7), "the action of the current tick, overdue ones skipped");
+    }
+
+    #[test]
+    fn a_reset_discards_the_plan_and_the_history() {
+        let (mut r, windows) = runner(Inference::InTick);
+        r.tick(0, 0);
+        r.reset();
+        assert_eq!(r.tick(5, 5), Some(500), "replanned from the new window");
+        assert_eq!(windows.lock().unwrap().last().unwrap(), &vec![5, 5]);
+    }
+}
