@@ -102,12 +102,14 @@ impl Shutdown {
     }
 }
 
-/// A started program: its node, config and shutdown flag.
+/// A started program: its node, config and shutdown flag. Dropping it (every program's exit path) closes the
+/// node's session, which first flushes what the program still has queued (see `Node`'s `Drop`).
 pub struct Runtime {
+    // Fields drop in order: the clock subscription before the node whose session it lives on.
+    _clock_subscription: Option<Subscription>,
     pub node: Node,
     pub config: FalconConfig,
     pub shutdown: Shutdown,
-    _clock_subscription: Option<Subscription>,
 }
 
 impl Runtime {

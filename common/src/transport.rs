@@ -80,13 +80,41 @@ pub struct Node {
     role: Role,
     clock: Clock,
     registry: Arc<Registry>,
-    _alive: zenoh::liveliness::LivelinessToken,
-    _introspect: zenoh::query::Queryable<()>,
+    // Options so that `drop` can undeclare them before it closes the session.
+    alive: Option<zenoh::liveliness::LivelinessToken>,
+    introspect: Option<zenoh::query::Queryable<()>>,
+}
+
+/// In `zenoh.config_file`, stands for the name of the program's [`Role`] (`agent-arm`, `sim`, ...): one FALCON
+/// config then gives every program on a host its own Zenoh identity file (credentials or certificate).
+pub const ROLE_PLACEHOLDER: &str = "{role}";
+
+/// The json5 file `role` reads: `zenoh.config_file` with [`ROLE_PLACEHOLDER`] replaced by the role's name.
+pub fn config_file_for(z: &ZenohConfig, role: Role) -> Option<std::path::PathBuf> {
+    let path = z.config_file.as_ref()?;
+    Some(path.to_string_lossy().replace(ROLE_PLACEHOLDER, role.name()).into())
 }
 
 /// Builds the Zenoh session config from our config section (a json5 file first, explicit fields on top).
+/// A config file that names [`ROLE_PLACEHOLDER`] needs the role: see [`zenoh_config_for`].
 pub fn zenoh_config(z: &ZenohConfig) -> anyhow::Result<zenoh::Config> {
-    let mut c = match &z.config_file {
+    if let Some(path) = &z.config_file {
+        anyhow::ensure!(
+            !path.to_string_lossy().contains(ROLE_PLACEHOLDER),
+            "zenoh.config_file {}: names {ROLE_PLACEHOLDER}, which only a program's own role resolves",
+            path.display()
+        );
+    }
+    build_zenoh_config(z, z.config_file.as_deref())
+}
+
+/// [`zenoh_config`] for the program `role`, which reads the file [`config_file_for`] names.
+pub fn zenoh_config_for(z: &ZenohConfig, role: Role) -> anyhow::Result<zenoh::Config> {
+    build_zenoh_config(z, config_file_for(z, role).as_deref())
+}
+
+fn build_zenoh_config(z: &ZenohConfig, file: Option<&std::path::Path>) -> anyhow::Result<zenoh::Config> {
+    let mut c = match file {
         Some(path) => {
             zenoh::Config::from_file(path).map_err(|e| anyhow::anyhow!("zenoh.config_file {}: {e}", path.display()))?
         }
@@ -114,7 +142,7 @@ pub fn zenoh_config(z: &ZenohConfig) -> anyhow::Result<zenoh::Config> {
 impl Node {
     pub fn open(config: &FalconConfig, role: Role, clock: Clock) -> anyhow::Result<Node> {
         let keys = Keys::new(&config.robot)?;
-        let session = zenoh::open(zenoh_config(&config.zenoh)?)
+        let session = zenoh::open(zenoh_config_for(&config.zenoh, role)?)
             .wait()
             .map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))?;
         let registry = Arc::new(Registry::default());
@@ -140,7 +168,7 @@ impl Node {
                 .map_err(|e| anyhow::anyhow!("declaring introspection queryable: {e}"))?
         };
         tracing::info!(role = %role, zid = %session.zid(), robot = %config.robot, "node up");
-        Ok(Node { session, keys, role, clock, registry, _alive: alive, _introspect: introspect })
+        Ok(Node { session, keys, role, clock, registry, alive: Some(alive), introspect: Some(introspect) })
     }
 
     pub fn keys(&self) -> &Keys {
@@ -182,10 +210,16 @@ impl Node {
             }
             _ => Priority::Data,
         };
+        // Streams (states, cameras, commands) are superseded by their next message: a stale one is better
+        // dropped than queued. Episode control is rare and every message counts (the last result of a run).
+        let congestion = match T::KIND {
+            codec::MessageKind::Episode => CongestionControl::Block,
+            _ => CongestionControl::Drop,
+        };
         let inner = self
             .session
             .declare_publisher(key.clone())
-            .congestion_control(CongestionControl::Drop)
+            .congestion_control(congestion)
             .priority(priority)
             // Small control messages skip batching: latency matters more than throughput for them.
             .express(!large)
@@ -308,6 +342,26 @@ impl Node {
             }
         }
         Ok(out)
+    }
+}
+
+/// Every program's exit path: a process that ends right after its last `put` (the simulator's final episode
+/// result) must not take that message with it. Closing the session drains its transmit queues onto the link
+/// before it says goodbye to the router, so the router has the message before the process is gone. Done
+/// here rather than left to the session's own drop so that it happens even if a clone of the session lives on.
+impl Drop for Node {
+    fn drop(&mut self) {
+        // Leaving on purpose: others see the token go now rather than at the lease's end.
+        if let Some(token) = self.alive.take() {
+            if let Err(e) = token.undeclare().wait() {
+                tracing::debug!("undeclaring the liveliness token: {e}");
+            }
+        }
+        drop(self.introspect.take());
+        // Bounded by Zenoh's close timeout (10 s), and each queued batch by the link's keep-alive period.
+        if let Err(e) = self.session.close().wait() {
+            tracing::warn!(role = %self.role, "closing the Zenoh session: {e}");
+        }
     }
 }
 

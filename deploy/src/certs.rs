@@ -19,24 +19,9 @@ use time::{Duration, OffsetDateTime};
 /// The router's identity (not a program role: it runs no FALCON node logic, only routes).
 pub const ROUTER: &str = "router";
 
-/// Every identity a deployment can hold a certificate for: the programs' roles, then the router.
-/// `tool` is the operator CLI (`falcon status`, `falcon estop`).
-pub fn known_identities() -> Vec<&'static str> {
-    let roles = [
-        Role::Coordinator,
-        Role::AgentArm,
-        Role::AgentBase,
-        Role::TeleopArm,
-        Role::TeleopBase,
-        Role::Simulator,
-        Role::Recorder,
-        Role::Tool,
-    ];
-    roles.iter().map(|r| r.name()).chain([ROUTER]).collect()
-}
-
-/// The program role a certificate identity stands for (None for the router).
-pub fn role_of(identity: &str) -> Option<Role> {
+/// Every program role that holds an identity of its own on the network. `tool` is the operator CLI
+/// (`falcon status`, `falcon estop`).
+pub fn program_roles() -> [Role; 8] {
     [
         Role::Coordinator,
         Role::AgentArm,
@@ -47,8 +32,16 @@ pub fn role_of(identity: &str) -> Option<Role> {
         Role::Recorder,
         Role::Tool,
     ]
-    .into_iter()
-    .find(|r| r.name() == identity)
+}
+
+/// Every identity a deployment can hold a certificate for: the programs' roles, then the router.
+pub fn known_identities() -> Vec<&'static str> {
+    program_roles().iter().map(|r| r.name()).chain([ROUTER]).collect()
+}
+
+/// The program role a certificate identity stands for (None for the router).
+pub fn role_of(identity: &str) -> Option<Role> {
+    program_roles().into_iter().find(|r| r.name() == identity)
 }
 
 #[derive(Debug, Clone, clap::Parser)]
@@ -294,15 +287,15 @@ fn new_leaf(
     Ok((cert.pem(), key.serialize_pem()))
 }
 
-struct Output {
-    path: PathBuf,
-    contents: String,
-    /// Private keys: created mode 0600 and forced back to 0600 when replaced.
-    secret: bool,
+pub(crate) struct Output {
+    pub(crate) path: PathBuf,
+    pub(crate) contents: String,
+    /// Private keys (and passwords): created mode 0600 and forced back to 0600 when replaced.
+    pub(crate) secret: bool,
 }
 
 impl Output {
-    fn write(&self) -> anyhow::Result<()> {
+    pub(crate) fn write(&self) -> anyhow::Result<()> {
         let mode = if self.secret { 0o600 } else { 0o644 };
         let mut file = std::fs::OpenOptions::new()
             .write(true)

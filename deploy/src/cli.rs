@@ -81,6 +81,9 @@ pub enum Command {
     /// Issue the deployment's TLS certificates (a CA, one leaf per role, CN = role) and optionally the
     /// secured Zenoh configs (mTLS + router access control); see docs/deployment-security.md.
     Certs(crate::certs::CertsArgs),
+    /// Write a profile's per-role Zenoh user/password identities and its router's access control (the `local`
+    /// profile: one identity per program on one machine); see docs/deployment-security.md.
+    Credentials(crate::credentials::CredentialsArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -127,6 +130,7 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
         Command::Bench(Bench::Kernels(a)) => crate::bench_kernels::run(&a),
         Command::Up(a) => crate::up::run(&a, &args.common),
         Command::Certs(a) => crate::certs::run(&a),
+        Command::Credentials(a) => crate::credentials::run(&a),
     }
 }
 

@@ -1,7 +1,12 @@
 //! `falcon demo`: the simulator, the arm agent and the base agent as separate processes on Zenoh (through a
 //! local router on 127.0.0.1), driven by the shipped policy checkpoints, for each task from the chosen
 //! region; prints the stage-wise result as the simulator reports it on the `episode` key.
+//!
+//! Every process authenticates as its own role with credentials drawn for this run (in the run's temporary
+//! directory, removed afterwards), and the router applies the deployment's access control
+//! ([`crate::credentials`]): the demo runs isolated the way a deployment does.
 
+use std::net::{SocketAddr, TcpStream};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
@@ -17,6 +22,7 @@ use falcon_common::Role;
 use falcon_eval::StageTable;
 use falcon_sim::episode::EpisodeReport;
 use falcon_sim::task::TaskDef;
+use zenoh::Wait;
 
 #[derive(Debug, Args)]
 pub struct DemoArgs {
@@ -43,6 +49,21 @@ pub struct DemoArgs {
     /// Camera side the simulator renders; default: the checkpoints' image side.
     #[arg(long)]
     pub image_size: Option<u32>,
+}
+
+/// How long the router may take to listen, and the agents to load their checkpoints and join.
+const ROUTER_START: Duration = Duration::from_secs(15);
+const AGENTS_START: Duration = Duration::from_secs(120);
+/// How long the results may take to arrive once the simulator has exited (they are on their way by then).
+const RESULTS_AFTER_EXIT: Duration = Duration::from_secs(10);
+
+/// The run's temporary directory (configs and credentials), removed however the demo ends.
+struct RunDir(PathBuf);
+
+impl Drop for RunDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
 }
 
 /// Child processes killed (SIGTERM, then SIGKILL) when dropped.
@@ -73,17 +94,11 @@ impl Drop for Procs {
 pub fn run(args: &DemoArgs, base_config: &FalconConfig) -> anyhow::Result<()> {
     let exe = std::env::current_exe().context("cannot find the falcon executable")?;
     let endpoint = format!("tcp/127.0.0.1:{}", args.port);
-    let dir = std::env::temp_dir().join(format!("falcon-demo-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
-    // z_t is off until the coordinator exists: the agents must not wait for it.
-    let config_path = dir.join("falcon.toml");
-    // In lockstep the agents run on the simulator's clock.
-    let clock = if args.sim_mode == "lockstep" { "\n[clock]\nsource = \"sim\"\n" } else { "" };
-    std::fs::write(
-        &config_path,
-        format!("robot = \"{}\"\n\n[safety]\nrequire_latent = false\n{clock}", base_config.robot),
-    )?;
-    let mut tables = Vec::new();
+    let dir = RunDir(std::env::temp_dir().join(format!("falcon-demo-{}", std::process::id())));
+    std::fs::create_dir_all(&dir.0)?;
+    let credentials = dir.0.join("credentials");
+    crate::credentials::write(&credentials, &crate::credentials::Templates::local(), true)?;
+    let configs = Configs::write(&dir.0, &credentials, base_config, &args.sim_mode)?;
     for task_id in args.tasks.split(',').map(str::trim).filter(|t| !t.is_empty()) {
         let task = TaskDef::load(task_id)?;
         let models = args.models.join(&task.id);
@@ -96,12 +111,97 @@ pub fn run(args: &DemoArgs, base_config: &FalconConfig) -> anyhow::Result<()> {
             );
         }
         println!("== {}: {} ({} episodes from {})", task.id, task.instruction, args.episodes, args.region);
-        let table = run_task(args, &exe, &endpoint, &config_path, &task, &models, base_config)?;
+        let table = run_task(args, &exe, &endpoint, &configs, &task, &models, base_config)?;
         print!("{table}");
-        tables.push(table);
     }
-    let _ = std::fs::remove_dir_all(&dir);
     Ok(())
+}
+
+/// The run's FALCON configs: the router's, and the one every program shares (each reads its own role's
+/// Zenoh credentials through `{role}`).
+struct Configs {
+    router: PathBuf,
+    programs: PathBuf,
+    /// The programs' `zenoh.config_file`, for the demo's own node.
+    zenoh_file: PathBuf,
+}
+
+impl Configs {
+    fn write(dir: &Path, credentials: &Path, base: &FalconConfig, sim_mode: &str) -> anyhow::Result<Configs> {
+        let zenoh_file = credentials.join(format!("{}.json5", falcon_common::transport::ROLE_PLACEHOLDER));
+        let router_file = credentials.join(crate::credentials::ROUTER_FILE);
+        // z_t is off until the coordinator exists: the agents must not wait for it.
+        // In lockstep the agents run on the simulator's clock.
+        let clock = if sim_mode == "lockstep" { "\n[clock]\nsource = \"sim\"\n" } else { "" };
+        let toml_path = |p: &Path| toml_string(&p.to_string_lossy());
+        let programs = dir.join("falcon.toml");
+        std::fs::write(
+            &programs,
+            format!(
+                "robot = {}\n\n[zenoh]\nconfig_file = {}\n\n[safety]\nrequire_latent = false\n{clock}",
+                toml_string(&base.robot),
+                toml_path(&zenoh_file)
+            ),
+        )?;
+        let router = dir.join("router.toml");
+        std::fs::write(
+            &router,
+            format!("robot = {}\n\n[zenoh]\nconfig_file = {}\n", toml_string(&base.robot), toml_path(&router_file)),
+        )?;
+        Ok(Configs { router, programs, zenoh_file })
+    }
+}
+
+/// A TOML basic string (the temporary directory may hold any character).
+fn toml_string(s: &str) -> String {
+    serde_json::to_string(s).expect("a string serialises")
+}
+
+/// Waits until the router accepts TCP connections, as long as it runs.
+fn wait_for_router(router: &mut Child, addr: SocketAddr) -> anyhow::Result<()> {
+    let deadline = Instant::now() + ROUTER_START;
+    loop {
+        if let Some(status) = router.try_wait()? {
+            anyhow::bail!("the router exited before listening on {addr} ({status}); is the port taken? (--port)");
+        }
+        if TcpStream::connect_timeout(&addr, Duration::from_millis(200)).is_ok() {
+            return Ok(());
+        }
+        ensure!(Instant::now() < deadline, "the router is not listening on {addr} after {ROUTER_START:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Waits until every one of `roles` holds its liveliness token, as long as every child runs.
+fn wait_for_agents(node: &Node, procs: &mut Procs, roles: &[Role]) -> anyhow::Result<()> {
+    let deadline = Instant::now() + AGENTS_START;
+    loop {
+        for (name, child) in &mut procs.0 {
+            if let Some(status) = child.try_wait()? {
+                anyhow::bail!("{name} exited before the simulator started ({status})");
+            }
+        }
+        let replies = node
+            .session()
+            .liveliness()
+            .get(node.keys().alive_any())
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("liveliness query: {e}"))?;
+        let mut alive = Vec::new();
+        while let Ok(reply) = replies.recv() {
+            if let Ok(sample) = reply.result() {
+                alive.push(sample.key_expr().as_str().to_string());
+            }
+        }
+        let missing: Vec<&str> =
+            roles.iter().filter(|r| !alive.contains(&node.keys().alive(**r))).map(|r| r.name()).collect();
+        if missing.is_empty() {
+            return Ok(());
+        }
+        ensure!(Instant::now() < deadline, "{} did not come up within {AGENTS_START:?}", missing.join(" and "));
+        std::thread::sleep(Duration::from_millis(100));
+    }
 }
 
 fn spawn(exe: &Path, name: &str, args: &[String]) -> anyhow::Result<(String, Child)> {
@@ -119,12 +219,12 @@ fn run_task(
     args: &DemoArgs,
     exe: &Path,
     endpoint: &str,
-    config_path: &Path,
+    configs: &Configs,
     task: &TaskDef,
     models: &Path,
     base_config: &FalconConfig,
 ) -> anyhow::Result<StageTable> {
-    let cfg = config_path.display().to_string();
+    let cfg = configs.programs.display().to_string();
     let client = |program: &str| -> Vec<String> {
         [program, "--config", &cfg, "--mode", "client", "--connect", endpoint, "--log", "warn"]
             .iter()
@@ -132,20 +232,24 @@ fn run_task(
             .collect()
     };
     let mut procs = Procs(Vec::new());
-    let router: Vec<String> =
-        ["--config", &cfg, "--listen", endpoint, "--log", "warn", "router"].iter().map(|s| s.to_string()).collect();
+    let router_cfg = configs.router.display().to_string();
+    let router: Vec<String> = ["--config", &router_cfg, "--listen", endpoint, "--log", "warn", "router"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
     procs.0.push(spawn(exe, "router", &router)?);
-    std::thread::sleep(Duration::from_millis(500));
+    wait_for_router(&mut procs.0[0].1, SocketAddr::from(([127, 0, 0, 1], args.port)))?;
 
-    // The demo listens on `episode` for the simulator's results.
+    // The demo listens on `episode` for the simulator's results, as the operator's `tool` identity.
     let mut config = base_config.clone();
     config.zenoh.mode = ZenohMode::Client;
     config.zenoh.connect = vec![endpoint.to_string()];
     config.zenoh.listen.clear();
+    config.zenoh.config_file = Some(configs.zenoh_file.clone());
     let node = Node::open(&config, Role::Tool, Clock::Wall)?;
     let results: Arc<Mutex<Vec<EpisodeControl>>> = Arc::default();
     let sink = results.clone();
-    let _sub = node.subscribe::<EpisodeControl, _>(node.keys().episode(), move |m| {
+    let sub = node.subscribe::<EpisodeControl, _>(node.keys().episode(), move |m| {
         if matches!(m, EpisodeControl::Result { .. } | EpisodeControl::Reset { .. }) {
             sink.lock().unwrap().push(m);
         }
@@ -156,7 +260,8 @@ fn run_task(
         a.extend(["--policy".to_string(), models.join(side).display().to_string()]);
         procs.0.push(spawn(exe, program, &a)?);
     }
-    std::thread::sleep(Duration::from_secs(2)); // agents load their checkpoints
+    // An agent declares its liveliness token once its checkpoint is loaded.
+    wait_for_agents(&node, &mut procs, &[Role::AgentArm, Role::AgentBase])?;
     let image_size = args
         .image_size
         .or_else(|| crate::policy_cmds::checkpoint_image_side(&models.join("base").display().to_string()))
@@ -195,7 +300,16 @@ fn run_task(
         std::thread::sleep(Duration::from_millis(100));
     };
     ensure!(status.success(), "the simulator exited with {status}");
-    std::thread::sleep(Duration::from_millis(300));
+    // The simulator closed its session after its last result, so that result is at the router or beyond:
+    // wait for it here (bounded) rather than guessing how long the last hop takes.
+    let results_in = |r: &[EpisodeControl]| r.iter().filter(|m| matches!(m, EpisodeControl::Result { .. })).count();
+    let deadline = Instant::now() + RESULTS_AFTER_EXIT;
+    while (results_in(&results.lock().unwrap()) as u64) < args.episodes && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Our own session first, while the router still runs to take its goodbye.
+    drop(sub);
+    drop(node);
     drop(procs);
 
     let stages = task.stages().iter().map(|s| s.name().to_string()).collect();

@@ -2,8 +2,10 @@
 //! list (Zenoh 1.x `access_control`) that lets each certificate identity touch exactly the keys its program uses.
 //!
 //! The router is the enforcement point: Zenoh's ACL filters messages per transport (face) of the router, by the
-//! Common Name of the certificate the other side presented. So every program runs in `client` mode through the
-//! router (clients never accept connections of their own) and the router denies by default.
+//! identity the other side proved: the Common Name of its certificate here, or its user name in the one-machine
+//! flavour ([`crate::credentials`]); both flavours get the same rules from [`access_control`]. So every program
+//! runs in `client` mode through the router (clients never accept connections of their own) and the router
+//! denies by default.
 //!
 //! The key table ([`grants`]) is built from [`Keys`] and mirrors what each program declares through its
 //! `Node` (its introspection report): change a program's keys and this table must follow.
@@ -136,17 +138,36 @@ fn scope_all_data_keys(scope: &AclScope) -> Vec<String> {
     scope.keys().data_keys().into_iter().map(|key| scope.pattern(key)).collect()
 }
 
+/// How the router learns a link's identity; the access control's rules are the same for both.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IdentityProof {
+    /// The Common Name of the certificate the client presented over mTLS (`falcon certs`).
+    CertCommonName,
+    /// The user name the client authenticated with (Zenoh `usrpwd`, `falcon credentials`).
+    Username,
+}
+
+impl IdentityProof {
+    fn subject(self, identity: &str) -> Value {
+        match self {
+            IdentityProof::CertCommonName => json!({ "id": identity, "cert_common_names": [identity] }),
+            IdentityProof::Username => json!({ "id": identity, "usernames": [identity] }),
+        }
+    }
+}
+
 fn rule(id: String, messages: &[&str], flow: &str, key_exprs: Vec<String>) -> Value {
     json!({ "id": id, "messages": messages, "flows": [flow], "permission": "allow", "key_exprs": key_exprs })
 }
 
-/// The router's `access_control` section: deny by default, then per identity (subject = certificate CN):
+/// The router's `access_control` section: deny by default, then per identity (its subject matched the way
+/// `proof` says: certificate CN or user name):
 /// - put on its [`grants`] publishes (ingress), and learn who subscribes to them (egress declare_subscriber);
 /// - subscribe to its grants' subscribes (ingress declare_subscriber) and receive them (egress put);
 /// - its own liveliness token `alive/{role}` and introspection queryable `introspect/{role}` (answering the
 ///   queries that reach it); everyone may watch liveliness; only `tool` may query introspection;
 /// - `router` (other routers of a mesh) may do everything.
-pub fn access_control(identities: &[&str], scope: &AclScope) -> Value {
+pub fn access_control(identities: &[&str], scope: &AclScope, proof: IdentityProof) -> Value {
     let k = |f: &dyn Fn(&Keys) -> String| scope.key(f);
     let mut rules = Vec::new();
     let mut subjects = Vec::new();
@@ -154,7 +175,7 @@ pub fn access_control(identities: &[&str], scope: &AclScope) -> Value {
     let introspect_any = k(&|x| x.introspect_any());
     let alive_any = k(&|x| x.alive_any());
     for &identity in identities {
-        subjects.push(json!({ "id": identity, "cert_common_names": [identity] }));
+        subjects.push(proof.subject(identity));
         let mut ids = Vec::new();
         let mut add = |rule_value: Value| {
             ids.push(rule_value["id"].clone());
@@ -292,7 +313,7 @@ pub fn router_config(
         "connect": { "endpoints": connect },
         "scouting": { "multicast": { "enabled": false } },
         "transport": { "link": { "tls": tls_section(cert_dir, ROUTER, true) } },
-        "access_control": access_control(identities, scope),
+        "access_control": access_control(identities, scope, IdentityProof::CertCommonName),
     }))
 }
 
@@ -381,7 +402,7 @@ mod tests {
     #[test]
     fn only_the_coordinator_and_routers_may_put_the_latent() {
         let known = crate::certs::known_identities();
-        let acl = access_control(&known, &AclScope::AllRobots);
+        let acl = access_control(&known, &AclScope::AllRobots, IdentityProof::CertCommonName);
         let mut ids = rules_allowing(&acl, "put", "ingress", "falcon/*/latent");
         ids.sort();
         assert_eq!(ids, ["coordinator-put", "router-ingress"]);
@@ -391,6 +412,17 @@ mod tests {
         let mut base = rules_allowing(&acl, "put", "ingress", "falcon/*/base/cmd");
         base.sort();
         assert_eq!(base, ["agent-base-put", "router-ingress", "teleop-base-put"]);
+    }
+
+    #[test]
+    fn both_identity_proofs_get_the_same_rules() {
+        let known = crate::certs::known_identities();
+        let tls = access_control(&known, &AclScope::AllRobots, IdentityProof::CertCommonName);
+        let usrpwd = access_control(&known, &AclScope::AllRobots, IdentityProof::Username);
+        assert_eq!(tls["rules"], usrpwd["rules"]);
+        assert_eq!(tls["policies"], usrpwd["policies"]);
+        assert_eq!(tls["subjects"][0], json!({ "id": "coordinator", "cert_common_names": ["coordinator"] }));
+        assert_eq!(usrpwd["subjects"][0], json!({ "id": "coordinator", "usernames": ["coordinator"] }));
     }
 
     #[test]

@@ -4,7 +4,10 @@
 //! exits non-zero.
 //!
 //! Configs come from a deployment profile (`deploy/profiles/<name>/`, see docs/deployment.md): the router gets
-//! the profile's `router.toml`, every other role `falcon.toml` (or `--config FILE`). Children run in their own
+//! the profile's `router.toml`, every other role `falcon.toml` (or `--config FILE`). A profile whose configs
+//! point into its `credentials/` directory (the `local` profile: one Zenoh identity per role, see
+//! [`crate::credentials`]) gets that directory written before anything starts: passwords drawn the first time,
+//! kept afterwards, the configs refreshed so the router's access control follows this build. Children run in their own
 //! process group, so a Ctrl-C in the terminal reaches `falcon up` alone and each child gets exactly one SIGTERM
 //! (a second signal makes a FALCON program exit at once, skipping its hold-before-exit).
 
@@ -20,6 +23,7 @@ use anyhow::{bail, ensure, Context};
 use clap::Args;
 use falcon_common::cli::{CommonArgs, Shutdown};
 use falcon_common::config::FalconConfig;
+use falcon_common::Role;
 
 #[derive(Debug, Args)]
 pub struct UpArgs {
@@ -74,6 +78,19 @@ impl UpRole {
             let all: Vec<_> = UpRole::ALL.iter().map(|r| r.name()).collect();
             format!("unknown role `{name}` in --roles (known: {})", all.join(", "))
         })
+    }
+
+    /// The role its program's node holds, which picks its identity (`{role}` in `zenoh.config_file`).
+    /// The router runs its node as `tool`; an agent started with `--control teleop` holds the teleop role.
+    pub fn node_role(self) -> Role {
+        match self {
+            UpRole::Router => Role::Tool,
+            UpRole::Sim => Role::Simulator,
+            UpRole::AgentArm => Role::AgentArm,
+            UpRole::AgentBase => Role::AgentBase,
+            UpRole::Coordinator => Role::Coordinator,
+            UpRole::Record => Role::Recorder,
+        }
     }
 
     fn default_args(self) -> Vec<String> {
@@ -163,6 +180,7 @@ pub fn plan(args: &UpArgs, common: &CommonArgs) -> anyhow::Result<Vec<Launch>> {
 
     let profile = profile_dir(&args.profile)?;
     let program_config = args.config.clone().or_else(|| common.config.clone()).unwrap_or(profile.join("falcon.toml"));
+    prepare_credentials(&profile, &[profile.join("router.toml"), program_config.clone()])?;
     let mut shared = vec!["--log".to_string(), common.log.clone()];
     if let Some(robot) = &common.robot {
         shared.extend(["--robot".to_string(), robot.clone()]);
@@ -186,9 +204,29 @@ fn check_config(role: UpRole, path: &Path, common: &CommonArgs) -> anyhow::Resul
         config.robot = robot.clone();
     }
     config.validate().with_context(|| format!("role {}", role.name()))?;
-    falcon_common::transport::zenoh_config(&config.zenoh)
+    falcon_common::transport::zenoh_config_for(&config.zenoh, role.node_role())
         .with_context(|| format!("role {} ({})", role.name(), path.display()))?;
     Ok(config)
+}
+
+/// Writes `PROFILE/credentials` (see the module comment) when one of `configs` reads its Zenoh file from there.
+fn prepare_credentials(profile: &Path, configs: &[PathBuf]) -> anyhow::Result<()> {
+    let dir = crate::credentials::profile_credentials(profile);
+    let absolute = |p: &Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+    let uses_dir = configs.iter().any(|path| {
+        let file = FalconConfig::load(path).ok().and_then(|c| c.zenoh.config_file);
+        file.is_some_and(|f| absolute(&f).starts_with(absolute(&dir)))
+    });
+    if !uses_dir {
+        return Ok(());
+    }
+    let templates = crate::credentials::Templates::from_profile(profile)?;
+    let written = crate::credentials::write(&dir, &templates, false)
+        .with_context(|| format!("writing the profile's credentials in {}", dir.display()))?;
+    if written.new_passwords {
+        eprintln!("up | new per-role Zenoh credentials in {} (this machine only; git-ignored)", dir.display());
+    }
+    Ok(())
 }
 
 /// Where the router will accept TCP connections, to wait for it before starting its clients.

@@ -1,9 +1,12 @@
-//! TLS with mutual authentication and the router's access control, all on 127.0.0.1 with free ports.
+//! TLS with mutual authentication, per-role user/password identities (the one-machine flavour), and the
+//! router's access control, all on 127.0.0.1 with free ports.
 //!
-//! Each test issues a fresh CA and per-role certificates into a temporary directory, starts a Zenoh router
-//! with the generated secure config (in-process, or `falcon router` as a process), and connects clients with
-//! the generated client configs. Every negative check runs next to a positive control on the same router
-//! (legitimate traffic must arrive), so a test cannot pass because nothing works at all.
+//! Each test issues fresh identities into a temporary directory (a CA and per-role certificates, or per-role
+//! passwords), starts a Zenoh router with the generated config (in-process, or `falcon router` as a process),
+//! and connects clients with the generated client configs. The access-control tests run once per flavour:
+//! the rules are the same, only how the router learns a link's role differs. Every negative check runs next
+//! to a positive control on the same router (legitimate traffic must arrive), so a test cannot pass because
+//! nothing works at all.
 
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};
@@ -16,6 +19,7 @@ use falcon_common::msg::{EStop, Latent, LATENT_DIM};
 use falcon_common::transport::Node;
 use falcon_common::{Clock, Keys, Role};
 use falcon_deploy::certs::{self, known_identities, CertsArgs};
+use falcon_deploy::credentials::{self, Templates};
 use falcon_deploy::security::{self, AclScope};
 use serde_json::{json, Value};
 use zenoh::Wait;
@@ -41,10 +45,25 @@ fn open(config: zenoh::Config) -> zenoh::Result<zenoh::Session> {
     zenoh::open(config).wait()
 }
 
-/// A router with the generated secure config listening on `tls/127.0.0.1:PORT` (plus, with `plain_tcp`, on
-/// `tcp/127.0.0.1:TCP_PORT`, to model a misconfigured deployment), and its certificate directory.
+/// How the router learns each link's role.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Flavour {
+    /// mTLS, the certificate's Common Name (`falcon certs`).
+    Tls,
+    /// Zenoh user/password on plain TCP, the user name (`falcon credentials`, the `local` profile).
+    UsrPwd,
+}
+
+fn read_json5(path: &Path) -> Value {
+    json5::from_str(&std::fs::read_to_string(path).unwrap()).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// A router with the generated secure config listening on `tls/127.0.0.1:PORT` or `tcp/127.0.0.1:PORT` (plus,
+/// with `plain_tcp`, on `tcp/127.0.0.1:TCP_PORT`, to model a misconfigured TLS deployment), and its
+/// identities' directory.
 struct Lab {
     dir: tempfile::TempDir,
+    flavour: Flavour,
     port: u16,
     /// The plain TCP listener's port, when asked for.
     tcp_port: Option<u16>,
@@ -54,25 +73,41 @@ struct Lab {
 
 impl Lab {
     fn start(test: &str, plain_tcp: bool) -> Lab {
+        Lab::start_as(test, Flavour::Tls, plain_tcp)
+    }
+
+    fn start_as(test: &str, flavour: Flavour, plain_tcp: bool) -> Lab {
         let dir = tempfile::tempdir().unwrap();
-        issue_certs(dir.path());
+        match flavour {
+            Flavour::Tls => issue_certs(dir.path()),
+            Flavour::UsrPwd => {
+                credentials::write(dir.path(), &Templates::local(), false).expect("writing credentials");
+            }
+        }
         // A free port can be taken by another test between `free_port` and the router's bind: try fresh ones.
         let mut last_error = String::new();
         for _ in 0..5 {
             let (port, tcp_port) = (free_port(), plain_tcp.then(free_port));
-            let mut value = security::router_config(
-                dir.path(),
-                &[format!("127.0.0.1:{port}")],
-                &[],
-                &known_identities(),
-                &AclScope::AllRobots,
-            )
-            .unwrap();
+            let mut value = match flavour {
+                Flavour::Tls => security::router_config(
+                    dir.path(),
+                    &[format!("127.0.0.1:{port}")],
+                    &[],
+                    &known_identities(),
+                    &AclScope::AllRobots,
+                )
+                .unwrap(),
+                Flavour::UsrPwd => {
+                    let mut v = read_json5(&dir.path().join(credentials::ROUTER_FILE));
+                    v["listen"]["endpoints"] = json!([format!("tcp/127.0.0.1:{port}")]);
+                    v
+                }
+            };
             if let Some(p) = tcp_port {
                 value["listen"]["endpoints"].as_array_mut().unwrap().push(json!(format!("tcp/127.0.0.1:{p}")));
             }
             match open(security::to_zenoh_config(&value).unwrap()) {
-                Ok(router) => return Lab { dir, port, tcp_port, keys: robot(test), _router: router },
+                Ok(router) => return Lab { dir, flavour, port, tcp_port, keys: robot(test), _router: router },
                 Err(e) if e.to_string().contains("Address already in use") => last_error = e.to_string(),
                 Err(e) => panic!("opening the secure router: {e}"),
             }
@@ -81,14 +116,25 @@ impl Lab {
     }
 
     fn client_value(&self, role: &str) -> Value {
-        let mut v = security::client_config(self.dir.path(), role, &[format!("127.0.0.1:{}", self.port)]).unwrap();
+        let mut v = match self.flavour {
+            Flavour::Tls => {
+                security::client_config(self.dir.path(), role, &[format!("127.0.0.1:{}", self.port)]).unwrap()
+            }
+            Flavour::UsrPwd => {
+                let role = certs::role_of(role).unwrap_or_else(|| panic!("`{role}` is not a program role"));
+                let mut v = read_json5(&credentials::client_file(self.dir.path(), role));
+                v["connect"]["endpoints"] = json!([format!("tcp/127.0.0.1:{}", self.port)]);
+                v["connect"]["timeout_ms"] = json!(3000);
+                v
+            }
+        };
         v["transport"]["unicast"] = json!({ "open_timeout": 3000 });
         v
     }
 
     fn client(&self, role: &str) -> zenoh::Session {
         let session = open(security::to_zenoh_config(&self.client_value(role)).unwrap())
-            .unwrap_or_else(|e| panic!("{role} could not connect: {e}"));
+            .unwrap_or_else(|e| panic!("{role} could not connect ({:?}): {e}", self.flavour));
         // Declarations travel to the router asynchronously: let them settle before traffic starts.
         std::thread::sleep(Duration::from_millis(100));
         session
@@ -144,7 +190,15 @@ const ENOUGH: usize = 5;
 
 #[test]
 fn only_the_coordinator_may_publish_the_latent_and_only_each_side_its_commands() {
-    let lab = Lab::start("acl-put", false);
+    only_the_coordinator_and_each_side_publish(&Lab::start("acl-put", false));
+}
+
+#[test]
+fn with_per_role_passwords_only_the_coordinator_and_each_side_publish() {
+    only_the_coordinator_and_each_side_publish(&Lab::start_as("acl-put-usrpwd", Flavour::UsrPwd, false));
+}
+
+fn only_the_coordinator_and_each_side_publish(lab: &Lab) {
     let k = &lab.keys;
     let coordinator = lab.client("coordinator");
     let agent_arm = lab.client("agent-arm");
@@ -152,11 +206,14 @@ fn only_the_coordinator_may_publish_the_latent_and_only_each_side_its_commands()
     let sim = lab.client("sim");
 
     let (_s1, arm_latent) = subscribe(&agent_arm, &k.latent());
+    let (_s0, base_latent) = subscribe(&agent_base, &k.latent());
     let (_s2, sim_arm_cmd) = subscribe(&sim, &k.arm_joint_cmd());
     let (_s3, sim_base_cmd) = subscribe(&sim, &k.base_cmd());
     let puts = [
         (&coordinator, k.latent(), b"latent from coordinator".as_slice()),
         (&agent_base, k.latent(), b"latent from agent-base"),
+        (&agent_arm, k.latent(), b"latent from agent-arm"),
+        (&sim, k.latent(), b"latent from sim"),
         (&agent_arm, k.arm_joint_cmd(), b"arm cmd from agent-arm"),
         (&agent_base, k.arm_joint_cmd(), b"arm cmd from agent-base"),
         (&coordinator, k.arm_joint_cmd(), b"arm cmd from coordinator"),
@@ -176,6 +233,10 @@ fn only_the_coordinator_may_publish_the_latent_and_only_each_side_its_commands()
         sim_base_cmd.total()
     );
     assert_eq!(arm_latent.count(b"latent from agent-base"), 0, "agent-base published z_t");
+    // (The arm agent's own put reaches its own subscriber inside its session, so the base side listens.)
+    assert_eq!(base_latent.count(b"latent from agent-arm"), 0, "agent-arm published z_t");
+    assert!(base_latent.count(b"latent from coordinator") >= 1, "z_t did not reach agent-base");
+    assert_eq!(arm_latent.count(b"latent from sim"), 0, "sim published z_t");
     assert_eq!(sim_arm_cmd.count(b"arm cmd from agent-base"), 0, "agent-base commanded the arm");
     assert_eq!(sim_arm_cmd.count(b"arm cmd from coordinator"), 0, "the coordinator commanded the arm");
     assert_eq!(sim_base_cmd.count(b"base cmd from agent-arm"), 0, "agent-arm commanded the base");
@@ -183,7 +244,15 @@ fn only_the_coordinator_may_publish_the_latent_and_only_each_side_its_commands()
 
 #[test]
 fn a_valid_certificate_does_not_let_a_role_read_keys_it_does_not_own() {
-    let lab = Lab::start("acl-sub", false);
+    no_role_reads_keys_it_does_not_own(&Lab::start("acl-sub", false));
+}
+
+#[test]
+fn a_valid_password_does_not_let_a_role_read_keys_it_does_not_own() {
+    no_role_reads_keys_it_does_not_own(&Lab::start_as("acl-sub-usrpwd", Flavour::UsrPwd, false));
+}
+
+fn no_role_reads_keys_it_does_not_own(lab: &Lab) {
     let k = &lab.keys;
     let coordinator = lab.client("coordinator");
     let agent_arm = lab.client("agent-arm");
@@ -210,6 +279,88 @@ fn a_valid_certificate_does_not_let_a_role_read_keys_it_does_not_own() {
     assert_eq!(base_spies_cmd.total(), 0, "agent-base read the arm commands");
     assert_eq!(base_spies_state.total(), 0, "agent-base read the arm state");
     assert_eq!(sim_spies_latent.total(), 0, "sim read z_t");
+}
+
+#[test]
+fn the_arm_side_hears_nothing_of_the_base_side_and_the_reverse() {
+    arm_and_base_sides_are_isolated(&Lab::start("sides", false));
+}
+
+#[test]
+fn on_one_machine_the_arm_side_hears_nothing_of_the_base_side_and_the_reverse() {
+    arm_and_base_sides_are_isolated(&Lab::start_as("sides-usrpwd", Flavour::UsrPwd, false));
+}
+
+/// What the router delivers: each side's sessions subscribe to the other side's keys while the other side's
+/// identities publish them, next to the keys' legitimate readers, which must receive them.
+fn arm_and_base_sides_are_isolated(lab: &Lab) {
+    let k = &lab.keys;
+    let agent_arm = lab.client("agent-arm");
+    let agent_base = lab.client("agent-base");
+    let sim = lab.client("sim");
+    let recorder = lab.client("recorder");
+    let base_side = [
+        (&agent_base, k.base_cmd()),
+        (&agent_base, k.base_joint_cmd()),
+        (&sim, k.base_state()),
+        (&sim, k.camera(falcon_common::msg::Camera::Head)),
+    ];
+    let arm_side = [
+        (&agent_arm, k.arm_target()),
+        (&agent_arm, k.arm_joint_cmd()),
+        (&sim, k.arm_state()),
+        (&sim, k.camera(falcon_common::msg::Camera::Wrist)),
+    ];
+    // (spy, the key, its publisher, a legitimate reader of it)
+    let mut watched = Vec::new();
+    for (spy, spy_name, keys) in [(&agent_arm, "agent-arm", &base_side), (&agent_base, "agent-base", &arm_side)] {
+        for (publisher, key) in keys.iter() {
+            let (spy_sub, spy_inbox) = subscribe(spy, key);
+            let (reader_sub, reader_inbox) = subscribe(&recorder, key);
+            watched.push((spy_name, key.clone(), *publisher, spy_sub, spy_inbox, reader_sub, reader_inbox));
+        }
+    }
+    // The readers the programs really are, besides the recorder.
+    let (_a, sim_hears_base) = subscribe(&sim, &k.base_cmd());
+    let (_b, base_hears_state) = subscribe(&agent_base, &k.base_state());
+    let (_c, sim_hears_arm) = subscribe(&sim, &k.arm_joint_cmd());
+    let (_d, arm_hears_state) = subscribe(&agent_arm, &k.arm_state());
+    let puts: Vec<(&zenoh::Session, String, &[u8])> =
+        watched.iter().map(|(_, key, publisher, ..)| (*publisher, key.clone(), b"side data".as_slice())).collect();
+    let arrived = keep_putting(&puts, || {
+        watched.iter().all(|w| w.6.total() >= ENOUGH)
+            && [&sim_hears_base, &base_hears_state, &sim_hears_arm, &arm_hears_state].iter().all(|i| i.total() >= ENOUGH)
+    });
+    let counts: Vec<String> = watched.iter().map(|w| format!("{} {}", w.1, w.6.total())).collect();
+    assert!(arrived, "legitimate readers did not get the traffic ({:?}): {}", lab.flavour, counts.join(", "));
+    for (spy_name, key, _, _, spy_inbox, ..) in &watched {
+        assert_eq!(spy_inbox.total(), 0, "{spy_name} received {key} ({:?})", lab.flavour);
+    }
+}
+
+#[test]
+fn clients_without_their_own_password_cannot_connect() {
+    let lab = Lab::start_as("usrpwd-auth", Flavour::UsrPwd, false);
+    // Positive control: the generated config connects.
+    drop(lab.client("agent-arm"));
+    let refused = |value: Value, what: &str| {
+        let result = open(security::to_zenoh_config(&value).unwrap());
+        assert!(result.is_err(), "{what} connected");
+    };
+    let mut anonymous = lab.client_value("agent-arm");
+    anonymous["transport"].as_object_mut().unwrap().remove("auth");
+    refused(anonymous, "a client without credentials");
+    let mut wrong = lab.client_value("agent-arm");
+    wrong["transport"]["auth"]["usrpwd"]["password"] = json!("not-the-password");
+    refused(wrong, "a wrong password");
+    // One role's name with another's password: the passwords are per role, not one shared secret.
+    let mut borrowed = lab.client_value("agent-arm");
+    borrowed["transport"]["auth"]["usrpwd"]["password"] =
+        lab.client_value("agent-base")["transport"]["auth"]["usrpwd"]["password"].clone();
+    refused(borrowed, "agent-arm with agent-base's password");
+    let mut unknown = lab.client_value("agent-arm");
+    unknown["transport"]["auth"]["usrpwd"]["user"] = json!("intruder");
+    refused(unknown, "an unknown user");
 }
 
 #[test]
@@ -304,9 +455,35 @@ fn falcon_nodes_keep_their_plumbing_through_the_secure_router() {
     security::write_zenoh_configs(dir.path(), &args.roles, &args.zenoh, false).unwrap();
     let _router = open(zenoh::Config::from_file(dir.path().join("zenoh/router.json5")).unwrap()).unwrap();
     let name = robot_name("nodes");
-    let keys = Keys::new(&name).unwrap();
+    nodes_keep_their_plumbing(&name, |role| {
+        Node::open(&node_config(dir.path(), &name, role.name()), role, Clock::Wall).unwrap()
+    });
+}
 
-    let node = |role: Role| Node::open(&node_config(dir.path(), &name, role.name()), role, Clock::Wall).unwrap();
+#[test]
+fn falcon_nodes_keep_their_plumbing_with_per_role_passwords() {
+    // As the `local` profile runs: one FALCON config for every program, `zenoh.config_file` naming
+    // `{role}`, so each Node authenticates as its own role.
+    let dir = tempfile::tempdir().unwrap();
+    credentials::write(dir.path(), &Templates::local(), false).unwrap();
+    let port = free_port();
+    let mut router = read_json5(&dir.path().join(credentials::ROUTER_FILE));
+    router["listen"]["endpoints"] = json!([format!("tcp/127.0.0.1:{port}")]);
+    let _router = open(security::to_zenoh_config(&router).unwrap()).unwrap();
+    let name = robot_name("nodes-usrpwd");
+    let zenoh = falcon_common::config::ZenohConfig {
+        mode: ZenohMode::Client,
+        connect: vec![format!("tcp/127.0.0.1:{port}")],
+        config_file: Some(dir.path().join("{role}.json5")),
+        ..Default::default()
+    };
+    let config = FalconConfig { robot: name.clone(), zenoh, ..Default::default() };
+    nodes_keep_their_plumbing(&name, |role| Node::open(&config, role, Clock::Wall).unwrap());
+}
+
+/// `falcon status`, liveliness and typed traffic between the nodes `node` opens, through a secured router.
+fn nodes_keep_their_plumbing(name: &str, node: impl Fn(Role) -> Node) {
+    let keys = Keys::new(name).unwrap();
     let coordinator = node(Role::Coordinator);
     let agent_arm = node(Role::AgentArm);
     let agent_base = node(Role::AgentBase);

@@ -8,6 +8,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use falcon_common::config::{FalconConfig, ZenohMode};
+use falcon_common::Role;
 
 fn workspace() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
@@ -43,6 +44,35 @@ fn test_profile(name: &str) -> (PathBuf, String) {
     )
     .unwrap();
     (dir, robot)
+}
+
+/// A profile like `local`: its own copies of local's json5 templates, and TOMLs that read their Zenoh files
+/// from the profile's credentials/ (`{role}` for the programs), so `falcon up` writes them.
+fn credentials_profile(name: &str) -> (PathBuf, String, u16) {
+    let (dir, robot) = test_profile(name);
+    for f in ["router.json5", "client.json5"] {
+        std::fs::copy(profiles().join("local").join(f), dir.join(f)).unwrap();
+    }
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let creds = dir.join("credentials");
+    std::fs::write(
+        dir.join("router.toml"),
+        format!(
+            "robot = \"{robot}\"\n[zenoh]\nmode = \"router\"\nlisten = [\"tcp/127.0.0.1:{port}\"]\nconfig_file = \"{}\"\n",
+            creds.join("router.json5").display()
+        ),
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join("falcon.toml"),
+        format!(
+            "robot = \"{robot}\"\n[zenoh]\nmode = \"client\"\nconnect = [\"tcp/127.0.0.1:{port}\"]\nconfig_file = \"{}\"\n\
+             [safety]\nrequire_latent = false\n",
+            creds.join("{role}.json5").display()
+        ),
+    )
+    .unwrap();
+    (dir, robot, port)
 }
 
 /// `falcon up ARGS` with both output streams collected line by line as they come.
@@ -177,6 +207,82 @@ fn up_runs_the_roles_prefixes_their_logs_and_stops_all_on_sigterm() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A raw Zenoh session with one role's generated identity, connected to the profile's router.
+fn session_as(profile: &Path, role: &str, port: u16) -> zenoh::Session {
+    use zenoh::Wait;
+    let path = profile.join("credentials").join(format!("{role}.json5"));
+    let mut config = zenoh::Config::from_file(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    config.insert_json5("connect/endpoints", &format!(r#"["tcp/127.0.0.1:{port}"]"#)).unwrap();
+    zenoh::open(config).wait().unwrap_or_else(|e| panic!("{role} could not connect: {e}"))
+}
+
+/// Counts what a raw subscriber receives.
+fn count_on(session: &zenoh::Session, key: String) -> (zenoh::pubsub::Subscriber<()>, Arc<Mutex<usize>>) {
+    use zenoh::Wait;
+    let count: Arc<Mutex<usize>> = Arc::default();
+    let sink = count.clone();
+    let sub = session.declare_subscriber(key).callback(move |_| *sink.lock().unwrap() += 1).wait().unwrap();
+    (sub, count)
+}
+
+#[test]
+fn up_gives_each_role_its_own_identity_and_the_router_enforces_it() {
+    let (dir, robot, port) = credentials_profile("identities");
+    let mut up = Up::start(&[
+        "--profile",
+        dir.to_str().unwrap(),
+        "--roles",
+        "router,sim",
+        "--role-args",
+        "sim=run --no-cameras --episodes 100",
+    ]);
+    let label = format!("{:>6} | ", "sim");
+    let seen = up.wait_line(Duration::from_secs(30), |l| l.starts_with(&label) && l.contains("simulator up"));
+    assert!(seen, "the simulator did not come up with its own identity:\n{}", up.all());
+    assert!(up.all().contains("new per-role Zenoh credentials"), "{}", up.all());
+    use std::os::unix::fs::PermissionsExt;
+    let mode = std::fs::metadata(dir.join("credentials/users.txt")).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode, 0o600, "the router's password dictionary is readable by others");
+
+    // The simulator publishes both sides' states; each agent's identity may read only its own side's.
+    let keys = falcon_common::Keys::new(&robot).unwrap();
+    let arm = session_as(&dir, "agent-arm", port);
+    let base = session_as(&dir, "agent-base", port);
+    let (_a, arm_reads_arm) = count_on(&arm, keys.arm_state());
+    let (_b, base_reads_base) = count_on(&base, keys.base_state());
+    let (_c, arm_spies_base) = count_on(&arm, keys.base_state());
+    let (_d, base_spies_arm) = count_on(&base, keys.arm_state());
+    let n = |c: &Arc<Mutex<usize>>| *c.lock().unwrap();
+    let start = Instant::now();
+    while (n(&arm_reads_arm) < 5 || n(&base_reads_base) < 5) && start.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // As long again for a leak to show as the permitted messages took to arrive.
+    std::thread::sleep(start.elapsed().max(Duration::from_millis(300)));
+    assert!(
+        n(&arm_reads_arm) >= 5 && n(&base_reads_base) >= 5,
+        "states did not arrive (arm {}, base {}):\n{}",
+        n(&arm_reads_arm),
+        n(&base_reads_base),
+        up.all()
+    );
+    assert_eq!(n(&arm_spies_base), 0, "agent-arm's identity received the base state");
+    assert_eq!(n(&base_spies_arm), 0, "agent-base's identity received the arm state");
+
+    let users = std::fs::read_to_string(dir.join("credentials/users.txt")).unwrap();
+    let _ = Command::new("kill").args(["-TERM", &up.child.id().to_string()]).status();
+    let status = up.wait_exit(Duration::from_secs(30)).expect("falcon up did not stop on SIGTERM");
+    assert!(status.success(), "falcon up exited with {status}:\n{}", up.all());
+    // A second start keeps the passwords: a program still holding them keeps working.
+    let mut again = Up::start(&["--profile", dir.to_str().unwrap(), "--roles", "router"]);
+    assert!(again.wait_line(Duration::from_secs(30), |l| l.contains("| started router")), "{}", again.all());
+    let _ = Command::new("kill").args(["-TERM", &again.child.id().to_string()]).status();
+    again.wait_exit(Duration::from_secs(30)).expect("falcon up did not stop on SIGTERM");
+    assert!(!again.all().contains("new per-role Zenoh credentials"), "{}", again.all());
+    assert_eq!(std::fs::read_to_string(dir.join("credentials/users.txt")).unwrap(), users);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn a_role_that_dies_stops_the_others_and_up_fails_naming_it() {
     let (dir, _) = test_profile("dies");
@@ -230,6 +336,14 @@ fn from_root(path: &Path) -> PathBuf {
 
 #[test]
 fn every_shipped_profile_parses_and_its_tomls_point_at_its_json5() {
+    // `local` reads its Zenoh files from its (git-ignored) credentials/: generate them from its templates.
+    let local_credentials = tempfile::tempdir().unwrap();
+    let templates = falcon_deploy::credentials::Templates::from_profile(&profiles().join("local")).unwrap();
+    falcon_deploy::credentials::write(local_credentials.path(), &templates, false).unwrap();
+    let locate = |file: &Path| match file.strip_prefix("deploy/profiles/local/credentials") {
+        Ok(rest) => local_credentials.path().join(rest),
+        Err(_) => from_root(file),
+    };
     let mut json5 = 0;
     let mut tomls = 0;
     for profile in ["local", "workstation-robot"] {
@@ -245,19 +359,31 @@ fn every_shipped_profile_parses_and_its_tomls_point_at_its_json5() {
                     let mut config = FalconConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
                     let file = config.zenoh.config_file.clone().expect("every profile toml names its json5");
                     assert!(file.starts_with(format!("deploy/profiles/{profile}")), "{}: {file:?}", path.display());
-                    config.zenoh.config_file = Some(from_root(&file));
-                    let zenoh = falcon_common::transport::zenoh_config(&config.zenoh)
-                        .unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
-                    // The toml's mode wins over the json5's; they must agree so the json5 stands alone too.
-                    let json5_mode = zenoh::Config::from_file(from_root(&file)).unwrap().get_json("mode").unwrap();
-                    let mode = match config.zenoh.mode {
-                        ZenohMode::Router => "\"router\"",
-                        ZenohMode::Client => "\"client\"",
-                        ZenohMode::Peer => "\"peer\"",
-                    };
-                    assert_eq!(json5_mode, mode, "{}", path.display());
-                    assert_eq!(zenoh.get_json("mode").unwrap(), mode);
                     let is_router = path.file_name().unwrap() == "router.toml";
+                    // The router's node runs as `tool`; every program role must find its own file.
+                    let programs = falcon_deploy::certs::program_roles();
+                    let roles: &[Role] = if is_router { &[Role::Tool] } else { &programs };
+                    config.zenoh.config_file = Some(locate(&file));
+                    for &role in roles {
+                        let own_file = falcon_common::transport::config_file_for(&config.zenoh, role).unwrap();
+                        let zenoh = falcon_common::transport::zenoh_config_for(&config.zenoh, role)
+                            .unwrap_or_else(|e| panic!("{} as {role}: {e:#}", path.display()));
+                        // The toml's mode wins over the json5's; they must agree so the json5 stands alone too.
+                        let json5_mode = zenoh::Config::from_file(&own_file).unwrap().get_json("mode").unwrap();
+                        let mode = match config.zenoh.mode {
+                            ZenohMode::Router => "\"router\"",
+                            ZenohMode::Client => "\"client\"",
+                            ZenohMode::Peer => "\"peer\"",
+                        };
+                        assert_eq!(json5_mode, mode, "{}", path.display());
+                        assert_eq!(zenoh.get_json("mode").unwrap(), mode);
+                        if profile == "local" {
+                            // One machine: every role authenticates as itself (the router checks the dictionary).
+                            let auth = zenoh.get_json("transport/auth/usrpwd").unwrap();
+                            let expected = if is_router { "dictionary_file".to_string() } else { format!("\"{role}\"") };
+                            assert!(auth.contains(&expected), "{} as {role}: {auth}", path.display());
+                        }
+                    }
                     assert_eq!(is_router, config.zenoh.mode == ZenohMode::Router, "{}", path.display());
                     tomls += 1;
                 }
