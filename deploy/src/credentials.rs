@@ -63,7 +63,8 @@ pub struct Templates {
 impl Templates {
     /// The `local` profile's templates, built into the binary.
     pub fn local() -> Templates {
-        let parse = |name: &str, text: &str| -> Value { json5::from_str(text).unwrap_or_else(|e| panic!("{name}: {e}")) };
+        let parse =
+            |name: &str, text: &str| -> Value { json5::from_str(text).unwrap_or_else(|e| panic!("{name}: {e}")) };
         Templates {
             router: parse("profiles/local/router.json5", LOCAL_ROUTER_TEMPLATE),
             client: parse("profiles/local/client.json5", LOCAL_CLIENT_TEMPLATE),
@@ -193,7 +194,10 @@ pub fn run(args: &CredentialsArgs) -> anyhow::Result<()> {
     let profile = crate::up::profile_dir(&args.profile)?;
     let written = write(&profile_credentials(&profile), &Templates::from_profile(&profile)?, args.renew)?;
     let what = if written.new_passwords { "new passwords" } else { "the existing passwords" };
-    println!("per-role Zenoh credentials ({what}) in {}: {USERS_FILE}, {ROUTER_FILE}, ROLE.json5", written.dir.display());
+    println!(
+        "per-role Zenoh credentials ({what}) in {}: {USERS_FILE}, {ROUTER_FILE}, ROLE.json5",
+        written.dir.display()
+    );
     Ok(())
 }
 

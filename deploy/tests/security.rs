@@ -329,7 +329,9 @@ fn arm_and_base_sides_are_isolated(lab: &Lab) {
         watched.iter().map(|(_, key, publisher, ..)| (*publisher, key.clone(), b"side data".as_slice())).collect();
     let arrived = keep_putting(&puts, || {
         watched.iter().all(|w| w.6.total() >= ENOUGH)
-            && [&sim_hears_base, &base_hears_state, &sim_hears_arm, &arm_hears_state].iter().all(|i| i.total() >= ENOUGH)
+            && [&sim_hears_base, &base_hears_state, &sim_hears_arm, &arm_hears_state]
+                .iter()
+                .all(|i| i.total() >= ENOUGH)
     });
     let counts: Vec<String> = watched.iter().map(|w| format!("{} {}", w.1, w.6.total())).collect();
     assert!(arrived, "legitimate readers did not get the traffic ({:?}): {}", lab.flavour, counts.join(", "));

@@ -380,7 +380,8 @@ fn every_shipped_profile_parses_and_its_tomls_point_at_its_json5() {
                         if profile == "local" {
                             // One machine: every role authenticates as itself (the router checks the dictionary).
                             let auth = zenoh.get_json("transport/auth/usrpwd").unwrap();
-                            let expected = if is_router { "dictionary_file".to_string() } else { format!("\"{role}\"") };
+                            let expected =
+                                if is_router { "dictionary_file".to_string() } else { format!("\"{role}\"") };
                             assert!(auth.contains(&expected), "{} as {role}: {auth}", path.display());
                         }
                     }
