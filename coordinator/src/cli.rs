@@ -65,12 +65,12 @@ fn start(args: Args) -> anyhow::Result<()> {
 pub fn load_encoder(path: Option<PathBuf>) -> anyhow::Result<Box<dyn LatentEncoder>> {
     match path {
         None => anyhow::bail!(
-            "no coordinator model: pass --model DIR or set coordinator.model; checkpoints are written by \
-             `falcon train --task t1` (joint training with the CLIP adapter)"
+            "no coordinator model: pass --model DIR or set coordinator.model; this build has no coordinator \
+             training command and no runtime that loads one yet (only `falcon train-policy`, for the agents)"
         ),
         Some(path) => anyhow::bail!(
-            "cannot load coordinator model {}: this build has no CLIP coordinator runtime yet (the coordinator \
-             issue provides it, together with `falcon train`)",
+            "cannot load coordinator model {}: this build has no CLIP coordinator runtime yet, and no command \
+             that trains a coordinator model",
             path.display()
         ),
     }

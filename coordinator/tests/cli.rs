@@ -22,10 +22,12 @@ fn print_config_applies_command_line_overrides() {
 }
 
 #[test]
-fn refuses_to_start_without_a_model_and_names_the_command_that_makes_one() {
+fn refuses_to_start_without_a_model_and_says_no_command_makes_one_yet() {
     let (code, _, stderr) = run(&[]);
     assert_eq!(code, 2);
-    assert!(stderr.contains("no coordinator model") && stderr.contains("falcon train --task"), "{stderr}");
+    assert!(stderr.contains("no coordinator model") && stderr.contains("no coordinator training command"), "{stderr}");
+    // Only commands that exist are named (`falcon train` does not; `falcon train-policy` trains the agents).
+    assert!(!stderr.contains("`falcon train`") && !stderr.contains("falcon train --"), "{stderr}");
 }
 
 #[test]

@@ -1,7 +1,7 @@
 //! Base motion. The paper's base is a velocity- and pose-controllable platform behind an RL low-level
 //! controller, driven open loop; here [`TrackingBase`] models that controller's tracking: first-order lag,
-//! per-episode velocity scale and bias errors, noise, heading drift and command limits. The legged mode (rapier
-//! + the LLC) implements the same [`BaseDynamics`] trait.
+//! per-episode velocity scale and bias errors, noise, heading drift and command limits. It is the only
+//! [`BaseDynamics`]: there is no physics-based (legged) base simulation.
 
 use rand::rngs::StdRng;
 use rand::Rng;

@@ -28,7 +28,7 @@ struct Args {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Write each camera's view of an episode's start (and after `--seconds` of the experts) as PNG.
+    /// Write each camera's view of an episode's start as PNG.
     Cameras {
         #[arg(long, default_value = "t1")]
         task: String,

@@ -1,5 +1,5 @@
 //! What the fault and soak tests need beyond the harness: an in-test sensor source whose streams can be paused
-//! and whose clock can jump, a flood of hostile payloads at full speed, `/proc` sampling of a child's memory
+//! and whose clock can jump, a flood of hostile payloads at full speed in a fixed schedule, `/proc` sampling of a child's memory
 //! and CPU, extra observer logs, and the command lines of the simulator and the recorder.
 
 use std::collections::BTreeSet;
@@ -8,12 +8,12 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use falcon_common::codec::SCHEMA_VERSION;
+use falcon_common::codec::{DropReason, MessageKind, HEADER_LEN, SCHEMA_VERSION};
 use falcon_common::config::{FalconConfig, ZenohMode};
 use falcon_common::msg::{ArmState, BaseState, Camera, CameraFrame, ClockTick, CommandSource, Latent};
 use falcon_common::transport::Node;
 use falcon_common::{Clock, Role, WireMessage};
-use rand::{Rng, SeedableRng};
+use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
 use crate::harness::{first_after, wait_for, Cluster, Proc};
@@ -212,76 +212,232 @@ fn publish_loop(node: &Node, options: &SourceOptions, knobs: &Knobs) -> anyhow::
 // ---------------------------------------------------------------------------------------------------------
 // Flood
 
-/// What a flood sent.
+/// The classes a receiver counts refused payloads under, in the order of its introspection counters after
+/// `received`.
+pub const DROP_CLASSES: [DropReason; 4] = [DropReason::Oversized, DropReason::Malformed, DropReason::Version, DropReason::Invalid];
+
+/// Camera-sized oversized blobs (8 MiB) go out on every this many rounds only, so loopback carries the rest at
+/// full speed too.
+pub const BIG_BLOB_EVERY: u64 = 50;
+
+/// What a flood sent: in total, and per key the payloads of each class of [`DROP_CLASSES`].
 #[derive(Debug, Clone, Default)]
 pub struct FloodStats {
     pub sent: u64,
     pub oversized: u64,
     pub bytes: u64,
     pub secs: f64,
+    pub per_key: std::collections::BTreeMap<String, [u64; 4]>,
 }
 
-/// One byte over the size limit of the message kind `key` carries, with a valid header: refused on length.
-fn oversized(c: &Cluster, key: &str) -> Vec<u8> {
-    use falcon_common::codec::MessageKind as K;
+/// One hostile payload and the class its receiver must count it under.
+#[derive(Debug, Clone)]
+pub struct Hostile {
+    pub name: &'static str,
+    pub bytes: Vec<u8>,
+    pub class: DropReason,
+}
+
+/// A float no valid sample holds elsewhere: its bytes are found and overwritten with NaN.
+const MARKER: f32 = 1234.5678;
+/// Text no valid sample holds elsewhere: its first byte is overwritten with a control character.
+const MARKER_TEXT: &str = "MARKER-TEXT";
+
+/// `msg` encoded with the one occurrence of `marker` (after the header) replaced by `bad`: a payload that
+/// decodes but fails validation.
+fn with_bad_value<T: WireMessage>(msg: &T, marker: &[u8], bad: &[u8]) -> Vec<u8> {
+    let mut bytes = falcon_common::encode(msg).expect("the flood's samples are valid");
+    let at: Vec<usize> =
+        (HEADER_LEN..=bytes.len() - marker.len()).filter(|&i| bytes[i..i + marker.len()] == *marker).collect();
+    assert_eq!(at.len(), 1, "{:?}: the marker {marker:?} must occur once in the encoding, found at {at:?}", T::KIND);
+    bytes[at[0]..at[0] + marker.len()].copy_from_slice(bad);
+    bytes
+}
+
+fn nan_for_marker<T: WireMessage>(msg: &T) -> Vec<u8> {
+    with_bad_value(msg, &MARKER.to_le_bytes(), &f32::NAN.to_le_bytes())
+}
+
+fn control_char_for_marker<T: WireMessage>(msg: &T) -> Vec<u8> {
+    with_bad_value(msg, &MARKER_TEXT.as_bytes()[..1], b"\x07")
+}
+
+/// A valid encoded message of `kind`, and one that decodes but is refused by validation (none for the clock,
+/// whose every value is valid).
+fn valid_and_invalid(kind: MessageKind) -> (Vec<u8>, Option<Vec<u8>>) {
     use falcon_common::msg::*;
-    let keys = c.observer.node.keys();
-    let kind = keys.kind_of(key).unwrap_or(K::Latent);
-    let max = match kind {
-        K::Latent => Latent::MAX_BYTES,
-        K::CameraFrame => CameraFrame::MAX_BYTES,
-        K::ArmState => ArmState::MAX_BYTES,
-        K::BaseState => BaseState::MAX_BYTES,
-        K::BaseCommand => BaseCommand::MAX_BYTES,
-        K::ArmTarget => ArmTarget::MAX_BYTES,
-        K::ArmJointCommand => ArmJointCommand::MAX_BYTES,
-        K::LegJointCommand => LegJointCommand::MAX_BYTES,
-        K::EStop => EStop::MAX_BYTES,
-        K::Episode => EpisodeControl::MAX_BYTES,
-        K::Clock => ClockTick::MAX_BYTES,
-    };
-    let mut b = vec![0x5A; max + 1];
-    b[..2].copy_from_slice(b"FZ");
-    b[2..4].copy_from_slice(&SCHEMA_VERSION.to_le_bytes());
-    b[4] = kind as u8;
-    b
+    fn enc<T: WireMessage>(m: &T) -> Vec<u8> {
+        falcon_common::encode(m).expect("the flood's samples are valid")
+    }
+    let pose = Pose { position: [MARKER, 0.0, 0.2], orientation: [0.0, 0.0, 0.0, 1.0] };
+    match kind {
+        MessageKind::Latent => {
+            let mut z = rig::latent(1, 1);
+            z.h[0] = MARKER;
+            (enc(&z), Some(nan_for_marker(&z)))
+        }
+        MessageKind::CameraFrame => {
+            // 200 x 1: the width is the only byte 200 in the encoding; width 0 is refused.
+            let f = CameraFrame { camera: Camera::Wrist, seq: 1, stamp_ns: 1, width: 200, height: 1, rgb8: vec![7; 600] };
+            (enc(&f), Some(with_bad_value(&f, &[200], &[0])))
+        }
+        MessageKind::ArmState => {
+            let s = ArmState { gripper: MARKER, ..rig::arm_state(1, 1) };
+            (enc(&s), Some(nan_for_marker(&s)))
+        }
+        MessageKind::BaseState => {
+            let s = BaseState { height: MARKER, ..rig::base_state(1, 1) };
+            (enc(&s), Some(nan_for_marker(&s)))
+        }
+        MessageKind::BaseCommand => {
+            let c = BaseCommand {
+                seq: 1,
+                stamp_ns: 1,
+                source: CommandSource::Policy,
+                vx: MARKER,
+                vy: 0.0,
+                wz: 0.0,
+                pitch: 0.0,
+                height: 0.3,
+            };
+            (enc(&c), Some(nan_for_marker(&c)))
+        }
+        MessageKind::ArmTarget => {
+            let t = ArmTarget { seq: 1, stamp_ns: 1, source: CommandSource::Policy, pose, gripper: 0.0 };
+            (enc(&t), Some(nan_for_marker(&t)))
+        }
+        MessageKind::ArmJointCommand => {
+            let c = ArmJointCommand { seq: 1, stamp_ns: 1, positions: [0.0; ARM_JOINTS], gripper: MARKER };
+            (enc(&c), Some(nan_for_marker(&c)))
+        }
+        MessageKind::LegJointCommand => {
+            let c = LegJointCommand { seq: 1, stamp_ns: 1, positions: [0.0; LEG_JOINTS], kp: MARKER, kd: 1.0 };
+            (enc(&c), Some(nan_for_marker(&c)))
+        }
+        MessageKind::EStop => {
+            let e = EStop { stamp_ns: 1, engaged: false, source: MARKER_TEXT.into(), reason: "flood".into() };
+            (enc(&e), Some(control_char_for_marker(&e)))
+        }
+        MessageKind::Episode => {
+            let e = EpisodeControl::Stop { episode_id: 1, reason: MARKER_TEXT.into() };
+            (enc(&e), Some(control_char_for_marker(&e)))
+        }
+        MessageKind::Clock => (enc(&ClockTick { sim_time_ns: 1, step: 1 }), None),
+    }
 }
 
-/// Publishes oversized and malformed payloads on every key in `keys`, back to back with no pause, for
-/// `duration`. Camera-sized blobs (8 MiB) go out every 250 ms per key, so loopback carries the rest at full speed too.
-pub fn flood(c: &Cluster, keys: &[String], duration: Duration, seed: u64) -> anyhow::Result<FloodStats> {
+/// The largest payload a receiver of `kind` accepts.
+fn max_bytes(kind: MessageKind) -> usize {
+    use falcon_common::msg::*;
+    match kind {
+        MessageKind::Latent => Latent::MAX_BYTES,
+        MessageKind::CameraFrame => CameraFrame::MAX_BYTES,
+        MessageKind::ArmState => ArmState::MAX_BYTES,
+        MessageKind::BaseState => BaseState::MAX_BYTES,
+        MessageKind::BaseCommand => BaseCommand::MAX_BYTES,
+        MessageKind::ArmTarget => ArmTarget::MAX_BYTES,
+        MessageKind::ArmJointCommand => ArmJointCommand::MAX_BYTES,
+        MessageKind::LegJointCommand => LegJointCommand::MAX_BYTES,
+        MessageKind::EStop => EStop::MAX_BYTES,
+        MessageKind::Episode => EpisodeControl::MAX_BYTES,
+        MessageKind::Clock => ClockTick::MAX_BYTES,
+    }
+}
+
+/// What a receiver of `kind` makes of `bytes`: `None` when it accepts them.
+fn drop_reason(kind: MessageKind, bytes: &[u8]) -> Option<DropReason> {
+    use falcon_common::codec::decode;
+    use falcon_common::msg::*;
+    let result = match kind {
+        MessageKind::Latent => decode::<Latent>(bytes).map(drop),
+        MessageKind::CameraFrame => decode::<CameraFrame>(bytes).map(drop),
+        MessageKind::ArmState => decode::<ArmState>(bytes).map(drop),
+        MessageKind::BaseState => decode::<BaseState>(bytes).map(drop),
+        MessageKind::BaseCommand => decode::<BaseCommand>(bytes).map(drop),
+        MessageKind::ArmTarget => decode::<ArmTarget>(bytes).map(drop),
+        MessageKind::ArmJointCommand => decode::<ArmJointCommand>(bytes).map(drop),
+        MessageKind::LegJointCommand => decode::<LegJointCommand>(bytes).map(drop),
+        MessageKind::EStop => decode::<EStop>(bytes).map(drop),
+        MessageKind::Episode => decode::<EpisodeControl>(bytes).map(drop),
+        MessageKind::Clock => decode::<ClockTick>(bytes).map(drop),
+    };
+    result.err().map(|e| e.drop_reason())
+}
+
+/// Every hostile payload a key carrying `kind` gets each round, in a fixed order: one byte oversized, bad magic,
+/// a header cut short, a body cut short, trailing bytes, another kind's header, the next schema version, and a
+/// value that fails validation. Each is checked against the real decoder here, so the class a receiver must
+/// count it under is known, not assumed.
+pub fn hostile_payloads(kind: MessageKind) -> Vec<Hostile> {
+    let (valid, invalid) = valid_and_invalid(kind);
+    let edit = |f: &dyn Fn(&mut Vec<u8>)| {
+        let mut b = valid.clone();
+        f(&mut b);
+        b
+    };
+    let mut oversized = vec![0x5A; max_bytes(kind) + 1];
+    oversized[..HEADER_LEN].copy_from_slice(&valid[..HEADER_LEN]);
+    let other_kind = if kind == MessageKind::Latent { MessageKind::CameraFrame } else { MessageKind::Latent };
+    let mut payloads = vec![
+        Hostile { name: "oversized", bytes: oversized, class: DropReason::Oversized },
+        Hostile { name: "bad magic", bytes: edit(&|b| b[..2].copy_from_slice(b"XX")), class: DropReason::Malformed },
+        Hostile { name: "short header", bytes: valid[..HEADER_LEN - 2].to_vec(), class: DropReason::Malformed },
+        Hostile { name: "short body", bytes: valid[..valid.len() - 1].to_vec(), class: DropReason::Malformed },
+        Hostile { name: "trailing bytes", bytes: edit(&|b| b.extend_from_slice(&[0, 1, 2])), class: DropReason::Malformed },
+        Hostile { name: "wrong kind", bytes: edit(&|b| b[4] = other_kind as u8), class: DropReason::Malformed },
+        Hostile {
+            name: "wrong version",
+            bytes: edit(&|b| b[2..4].copy_from_slice(&(SCHEMA_VERSION + 1).to_le_bytes())),
+            class: DropReason::Version,
+        },
+    ];
+    if let Some(bytes) = invalid {
+        payloads.push(Hostile { name: "invalid value", bytes, class: DropReason::Invalid });
+    }
+    assert_eq!(drop_reason(kind, &valid), None, "{kind:?}: the flood's valid sample is refused");
+    for p in &payloads {
+        let got = drop_reason(kind, &p.bytes);
+        assert_eq!(got, Some(p.class), "{kind:?} payload `{}` is counted as {got:?}, not {:?}", p.name, p.class);
+    }
+    payloads
+}
+
+/// Publishes every payload of [`hostile_payloads`] on every key in `keys`, `rounds` times, back to back with no
+/// pause (camera-sized oversized blobs on every [`BIG_BLOB_EVERY`]-th round, the first included). The
+/// publishers block rather than drop when the link is full, so every payload reaches every subscriber however
+/// fast the machine is: each key gets exactly the counts in [`FloodStats::per_key`].
+pub fn flood(c: &Cluster, keys: &[String], rounds: u64) -> anyhow::Result<FloodStats> {
     let node = client_node(c);
-    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-    let valid = falcon_common::encode(&rig::latent(1, 1))?;
+    let mut stats = FloodStats::default();
     let targets = keys
         .iter()
         .map(|k| {
-            let p = node.session().declare_publisher(k.clone()).wait().map_err(|e| anyhow::anyhow!("{k}: {e}"))?;
-            Ok((p, oversized(c, k)))
+            let kind =
+                c.observer.node.keys().kind_of(k).ok_or_else(|| anyhow::anyhow!("{k}: no message kind for this key"))?;
+            let publisher = node
+                .session()
+                .declare_publisher(k.clone())
+                .congestion_control(CongestionControl::Block)
+                .wait()
+                .map_err(|e| anyhow::anyhow!("{k}: {e}"))?;
+            stats.per_key.insert(k.clone(), [0; 4]);
+            Ok((k, publisher, hostile_payloads(kind)))
         })
         .collect::<anyhow::Result<Vec<_>>>()?;
-    let mut stats = FloodStats::default();
     let start = Instant::now();
-    let mut next_big = start;
-    while start.elapsed() < duration {
-        let big_due = Instant::now() >= next_big;
-        if big_due {
-            next_big += Duration::from_millis(250);
-        }
-        for (publisher, big) in &targets {
-            if big.len() < (1 << 20) || big_due {
-                publisher.put(big.clone()).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
+    for round in 0..rounds {
+        for (key, publisher, payloads) in &targets {
+            for p in payloads {
+                if p.bytes.len() > (1 << 20) && round % BIG_BLOB_EVERY != 0 {
+                    continue;
+                }
+                publisher.put(p.bytes.clone()).wait().map_err(|e| anyhow::anyhow!("{key}: {e}"))?;
                 stats.sent += 1;
-                stats.oversized += 1;
-                stats.bytes += big.len() as u64;
+                stats.bytes += p.bytes.len() as u64;
+                stats.oversized += u64::from(p.class == DropReason::Oversized);
+                let class = DROP_CLASSES.iter().position(|c| *c == p.class).expect("a drop class");
+                stats.per_key.get_mut(*key).expect("declared above")[class] += 1;
             }
-            let mut bad = rig::garbage(&mut rng, &valid);
-            if bad.len() > (1 << 20) {
-                bad.truncate(rng.random_range(0..64));
-            }
-            stats.bytes += bad.len() as u64;
-            publisher.put(bad).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
-            stats.sent += 1;
         }
     }
     stats.secs = start.elapsed().as_secs_f64();

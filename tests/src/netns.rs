@@ -5,7 +5,8 @@
 //! namespace, its interfaces or its routes (each veth is created directly between two lab namespaces). Names
 //! carry the test process's pid and a per-process counter, so parallel tests and parallel runs never collide,
 //! and labs left behind by a killed test run (whose pid is gone) are swept on the next start. Dropping the lab
-//! deletes its veths and namespaces, also when the test panics.
+//! deletes its veths and namespaces, also when the test panics. [`lab_or_skip`] is how a test gets one: it
+//! skips loudly where namespaces cannot be created, and fails instead under `CI=true`.
 
 use std::fs::File;
 use std::net::Ipv4Addr;
@@ -131,6 +132,27 @@ impl Drop for Lab {
             if let Err(e) = ip(&["netns", "del", &ns]) {
                 eprintln!("netns cleanup: {e}");
             }
+        }
+    }
+}
+
+/// Whether the tests run under CI (`CI=true`, as GitHub Actions and most CI services set it), where a test
+/// that cannot run its precondition must fail instead of passing.
+pub fn under_ci() -> bool {
+    std::env::var("CI").is_ok_and(|v| v.eq_ignore_ascii_case("true") || v == "1")
+}
+
+/// A new lab for `test`, or `None` after a loud SKIPPED line where namespaces cannot be created. Under
+/// `CI=true` that is a failure: a multi-host test that silently passes without running proves nothing.
+pub fn lab_or_skip(test: &str) -> Option<Lab> {
+    match Lab::new() {
+        Ok(lab) => Some(lab),
+        Err(reason) => {
+            let why = format!("network namespaces are not available here ({reason}); run as root with iproute2");
+            assert!(!under_ci(), "{test}: {why}. CI=true, so this fails instead of skipping");
+            let rule = "!".repeat(100);
+            eprintln!("{rule}\nSKIPPED {test}: {why}\n{rule}");
+            None
         }
     }
 }

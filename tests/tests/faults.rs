@@ -1,6 +1,6 @@
 //! Fault injection on the running system, each with the safe behaviour asserted (issue #5, item 4): a killed
 //! coordinator, an agent killed mid-episode under the simulator, stalled head and body cameras, senders whose
-//! clocks jump, a full-speed flood of hostile payloads, and a recorder killed mid-episode.
+//! clocks jump, a full-speed flood of hostile payloads in a fixed schedule, and a recorder killed mid-episode.
 //!
 //! multiprocess.rs already covers latent loss from the rig, a killed agent with the rig, garbage at 100 Hz, a
 //! stalled wrist camera and SIGTERM; these go further (the simulator, introspection state, recovery, timing).
@@ -217,6 +217,10 @@ fn a_simulated_clock_that_jumps_forward_or_rewinds_neither_freezes_the_agents_no
     jump_then_check_safety(&c, &src, &[30, -60], true);
 }
 
+/// Rounds of the flood: every key gets each hostile payload this many times (the camera-sized blob on every
+/// `BIG_BLOB_EVERY`-th round), whatever the machine's speed.
+const FLOOD_ROUNDS: u64 = 150;
+
 #[test]
 fn a_full_speed_flood_of_oversized_and_malformed_payloads_is_counted_with_bounded_memory() {
     let mut c = Cluster::new("flood");
@@ -236,7 +240,7 @@ fn a_full_speed_flood_of_oversized_and_malformed_payloads_is_counted_with_bounde
         let keys = keys.clone();
         let c = &c;
         std::thread::scope(|s| {
-            let flooder = s.spawn(move || flood(c, &keys, Duration::from_secs(5), 11));
+            let flooder = s.spawn(move || flood(c, &keys, FLOOD_ROUNDS));
             // Peak memory while it runs.
             let mut peak: Vec<f64> = before.iter().map(|p| p.rss_mb).collect();
             while !flooder.is_finished() {
@@ -269,14 +273,32 @@ fn a_full_speed_flood_of_oversized_and_malformed_payloads_is_counted_with_bounde
         assert!(peak[i] < before[i].rss_mb + 100.0, "{role} grew {:.1} MB", peak[i] - before[i].rss_mb);
     }
 
+    // Every payload was sent without loss (blocking publishers), so each receiver counts exactly the flood's
+    // schedule for each of its keys, class by class; waiting only covers delivery still in flight.
+    let delta = |now: &[u64; 5], then: &[u64; 5]| -> [u64; 4] { std::array::from_fn(|i| now[i + 1] - then[i + 1]) };
     for (role, earlier) in roles.iter().zip(&reports) {
-        let report = wait_for(Duration::from_secs(5), || c.observer.report(*role)).expect("still answering");
-        for key in &report.subscriptions {
-            let (now, then) = (report.counters[key], earlier.counters[key]);
-            let dropped = |k: [u64; 5]| k[1] + k[2] + k[3] + k[4];
-            assert!(now[1] > then[1], "{role} {key}: no oversized payload counted: {then:?} -> {now:?}");
-            assert!(dropped(now) - dropped(then) > 100, "{role} {key}: drops {then:?} -> {now:?}");
-            assert!(now[0] >= dropped(now), "{role} {key}: {now:?}");
+        let counted = |report: &falcon_common::transport::Introspection| -> Vec<(String, [u64; 4], [u64; 4])> {
+            report
+                .subscriptions
+                .iter()
+                .map(|key| (key.clone(), delta(&report.counters[key], &earlier.counters[key]), stats.per_key[key]))
+                .collect()
+        };
+        let settled = wait_for(Duration::from_secs(30), || {
+            c.observer.report(*role).filter(|r| counted(r).iter().all(|(_, got, sent)| got >= sent))
+        });
+        let report = settled.or_else(|| c.observer.report(*role)).unwrap_or_else(|| panic!("{role} stopped answering"));
+        for (key, got, sent) in counted(&report) {
+            // Every class on every key (a clock tick has no invalid value).
+            let clock = key == c.observer.node.keys().clock();
+            let covered = sent.iter().enumerate().all(|(i, &n)| n >= FLOOD_ROUNDS / BIG_BLOB_EVERY || (i == 3 && clock));
+            assert!(covered, "{key}: a class of payload left out of the schedule: {sent:?}");
+            assert_eq!(
+                got, sent,
+                "{role} {key}: refused payloads counted (oversized, malformed, version, invalid) differ from those sent"
+            );
+            let (now, then) = (report.counters[&key], earlier.counters[&key]);
+            assert!(now[0] - then[0] >= sent.iter().sum::<u64>(), "{role} {key}: received {then:?} -> {now:?}");
         }
     }
     for p in [&mut coord, &mut arm, &mut base] {

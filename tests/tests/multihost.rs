@@ -12,7 +12,8 @@
 //! The test's observer is a Zenoh client in the test process whose socket is opened inside the base agent's
 //! namespace, so what it receives crossed the same links as what the base agent receives.
 //!
-//! Skips (and passes) with a message where namespaces cannot be created (not root, no `ip`, EPERM).
+//! Where namespaces cannot be created (not root, no `ip`, EPERM) each test prints a loud SKIPPED line and
+//! passes, except under `CI=true`, where it fails: CI must run it.
 
 use std::net::{SocketAddr, TcpStream};
 use std::path::{Path, PathBuf};
@@ -25,12 +26,17 @@ use falcon_common::msg::{ArmTarget, BaseCommand, CommandSource, Latent};
 use falcon_common::transport::{Node, Subscription};
 use falcon_common::{Clock, Role};
 use falcon_tests::harness::{binary, robot_name, spawn_logged, wait_for, Proc};
-use falcon_tests::netns::{in_netns, Lab, Link};
+use falcon_tests::netns::{in_netns, lab_or_skip, Lab, Link};
 use falcon_tests::relay::{Impairment, Relay, Side};
 
 const PORT: u16 = 7447;
 /// safety.latent_timeout_ms (the default) plus generous slack for a loaded two-core machine.
 const SAFE_STOP_BOUND: Duration = Duration::from_millis(300 + 700);
+/// The coordinator publishes z_t at 10 Hz (`rates.latent_hz`); docs/deployment.md claims it arrives at that
+/// rate over direct links and with 20 ms added delay.
+const MIN_LATENT_HZ: f64 = 9.5;
+/// Long enough for ~50 z_t: one late or missing message moves the rate by 2 %, not 10 %.
+const RATE_WINDOW_S: f64 = 5.0;
 
 type Log<T> = Arc<Mutex<Vec<(Instant, T)>>>;
 
@@ -38,12 +44,22 @@ fn profile(file: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/profiles/workstation-robot").join(file)
 }
 
-/// What the observer sees: the drivers' outputs and every z_t with its latency (receipt wall time - stamp).
+/// One z_t as the observer received it.
+#[derive(Debug, Clone, Copy)]
+struct Arrival {
+    seq: u64,
+    /// The coordinator's clock when it took the observation (the namespaces share one clock).
+    stamp_ns: u64,
+    /// Receipt wall time - stamp.
+    latency_ms: f64,
+}
+
+/// What the observer sees: the drivers' outputs and every z_t with its latency.
 struct Observer {
     node: Node,
     base: Log<BaseCommand>,
     arm: Log<ArmTarget>,
-    latency_ms: Log<f64>,
+    latents: Log<Arrival>,
     _subs: Vec<Subscription>,
 }
 
@@ -51,18 +67,18 @@ impl Observer {
     fn open(config: &FalconConfig) -> Observer {
         let node = Node::open(config, Role::Tool, Clock::Wall).expect("observer session");
         let keys = node.keys().clone();
-        let (base, arm, latency_ms): (Log<BaseCommand>, Log<ArmTarget>, Log<f64>) = Default::default();
-        let (b, a, l) = (base.clone(), arm.clone(), latency_ms.clone());
+        let (base, arm, latents): (Log<BaseCommand>, Log<ArmTarget>, Log<Arrival>) = Default::default();
+        let (b, a, l) = (base.clone(), arm.clone(), latents.clone());
         let subs = vec![
             node.subscribe(keys.base_cmd(), move |m: BaseCommand| b.lock().unwrap().push((Instant::now(), m))).unwrap(),
             node.subscribe(keys.arm_target(), move |m: ArmTarget| a.lock().unwrap().push((Instant::now(), m))).unwrap(),
             node.subscribe(keys.latent(), move |z: Latent| {
-                let ms = wall_ns().saturating_sub(z.stamp_ns) as f64 / 1e6;
-                l.lock().unwrap().push((Instant::now(), ms));
+                let latency_ms = wall_ns().saturating_sub(z.stamp_ns) as f64 / 1e6;
+                l.lock().unwrap().push((Instant::now(), Arrival { seq: z.seq, stamp_ns: z.stamp_ns, latency_ms }));
             })
             .unwrap(),
         ];
-        Observer { node, base, arm, latency_ms, _subs: subs }
+        Observer { node, base, arm, latents, _subs: subs }
     }
 
     fn base_driving(&self, since: Instant) -> bool {
@@ -87,14 +103,29 @@ impl Observer {
         wait_for(timeout, || (self.base_driving(since) && self.arm_driving(since)).then(Instant::now))
     }
 
-    /// z_t latency and rate in `[from, to)`.
+    /// Latency and rate of the z_t received in `[from, to)`. The rate is the count over the span of the
+    /// coordinator's own stamps on them, so it measures what the publisher produced and the links delivered,
+    /// not how much the receiving side got done in a window of its own time.
     fn latency(&self, from: Instant, to: Instant) -> Latency {
-        let mut ms: Vec<f64> =
-            self.latency_ms.lock().unwrap().iter().filter(|(t, _)| *t >= from && *t < to).map(|e| e.1).collect();
+        let got: Vec<Arrival> =
+            self.latents.lock().unwrap().iter().filter(|(t, _)| *t >= from && *t < to).map(|e| e.1).collect();
+        let mut ms: Vec<f64> = got.iter().map(|a| a.latency_ms).collect();
         ms.sort_by(f64::total_cmp);
         let pick = |q: f64| ms.get(((ms.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(f64::NAN);
-        let secs = (to - from).as_secs_f64();
-        Latency { n: ms.len(), hz: ms.len() as f64 / secs, p50: pick(0.5), p95: pick(0.95), max: pick(1.0) }
+        let span = |f: fn(&Arrival) -> u64| got.iter().map(f).min().zip(got.iter().map(f).max());
+        let (span_s, hz) = match span(|a| a.stamp_ns) {
+            Some((first, last)) if last > first => {
+                let s = (last - first) as f64 / 1e9;
+                (s, (got.len() - 1) as f64 / s)
+            }
+            _ => (0.0, f64::NAN),
+        };
+        // z_t the coordinator numbered in that span but that never arrived.
+        let mut seqs: Vec<u64> = got.iter().map(|a| a.seq).collect();
+        seqs.sort_unstable();
+        seqs.dedup();
+        let missing = span(|a| a.seq).map_or(0, |(first, last)| (last - first + 1) - seqs.len() as u64);
+        Latency { n: got.len(), span_s, hz, missing, p50: pick(0.5), p95: pick(0.95), max: pick(1.0) }
     }
 
     /// Safe-stop episodes (policy -> hold transitions) of each side and the base's driving share in a window.
@@ -108,9 +139,14 @@ impl Observer {
             s.windows(2).filter(|w| w[0] == CommandSource::Policy && w[1] == CommandSource::SafetyHold).count()
         };
         let driving = sources_base.iter().filter(|s| **s == CommandSource::Policy).count();
+        let holds = |s: &[CommandSource]| s.iter().filter(|s| **s == CommandSource::SafetyHold).count();
         Behaviour {
             base_safe_stops: stops(&sources_base),
             arm_safe_stops: stops(&sources_arm),
+            base_commands: sources_base.len(),
+            arm_commands: sources_arm.len(),
+            base_holds: holds(&sources_base),
+            arm_holds: holds(&sources_arm),
             base_driving_share: driving as f64 / sources_base.len().max(1) as f64,
         }
     }
@@ -125,7 +161,12 @@ impl Observer {
 #[derive(Debug)]
 struct Latency {
     n: usize,
+    /// Span of the coordinator's stamps on the z_t received, seconds.
+    span_s: f64,
+    /// Received z_t per second of that span.
     hz: f64,
+    /// Sequence numbers in that span that were not received.
+    missing: u64,
     p50: f64,
     p95: f64,
     max: f64,
@@ -135,8 +176,9 @@ impl std::fmt::Display for Latency {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "{} z_t at {:.1} Hz, latency p50 {:.2} ms, p95 {:.2} ms, max {:.2} ms",
-            self.n, self.hz, self.p50, self.p95, self.max
+            "{} z_t at {:.2} Hz over {:.2} s of the coordinator's clock ({} missing), latency p50 {:.2} ms, \
+             p95 {:.2} ms, max {:.2} ms",
+            self.n, self.hz, self.span_s, self.missing, self.p50, self.p95, self.max
         )
     }
 }
@@ -145,6 +187,11 @@ impl std::fmt::Display for Latency {
 struct Behaviour {
     base_safe_stops: usize,
     arm_safe_stops: usize,
+    /// Commands of each side in the window, and how many of them were safety holds.
+    base_commands: usize,
+    arm_commands: usize,
+    base_holds: usize,
+    arm_holds: usize,
     base_driving_share: f64,
 }
 
@@ -271,12 +318,8 @@ fn measure(d: &Deployment, secs: f64) -> (Latency, Behaviour, Option<f64>) {
 #[test]
 fn three_programs_on_separate_hosts_through_a_router_with_link_faults() {
     let started = Instant::now();
-    let lab = match Lab::new() {
-        Ok(lab) => lab,
-        Err(reason) => {
-            eprintln!("SKIPPED: network namespaces are not available here ({reason}); run as root with iproute2");
-            return;
-        }
+    let Some(lab) = lab_or_skip("three_programs_on_separate_hosts_through_a_router_with_link_faults") else {
+        return;
     };
     let mut d = deploy(lab);
     let obs = &d.observer;
@@ -288,9 +331,10 @@ fn three_programs_on_separate_hosts_through_a_router_with_link_faults() {
         let n = wait_for(Duration::from_secs(5), || obs.latent_updates(role).filter(|n| *n > 0));
         assert!(n.is_some(), "{role} reports no z_t received");
     }
-    let (direct, _, agent_hz) = measure(&d, 2.0);
+    let (direct, _, agent_hz) = measure(&d, RATE_WINDOW_S);
     eprintln!("[multihost] direct links: {direct}; base agent counts {:.1} Hz", agent_hz.unwrap_or(f64::NAN));
     assert!(direct.n > 0, "no z_t reached the base agent's namespace");
+    assert!(direct.hz >= MIN_LATENT_HZ && direct.missing == 0, "direct links: {direct}");
 
     // 2. The workstation's cable is pulled: both agents safe-stop within the z_t timeout, and drive again
     //    when it is plugged back (TCP retransmits; the Zenoh session survives a short outage).
@@ -313,7 +357,7 @@ fn three_programs_on_separate_hosts_through_a_router_with_link_faults() {
     // 3. 20 ms one-way delay on the workstation's link.
     d.coordinator_relay.set(Impairment::delay(Duration::from_millis(20)));
     std::thread::sleep(Duration::from_millis(300));
-    let (delayed, behaviour, agent_hz) = measure(&d, 3.0);
+    let (delayed, behaviour, agent_hz) = measure(&d, RATE_WINDOW_S);
     eprintln!(
         "[multihost] +20 ms delay: {delayed}; base agent counts {:.1} Hz; safe-stops base {} arm {}",
         agent_hz.unwrap_or(f64::NAN),
@@ -323,6 +367,13 @@ fn three_programs_on_separate_hosts_through_a_router_with_link_faults() {
     assert!(delayed.n > 0);
     // The relay is really in the coordinator's path (and nothing else is broken): latency includes the delay.
     assert!(delayed.p50 >= 20.0 && delayed.p50 < 1000.0, "{delayed}");
+    // docs/deployment.md: 20 ms costs neither rate nor safety.
+    assert!(delayed.hz >= MIN_LATENT_HZ && delayed.missing == 0, "+20 ms delay: {delayed}");
+    assert!(behaviour.base_commands > 0 && behaviour.arm_commands > 0, "no commands observed: {behaviour:?}");
+    assert!(
+        behaviour.base_holds == 0 && behaviour.arm_holds == 0,
+        "a safe-stop under +20 ms delay: {behaviour:?}; {delayed}"
+    );
 
     // 4. 5 % segment loss (plus the 20 ms): TCP delivers everything, late; report what the agents do.
     d.coordinator_relay.set(Impairment::lossy(0.05, Duration::from_millis(20)));
@@ -338,6 +389,8 @@ fn three_programs_on_separate_hosts_through_a_router_with_link_faults() {
         behaviour.base_driving_share * 100.0
     );
     assert!(retransmitted > 0, "the loss model never fired");
+    // TCP delivers every z_t, late: none of those the coordinator published in the window is missing.
+    assert!(lossy.n > 0 && lossy.missing == 0, "5% loss: {lossy}");
     for p in d.procs.iter_mut() {
         assert!(p.is_running(), "{} died on a lossy link:\n{}", p.name, p.log_tail());
     }
@@ -367,8 +420,11 @@ fn three_programs_on_separate_hosts_through_a_router_with_link_faults() {
 
 #[test]
 fn lab_namespaces_and_veths_are_gone_after_drop_even_on_panic() {
-    let outcome = std::panic::catch_unwind(|| -> Result<(), String> {
-        let mut lab = Lab::new()?;
+    let Some(lab) = lab_or_skip("lab_namespaces_and_veths_are_gone_after_drop_even_on_panic") else {
+        return;
+    };
+    let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || {
+        let mut lab: Lab = lab;
         let a = lab.namespace("a").unwrap();
         let b = lab.namespace("b").unwrap();
         let link = lab.link(&a, &b, 9).unwrap();
@@ -378,13 +434,9 @@ fn lab_namespaces_and_veths_are_gone_after_drop_even_on_panic() {
         in_netns(&a, || TcpStream::connect_timeout(&addr, Duration::from_secs(2))).unwrap().expect("across the veth");
         // Unwind out of the lab (without the panic hook's noise), carrying the names to check.
         std::panic::resume_unwind(Box::new((lab.namespaces().to_vec(), link)))
-    });
+    }));
     let (namespaces, link) = match outcome {
-        Ok(Err(reason)) => {
-            eprintln!("SKIPPED: network namespaces are not available here ({reason})");
-            return;
-        }
-        Ok(Ok(())) => unreachable!("the closure always unwinds"),
+        Ok(()) => unreachable!("the closure always unwinds"),
         Err(payload) => *payload.downcast::<(Vec<String>, Link)>().expect("the test's own unwind"),
     };
     let run = |args: &[&str]| String::from_utf8(std::process::Command::new("ip").args(args).output().unwrap().stdout);

@@ -1,4 +1,4 @@
-//! Training data from recorded episodes (MCAP files of `falcon record` or `falcon-sim collect`).
+//! Training data from recorded episodes (MCAP files of `falcon record` or `falcon collect`).
 //!
 //! [`Dataset::load`] reads every `.mcap` file of the given directories (and the files given), aligns the side's
 //! streams at the policy rate ([`align`]), turns the messages into the side's spaces ([`spaces`]), splits the
