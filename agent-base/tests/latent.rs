@@ -35,7 +35,7 @@ fn frame(camera: Camera) -> CameraFrame {
     CameraFrame { camera, seq: 0, stamp_ns: 0, width: 4, height: 4, rgb8: vec![0; 48] }
 }
 
-fn perception(now: u64, latent: bool) -> Perception<BaseState> {
+fn perception(now: u64, with_latent: bool) -> Perception<BaseState> {
     let state = BaseState {
         seq: 0,
         stamp_ns: now,
@@ -59,7 +59,7 @@ fn perception(now: u64, latent: bool) -> Perception<BaseState> {
     Perception {
         state: Some(Received::now(state, now)),
         cameras: [Camera::Head, Camera::Body].iter().map(|&c| (c, Some(Received::now(frame(c), now)))).collect(),
-        latent: latent.then(|| Received::now(latent, now)),
+        latent: with_latent.then(|| Received::now(latent, now)),
         estop: false,
     }
 }
