@@ -24,7 +24,8 @@ pub trait LatentEncoder: Send {
     fn name(&self) -> String;
     /// Content hash of the coordinator checkpoint, carried in every `z_t`.
     fn model_hash(&self) -> String;
-    /// Task this encoder was built for (its instruction and phase prompts).
+    /// Id of the task this encoder was built for ([`falcon_tasks::Task`]: its instruction and the ongoing and
+    /// done prompts of its K phases, so `rho` has K entries).
     fn task_id(&self) -> String;
     fn encode(&mut self, obs: &CoordinatorObservation) -> anyhow::Result<LatentParts>;
 }

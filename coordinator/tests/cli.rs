@@ -38,3 +38,23 @@ fn unknown_config_field_is_refused_by_name() {
     assert_eq!(code, 2);
     assert!(stderr.contains("latent_timeout"), "{stderr}");
 }
+
+#[test]
+fn an_unknown_task_is_refused_before_the_model() {
+    let (code, _, stderr) = run(&["--task", "t9"]);
+    assert_eq!(code, 2);
+    assert!(stderr.contains("unknown task `t9`") && !stderr.contains("no coordinator model"), "{stderr}");
+}
+
+#[test]
+fn a_malformed_task_file_is_refused_naming_the_field_and_the_file() {
+    let dir = std::env::temp_dir().join(format!("falcon-coord-task-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("bad-task.toml");
+    let (_, _, text) = falcon_tasks::EMBEDDED[1];
+    std::fs::write(&path, text.replace("done = \"the drawer is fully closed\"", "done = \"\"")).unwrap();
+    let (code, _, stderr) = run(&["--task", path.to_str().unwrap()]);
+    assert_eq!(code, 2);
+    assert!(stderr.contains("bad-task.toml") && stderr.contains("phases[3].done"), "{stderr}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

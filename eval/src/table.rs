@@ -1,10 +1,11 @@
-//! Stage-wise success over a set of episodes (the paper's tables).
+//! Stage-wise success over a set of episodes (the paper's Table I): each stage is scored on its own (a later
+//! stage can succeed after an earlier one failed), so the rows need not decrease; task success is its own row.
 
 use std::fmt;
 
 use falcon_sim::episode::EpisodeReport;
 
-/// How many episodes reached each stage, and the task success.
+/// How many episodes succeeded at each stage, and the task success.
 #[derive(Debug, Clone)]
 pub struct StageTable {
     pub title: String,
@@ -25,7 +26,7 @@ impl StageTable {
         self.reports.len()
     }
 
-    /// Episodes whose stage `stage` succeeded.
+    /// Episodes whose stage `stage` succeeded (whatever the other stages did).
     pub fn reached(&self, stage: &str) -> usize {
         self.reports.iter().filter(|r| r.reached(stage)).count()
     }
@@ -34,7 +35,7 @@ impl StageTable {
         self.reports.iter().filter(|r| r.success).count()
     }
 
-    /// Fraction in [0, 1] of episodes that reached `stage`.
+    /// Fraction in [0, 1] of episodes whose stage `stage` succeeded.
     pub fn rate(&self, stage: &str) -> f64 {
         if self.reports.is_empty() {
             0.0
@@ -49,7 +50,7 @@ impl fmt::Display for StageTable {
         let n = self.reports.len();
         let pct = |k: usize| if n == 0 { 0.0 } else { 100.0 * k as f64 / n as f64 };
         writeln!(f, "{}: {n} episodes", self.title)?;
-        writeln!(f, "  {:<14} {:>9} {:>7}", "stage", "reached", "rate")?;
+        writeln!(f, "  {:<14} {:>9} {:>7}", "stage", "succeeded", "rate")?;
         for stage in &self.stages {
             let k = self.reached(stage);
             writeln!(f, "  {:<14} {:>9} {:>6.0}%", stage, format!("{k}/{n}"), pct(k))?;
@@ -67,5 +68,41 @@ impl fmt::Display for StageTable {
             writeln!(f, "  failed {count}x: {reason}")?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use falcon_common::msg::StageResult;
+
+    use super::*;
+
+    fn report(seed: u64, success: bool, stages: &[(&str, bool)]) -> EpisodeReport {
+        EpisodeReport {
+            task: "t2".into(),
+            region: "center".into(),
+            seed,
+            success,
+            reason: if success { "task done".into() } else { "time limit (60 s)".into() },
+            stages: stages.iter().map(|(s, ok)| StageResult { stage: s.to_string(), success: *ok, at_s: 1.0 }).collect(),
+            duration_s: 1.0,
+            ik_failures: 0,
+            tcp_at_end: [0.0; 3],
+            toy_at_end: [0.0; 3],
+        }
+    }
+
+    #[test]
+    fn later_stages_count_although_an_earlier_one_failed() {
+        let stages = ["Navigation", "Place Toy", "Close Drawer"];
+        let mut table = StageTable::new("t2 center", stages.iter().map(|s| s.to_string()).collect());
+        // The base stopped short, the arm still placed the toy and closed the drawer.
+        table.push(report(0, true, &[("Navigation", false), ("Place Toy", true), ("Close Drawer", true)]));
+        table.push(report(1, false, &[("Navigation", true), ("Place Toy", true), ("Close Drawer", false)]));
+        assert_eq!([table.reached(stages[0]), table.reached(stages[1]), table.reached(stages[2])], [1, 2, 1]);
+        assert_eq!(table.successes(), 1);
+        let text = table.to_string();
+        assert!(text.contains("Place Toy") && text.contains("2/2") && text.contains("100%"), "{text}");
+        assert!(text.contains("task success") && text.contains("failed 1x: time limit"), "{text}");
     }
 }

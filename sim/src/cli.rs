@@ -156,10 +156,14 @@ fn run(args: Args) -> anyhow::Result<()> {
             };
             let operators = Operators { base: profile(&tele_base)?, arm: profile(&tele_arm)?, base_perturbation: None };
             let mut successes = 0;
+            let mut succeeded = vec![0u64; def.stages().len()];
             for seed in 0..episodes {
                 let spec = EpisodeSpec { task: def.clone(), region: region.clone(), seed };
                 let r = run_with_operators(&spec, &config, operators, None)?;
                 successes += r.success as u64;
+                for (n, stage) in succeeded.iter_mut().zip(def.stages()) {
+                    *n += r.reached(stage.name()) as u64;
+                }
                 let stages: Vec<String> = r
                     .stages
                     .iter()
@@ -173,7 +177,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                     r.reason
                 );
             }
-            println!("{task} {region}: {successes}/{episodes} episodes succeeded");
+            print!("{}", stage_table(&format!("{task} {region}"), &def, &succeeded, successes, episodes));
             Ok(())
         }
         Command::Bench { task, region, episodes, image_size, no_record } => {
@@ -199,5 +203,33 @@ fn run(args: Args) -> anyhow::Result<()> {
             println!("colour key:\n{}", crate::picture::colour_key(&def));
             Ok(())
         }
+    }
+}
+
+/// Stage-wise successes (each stage scored on its own) and task success over `episodes` episodes.
+fn stage_table(title: &str, task: &TaskDef, succeeded: &[u64], successes: u64, episodes: u64) -> String {
+    let pct = |k: u64| if episodes == 0 { 0.0 } else { 100.0 * k as f64 / episodes as f64 };
+    let row = |name: &str, k: u64| format!("  {name:<14} {:>9} {:>6.0}%\n", format!("{k}/{episodes}"), pct(k));
+    let mut out = format!("{title}: {episodes} episodes\n  {:<14} {:>9} {:>7}\n", "stage", "succeeded", "rate");
+    for (stage, &k) in task.stages().iter().zip(succeeded) {
+        out += &row(stage.name(), k);
+    }
+    let needs: Vec<&str> = task.success_stages().iter().map(|s| s.name()).collect();
+    out += &row("task success", successes);
+    out += &format!("  (task success: {})\n", needs.join(" + "));
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_experts_table_counts_each_stage_and_the_task() {
+        let t2 = TaskDef::load("t2").unwrap();
+        let text = stage_table("t2 center", &t2, &[3, 4, 4], 4, 4);
+        assert!(text.contains("Navigation") && text.contains("3/4") && text.contains("75%"), "{text}");
+        assert!(text.contains("task success") && text.contains("Place Toy + Close Drawer"), "{text}");
+        assert_eq!(text.matches("4/4").count(), 3, "{text}");
     }
 }

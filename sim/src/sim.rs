@@ -71,7 +71,10 @@ pub struct SimWorld {
     pub toy: Toy,
     grasp: Grasp,
     stages: Vec<Stage>,
-    stage_index: usize,
+    /// When each stage's predicate first held (None: not yet), indexed like `stages`.
+    stage_done_at: Vec<Option<f32>>,
+    /// The stages scored so far, in task order: while the episode runs, those that have succeeded; once it
+    /// has ended, every stage of the task (those that never succeeded as failed, at the end time).
     pub stage_results: Vec<StageResult>,
     pub outcome: Option<Outcome>,
     /// World poses of the robot's links after the last step, indexed like `robot.link_visuals()`.
@@ -104,8 +107,8 @@ impl SimWorld {
             cabinet: Cabinet::new(0.0),
             toy: Toy { position: Point3::origin(), yaw: 0.0, state: ToyState::OnCabinet },
             grasp: Grasp::Free,
-            stages: spec.task.stages(),
-            stage_index: 0,
+            stages: spec.task.stages().to_vec(),
+            stage_done_at: vec![None; spec.task.stages().len()],
             stage_results: Vec::new(),
             outcome: None,
             link_poses: Vec::new(),
@@ -191,8 +194,15 @@ impl SimWorld {
         self.gripper
     }
 
+    /// The stage the task is at: the first in task order that has not succeeded yet (None: all have). This is
+    /// what the scripted experts work on; scoring does not depend on it (every stage is tested every step).
     pub fn stage(&self) -> Option<Stage> {
-        self.stages.get(self.stage_index).copied()
+        self.stages.iter().zip(&self.stage_done_at).find(|(_, at)| at.is_none()).map(|(s, _)| *s)
+    }
+
+    /// Whether `stage` has succeeded so far in this episode (false for a stage the task does not score).
+    pub fn stage_succeeded(&self, stage: Stage) -> bool {
+        self.stages.iter().zip(&self.stage_done_at).any(|(s, at)| *s == stage && at.is_some())
     }
 
     pub fn stages(&self) -> &[Stage] {
@@ -437,14 +447,33 @@ impl SimWorld {
     }
 
     fn fail(&mut self, reason: String) {
+        self.end(Outcome { success: false, reason });
+    }
+
+    /// Ends the episode: from now on every stage is reported, those that never succeeded as failed.
+    fn end(&mut self, outcome: Outcome) {
         if self.outcome.is_none() {
-            if let Some(stage) = self.stage() {
-                self.stage_results.push(StageResult { stage: stage.name().into(), success: false, at_s: self.time_s });
-            }
-            self.outcome = Some(Outcome { success: false, reason });
+            self.stage_results = self.scored_stages(true);
+            self.outcome = Some(outcome);
         }
     }
 
+    /// Stage results in task order: the succeeded stages, and with `all` the others as failed now.
+    fn scored_stages(&self, all: bool) -> Vec<StageResult> {
+        self.stages
+            .iter()
+            .zip(&self.stage_done_at)
+            .filter(|(_, at)| all || at.is_some())
+            .map(|(stage, at)| StageResult {
+                stage: stage.name().into(),
+                success: at.is_some(),
+                at_s: at.unwrap_or(self.time_s),
+            })
+            .collect()
+    }
+
+    /// Scores every stage on its own (see `stages.rs`): a stage succeeds the first time its predicate holds,
+    /// whatever the stages before it did. Task success once every success stage has succeeded.
     fn evaluate_stages(&mut self) {
         if self.outcome.is_some() {
             return;
@@ -454,18 +483,29 @@ impl SimWorld {
             return;
         }
         let facts = self.facts();
-        while let Some(stage) = self.stage() {
-            if !stages::holds(stage, &facts) {
-                break;
+        let mut scored = false;
+        for (stage, at) in self.stages.iter().zip(self.stage_done_at.iter_mut()) {
+            if at.is_none() && stages::holds(*stage, &facts) {
+                *at = Some(self.time_s);
+                scored = true;
             }
-            self.stage_results.push(StageResult { stage: stage.name().into(), success: true, at_s: self.time_s });
-            self.stage_index += 1;
         }
-        if self.stage().is_none() {
-            self.outcome = Some(Outcome { success: true, reason: "all stages done".into() });
+        if scored {
+            self.stage_results = self.scored_stages(false);
+        }
+        let missing: Vec<&str> =
+            self.task.success_stages().iter().filter(|s| !self.stage_succeeded(**s)).map(|s| s.name()).collect();
+        if missing.is_empty() {
+            let unscored: Vec<&str> =
+                self.stages.iter().filter(|s| !self.stage_succeeded(**s)).map(|s| s.name()).collect();
+            let reason = if unscored.is_empty() {
+                "all stages done".to_string()
+            } else {
+                format!("task done; stages that did not succeed: {}", unscored.join(", "))
+            };
+            self.end(Outcome { success: true, reason });
         } else if self.time_s >= self.task.time_limit_s {
-            let stage = self.stage().unwrap().name();
-            self.fail(format!("time limit ({} s) in stage {stage}", self.task.time_limit_s));
+            self.fail(format!("time limit ({} s): not done: {}", self.task.time_limit_s, missing.join(", ")));
         }
     }
 }
@@ -484,5 +524,83 @@ fn body_part(link: &str) -> BodyPart {
         BodyPart::Arm
     } else {
         BodyPart::Trunk
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const STAND: [f32; 5] = [0.0, 0.0, 0.0, 0.0, 0.30];
+
+    fn world(task: TaskDef) -> SimWorld {
+        let spec = EpisodeSpec { task, region: "center".into(), seed: 1 };
+        SimWorld::new(&spec, BaseLimits::default()).unwrap()
+    }
+
+    /// Puts the held toy into the open top drawer, as if the arm had reached it from where the base stands.
+    fn toy_into_drawer(world: &mut SimWorld) {
+        world.toy.state = ToyState::InDrawer { offset_x: 0.12, y: 0.0 };
+        world.grasp = Grasp::Free;
+    }
+
+    fn result(world: &SimWorld, stage: Stage) -> &StageResult {
+        world.stage_results.iter().find(|r| r.stage == stage.name()).unwrap_or_else(|| panic!("{stage:?} missing"))
+    }
+
+    #[test]
+    fn later_stages_succeed_although_the_base_never_navigated() {
+        let mut w = world(TaskDef::load("t2").unwrap());
+        w.step(STAND);
+        assert!(w.stage_results.is_empty() && !w.done(), "nothing scored at the start: {:?}", w.stage_results);
+        // The base stays in the start region, far short of the Navigation box; the toy lands in the drawer.
+        toy_into_drawer(&mut w);
+        w.step(STAND);
+        assert!(w.stage_succeeded(Stage::PlaceToy) && !w.stage_succeeded(Stage::Navigation));
+        assert_eq!(w.stage(), Some(Stage::Navigation), "the first stage not yet succeeded");
+        assert!(!w.done(), "the drawer is still open");
+        w.cabinet.top_mut().opening = 0.0;
+        w.step(STAND);
+        let outcome = w.outcome.clone().expect("Task 2 is done once the toy is in the closed drawer");
+        assert!(outcome.success && outcome.reason.contains("Navigation"), "{outcome:?}");
+        let names: Vec<&str> = w.stage_results.iter().map(|r| r.stage.as_str()).collect();
+        assert_eq!(names, ["Navigation", "Place Toy", "Close Drawer"], "every stage reported, in task order");
+        assert!(!result(&w, Stage::Navigation).success);
+        assert!(result(&w, Stage::PlaceToy).success && result(&w, Stage::CloseDrawer).success);
+        assert!(result(&w, Stage::PlaceToy).at_s < result(&w, Stage::CloseDrawer).at_s);
+    }
+
+    #[test]
+    fn without_a_success_list_every_stage_is_needed() {
+        let text = include_str!("../../tasks/t2.toml");
+        let every_stage: String = text.lines().filter(|l| !l.starts_with("success =")).collect::<Vec<_>>().join("\n");
+        let mut task = TaskDef::parse(&every_stage, "t2-every-stage.toml").unwrap();
+        task.time_limit_s = 0.2;
+        let mut w = world(task);
+        toy_into_drawer(&mut w);
+        w.cabinet.top_mut().opening = 0.0;
+        while !w.done() {
+            w.step(STAND);
+        }
+        let outcome = w.outcome.clone().unwrap();
+        assert!(!outcome.success, "Navigation never succeeded: {outcome:?}");
+        assert!(outcome.reason.contains("time limit") && outcome.reason.contains("not done: Navigation"), "{outcome:?}");
+        assert!(!result(&w, Stage::Navigation).success, "{:?}", w.stage_results);
+        assert!(result(&w, Stage::PlaceToy).success && result(&w, Stage::CloseDrawer).success);
+        assert_eq!(result(&w, Stage::Navigation).at_s, w.time_s, "a failed stage is reported at the end");
+    }
+
+    #[test]
+    fn a_failed_trial_reports_every_stage() {
+        let mut task = TaskDef::load("t1").unwrap();
+        task.time_limit_s = 0.1;
+        let mut w = world(task);
+        while !w.done() {
+            w.step(STAND);
+        }
+        assert_eq!(w.stage_results.len(), 4, "{:?}", w.stage_results);
+        assert!(w.stage_results.iter().all(|r| !r.success));
+        let reason = &w.outcome.as_ref().unwrap().reason;
+        assert!(reason.contains("not done: Navigation, Open Drawer, Pick up Toy, Place Toy"), "{reason}");
     }
 }

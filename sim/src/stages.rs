@@ -1,5 +1,16 @@
-//! Stage success predicates. Each is evaluated on the simulator's privileged state every step, in task order;
-//! a stage counts once its predicate first holds after the previous stage succeeded.
+//! Stage success predicates, on the simulator's privileged state. Which stages a task scores, in which order,
+//! and which of them make task success are data (the task file's `stages` and `success`).
+//!
+//! Scoring, as the paper's Table I: every stage of the task is scored on its own, whether or not the stage
+//! before it succeeded. Each step, every stage not yet scored is tested; a stage succeeds the first time its
+//! predicate holds during the episode and stays succeeded (latched), at that time. So Navigation counts when the
+//! base settled inside the manipulation-capable box at any time, even if it steps in later to reach; Pick up Toy
+//! counts although the toy leaves the hand again to be placed. A base that stopped short fails Navigation while
+//! Place Toy and Close Drawer can still succeed (the arm compensates, paper Sec. V-E). When the episode ends,
+//! every stage that has not succeeded is reported failed, at the end time.
+//!
+//! The episode ends with task success as soon as every success stage has succeeded (without a `success` list:
+//! every stage); stages that have not succeeded by then are reported failed.
 //!
 //! - **Navigation**: the trunk centre is inside the manipulation-capable box in front of the cabinet,
 //!   x in [1.36, 1.52] m, |y| <= 0.12 m, |yaw| <= 0.15 rad, and the base has settled (planar speed <= 0.08 m/s).
@@ -35,6 +46,13 @@ pub const CLOSED_ENOUGH: f32 = 0.01;
 pub const LIFT: f32 = 0.03;
 
 impl Stage {
+    pub const ALL: [Stage; 5] = [Stage::Navigation, Stage::OpenDrawer, Stage::PickToy, Stage::PlaceToy, Stage::CloseDrawer];
+
+    /// The stage names a task file may use, for messages.
+    pub fn known_names() -> String {
+        Stage::ALL.iter().map(|s| s.name()).collect::<Vec<_>>().join(", ")
+    }
+
     pub fn parse(name: &str) -> Option<Stage> {
         Some(match name {
             "Navigation" => Stage::Navigation,

@@ -1,102 +1,90 @@
-//! Task definitions: data files (`sim/tasks/*.toml`) with the instruction, the phases with their ongoing and
-//! done prompts (the coordinator's language-defined phases), the start regions and the time limit.
+//! A task as the simulator runs it: the definition from `falcon-tasks` (instruction, phases, start regions,
+//! limits) with its stage names resolved to this simulator's success predicates ([`Stage`]).
 
-use std::collections::BTreeMap;
-use std::path::Path;
+use std::ops::{Deref, DerefMut};
 
-use serde::{Deserialize, Serialize};
+use falcon_tasks::{Task, TaskError};
 
 use crate::stages::Stage;
+use crate::world::cabinet;
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct TaskDef {
-    pub id: String,
-    pub name: String,
-    pub instruction: String,
-    pub time_limit_s: f32,
-    pub start: StartDef,
-    pub phases: Vec<PhaseDef>,
-    pub regions: BTreeMap<String, RegionDef>,
+    def: Task,
+    stages: Vec<Stage>,
+    success: Vec<Stage>,
 }
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct StartDef {
-    pub drawer_opening: [f32; 2],
-    pub holding_toy: bool,
-    pub toy_x: [f32; 2],
-    pub toy_y: [f32; 2],
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PhaseDef {
-    /// A stage with a success predicate (sim/src/stages.rs): Navigation, Open Drawer, Pick up Toy, Place Toy,
-    /// Close Drawer.
-    pub name: String,
-    pub ongoing: String,
-    pub done: String,
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RegionDef {
-    pub x: [f32; 2],
-    pub y: [f32; 2],
-    pub yaw_deg: [f32; 2],
-}
-
-const EMBEDDED: [(&str, &str); 2] =
-    [("t1", include_str!("../tasks/t1.toml")), ("t2", include_str!("../tasks/t2.toml"))];
 
 impl TaskDef {
-    /// A task shipped with the simulator (`t1`, `t2`), or a TOML file path.
+    /// A shipped task (`t1`, `t2`) or a task file path.
     pub fn load(id_or_path: &str) -> anyhow::Result<TaskDef> {
-        if let Some((_, text)) = EMBEDDED.iter().find(|(id, _)| *id == id_or_path) {
-            return Self::parse(text, id_or_path);
-        }
-        let path = Path::new(id_or_path);
-        if !path.exists() {
-            anyhow::bail!("unknown task `{id_or_path}`: use t1, t2 or a task file path");
-        }
-        Self::parse(&std::fs::read_to_string(path)?, id_or_path)
+        Ok(Self::from_def(Task::load(id_or_path)?)?)
     }
 
+    /// A task file's text; `origin` names it in errors.
     pub fn parse(text: &str, origin: &str) -> anyhow::Result<TaskDef> {
-        let task: TaskDef = toml::from_str(text).map_err(|e| anyhow::anyhow!("task {origin}: {e}"))?;
-        task.validate().map_err(|e| anyhow::anyhow!("task {origin}: {e}"))?;
-        Ok(task)
+        Ok(Self::from_def(Task::parse(text, origin)?)?)
     }
 
-    fn validate(&self) -> anyhow::Result<()> {
-        anyhow::ensure!(self.time_limit_s > 0.0, "field `time_limit_s` must be positive");
-        anyhow::ensure!(!self.phases.is_empty(), "field `phases` is empty");
-        anyhow::ensure!(self.phases.len() <= falcon_common::msg::MAX_PHASES, "field `phases`: too many");
-        for p in &self.phases {
-            Stage::parse(&p.name).ok_or_else(|| anyhow::anyhow!("field `phases.name`: unknown stage `{}`", p.name))?;
+    /// Checks what only the simulator knows: that every stage has a predicate and the start fits the cabinet.
+    pub fn from_def(def: Task) -> Result<TaskDef, TaskError> {
+        let resolve = |list: &str, names: &[String]| {
+            names
+                .iter()
+                .enumerate()
+                .map(|(i, name)| {
+                    Stage::parse(name).ok_or_else(|| {
+                        TaskError::invalid(
+                            &def.origin,
+                            format!("{list}[{i}]"),
+                            format!("`{name}` is not a stage the simulator scores ({})", Stage::known_names()),
+                        )
+                    })
+                })
+                .collect::<Result<Vec<_>, _>>()
+        };
+        let stages = resolve("stages", &def.stages)?;
+        let success = resolve("success", def.success_stages())?;
+        let opening = def.start.drawer_opening;
+        if opening[1] > cabinet::MAX_OPENING {
+            return Err(TaskError::invalid(
+                &def.origin,
+                "start.drawer_opening",
+                format!("{opening:?}: the top drawer opens at most {} m", cabinet::MAX_OPENING),
+            ));
         }
-        anyhow::ensure!(self.regions.contains_key("center"), "field `regions` needs a `center` region");
-        for (name, r) in &self.regions {
-            for (f, v) in [("x", r.x), ("y", r.y), ("yaw_deg", r.yaw_deg)] {
-                anyhow::ensure!(v[0] <= v[1], "field `regions.{name}.{f}` is not [min, max]");
-            }
-        }
-        Ok(())
+        Ok(TaskDef { def, stages, success })
     }
 
-    pub fn stages(&self) -> Vec<Stage> {
-        self.phases.iter().map(|p| Stage::parse(&p.name).expect("validated")).collect()
+    /// The scored stages, in task order.
+    pub fn stages(&self) -> &[Stage] {
+        &self.stages
     }
 
-    pub fn region(&self, name: &str) -> anyhow::Result<&RegionDef> {
-        self.regions.get(name).ok_or_else(|| {
-            anyhow::anyhow!(
-                "task {} has no region `{name}` (has: {:?})",
-                self.id,
-                self.regions.keys().collect::<Vec<_>>()
-            )
-        })
+    /// The stages whose success is task success.
+    pub fn success_stages(&self) -> &[Stage] {
+        &self.success
+    }
+
+    /// The definition as read, without the simulator's view of it.
+    pub fn definition(&self) -> &Task {
+        &self.def
+    }
+}
+
+/// The definition's fields (`id`, `instruction`, `time_limit_s`, `start`, `phases`, `regions`, ...) read and
+/// written through the simulator's task. The resolved stages are fixed at load: edit the time limit, the start
+/// or the regions here, not `stages`.
+impl Deref for TaskDef {
+    type Target = Task;
+    fn deref(&self) -> &Task {
+        &self.def
+    }
+}
+
+impl DerefMut for TaskDef {
+    fn deref_mut(&mut self) -> &mut Task {
+        &mut self.def
     }
 }
 
@@ -104,24 +92,33 @@ impl TaskDef {
 mod tests {
     use super::*;
 
+    const T1: &str = include_str!("../../tasks/t1.toml");
+
     #[test]
-    fn shipped_tasks_load_with_the_paper_stages() {
+    fn shipped_tasks_resolve_to_the_paper_stages() {
         let t1 = TaskDef::load("t1").unwrap();
-        assert_eq!(t1.stages(), vec![Stage::Navigation, Stage::OpenDrawer, Stage::PickToy, Stage::PlaceToy]);
+        assert_eq!(t1.stages(), [Stage::Navigation, Stage::OpenDrawer, Stage::PickToy, Stage::PlaceToy]);
+        assert_eq!(t1.success_stages(), t1.stages());
         let t2 = TaskDef::load("t2").unwrap();
-        assert_eq!(t2.stages(), vec![Stage::Navigation, Stage::PlaceToy, Stage::CloseDrawer]);
-        for t in [&t1, &t2] {
-            for r in ["center", "left", "right"] {
-                t.region(r).unwrap();
-            }
-        }
+        assert_eq!(t2.stages(), [Stage::Navigation, Stage::PlaceToy, Stage::CloseDrawer]);
+        assert_eq!(t2.success_stages(), [Stage::PlaceToy, Stage::CloseDrawer]);
+        assert_eq!(t2.phases.len(), 4, "phases are not stages");
     }
 
     #[test]
-    fn bad_task_files_name_the_field() {
-        let text = include_str!("../tasks/t1.toml").replace("name = \"Place Toy\"", "name = \"Dance\"");
-        assert!(TaskDef::parse(&text, "x").unwrap_err().to_string().contains("Dance"));
-        let text = include_str!("../tasks/t1.toml").replace("time_limit_s", "time_limit");
-        assert!(TaskDef::parse(&text, "x").unwrap_err().to_string().contains("time_limit"));
+    fn a_stage_without_a_predicate_is_refused_naming_the_field_and_the_file() {
+        let text = T1.replace("\"Pick up Toy\", \"Place Toy\"]", "\"Pick up Toy\", \"Dance\"]");
+        let e = TaskDef::parse(&text, "bad.toml").unwrap_err().to_string();
+        assert!(e.contains("bad.toml") && e.contains("stages[3]") && e.contains("Dance"), "{e}");
+        let text = T1.replace("drawer_opening = [0.0, 0.0]", "drawer_opening = [0.0, 0.5]");
+        let e = TaskDef::parse(&text, "bad.toml").unwrap_err().to_string();
+        assert!(e.contains("start.drawer_opening"), "{e}");
+    }
+
+    #[test]
+    fn the_definition_stays_editable_through_the_simulators_task() {
+        let mut t2 = TaskDef::load("t2").unwrap();
+        t2.time_limit_s = 3.0;
+        assert_eq!(t2.definition().time_limit_s, 3.0);
     }
 }
