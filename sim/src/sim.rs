@@ -542,6 +542,7 @@ mod tests {
     fn toy_into_drawer(world: &mut SimWorld) {
         world.toy.state = ToyState::InDrawer { offset_x: 0.12, y: 0.0 };
         world.grasp = Grasp::Free;
+        world.update_toy();
     }
 
     fn result(world: &SimWorld, stage: Stage) -> &StageResult {
@@ -556,7 +557,7 @@ mod tests {
         // The base stays in the start region, far short of the Navigation box; the toy lands in the drawer.
         toy_into_drawer(&mut w);
         w.step(STAND);
-        assert!(w.stage_succeeded(Stage::PlaceToy) && !w.stage_succeeded(Stage::Navigation));
+        assert!(w.stage_succeeded(Stage::PlaceToy) && !w.stage_succeeded(Stage::Navigation), "{:?}", w.toy);
         assert_eq!(w.stage(), Some(Stage::Navigation), "the first stage not yet succeeded");
         assert!(!w.done(), "the drawer is still open");
         w.cabinet.top_mut().opening = 0.0;
