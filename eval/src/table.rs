@@ -84,7 +84,10 @@ mod tests {
             seed,
             success,
             reason: if success { "task done".into() } else { "time limit (60 s)".into() },
-            stages: stages.iter().map(|(s, ok)| StageResult { stage: s.to_string(), success: *ok, at_s: 1.0 }).collect(),
+            stages: stages
+                .iter()
+                .map(|(s, ok)| StageResult { stage: s.to_string(), success: *ok, at_s: 1.0 })
+                .collect(),
             duration_s: 1.0,
             ik_failures: 0,
             tcp_at_end: [0.0; 3],

@@ -496,12 +496,12 @@ impl SimWorld {
         let missing: Vec<&str> =
             self.task.success_stages().iter().filter(|s| !self.stage_succeeded(**s)).map(|s| s.name()).collect();
         if missing.is_empty() {
-            let unscored: Vec<&str> =
+            let not_succeeded: Vec<&str> =
                 self.stages.iter().filter(|s| !self.stage_succeeded(**s)).map(|s| s.name()).collect();
-            let reason = if unscored.is_empty() {
+            let reason = if not_succeeded.is_empty() {
                 "all stages done".to_string()
             } else {
-                format!("task done; stages that did not succeed: {}", unscored.join(", "))
+                format!("task done; stages that did not succeed: {}", not_succeeded.join(", "))
             };
             self.end(Outcome { success: true, reason });
         } else if self.time_s >= self.task.time_limit_s {
@@ -585,7 +585,10 @@ mod tests {
         }
         let outcome = w.outcome.clone().unwrap();
         assert!(!outcome.success, "Navigation never succeeded: {outcome:?}");
-        assert!(outcome.reason.contains("time limit") && outcome.reason.contains("not done: Navigation"), "{outcome:?}");
+        assert!(
+            outcome.reason.contains("time limit") && outcome.reason.contains("not done: Navigation"),
+            "{outcome:?}"
+        );
         assert!(!result(&w, Stage::Navigation).success, "{:?}", w.stage_results);
         assert!(result(&w, Stage::PlaceToy).success && result(&w, Stage::CloseDrawer).success);
         assert_eq!(result(&w, Stage::Navigation).at_s, w.time_s, "a failed stage is reported at the end");

@@ -46,7 +46,8 @@ pub const CLOSED_ENOUGH: f32 = 0.01;
 pub const LIFT: f32 = 0.03;
 
 impl Stage {
-    pub const ALL: [Stage; 5] = [Stage::Navigation, Stage::OpenDrawer, Stage::PickToy, Stage::PlaceToy, Stage::CloseDrawer];
+    pub const ALL: [Stage; 5] =
+        [Stage::Navigation, Stage::OpenDrawer, Stage::PickToy, Stage::PlaceToy, Stage::CloseDrawer];
 
     /// The stage names a task file may use, for messages.
     pub fn known_names() -> String {

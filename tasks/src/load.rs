@@ -7,10 +7,8 @@ use crate::error::TaskError;
 use crate::validate::validate;
 
 /// The shipped tasks: id, file name (for messages), text.
-pub const EMBEDDED: [(&str, &str, &str); 2] = [
-    ("t1", "tasks/t1.toml", include_str!("../t1.toml")),
-    ("t2", "tasks/t2.toml", include_str!("../t2.toml")),
-];
+pub const EMBEDDED: [(&str, &str, &str); 2] =
+    [("t1", "tasks/t1.toml", include_str!("../t1.toml")), ("t2", "tasks/t2.toml", include_str!("../t2.toml"))];
 
 impl Task {
     /// A shipped task (`t1`, `t2`) by id, or else a task file by path.

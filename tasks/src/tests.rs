@@ -82,7 +82,10 @@ fn bad_files_are_refused_naming_the_field_and_the_file() {
         (with_line(T1, "stages =", "stages = []"), "stages"),
         (T2.replace("success = [\"Place Toy\"", "success = [\"Open Drawer\""), "success[0]"),
         (T2.replace("success = [\"Place Toy\", \"Close Drawer\"]", "success = []"), "success"),
-        (T1.replace("done = \"the top drawer is open\"", "done = \"the robot is pulling the top drawer open\""), "phases[1].done"),
+        (
+            T1.replace("done = \"the top drawer is open\"", "done = \"the robot is pulling the top drawer open\""),
+            "phases[1].done",
+        ),
         (T1.replace("name = \"pick\"", "name = \"open\""), "phases[2].name"),
         (T1.replace("drawer_opening = [0.0, 0.0]", "drawer_opening = [0.2, 0.1]"), "start.drawer_opening"),
         (T1.replace("yaw_deg = [15.0, 45.0]", "yaw_deg = [15.0, 450.0]"), "regions.right.yaw_deg"),
