@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::Parser;
 use falcon_common::cli::{exit_status, init_logging, CommonArgs, Runtime, Shutdown};
 use falcon_common::Role;
+use falcon_tasks::Task;
 
 use crate::coordinator::run;
 use crate::encoder::LatentEncoder;
@@ -18,7 +19,7 @@ pub struct Args {
     /// Coordinator checkpoint directory (overrides coordinator.model).
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// Task id (overrides coordinator.task).
+    /// Task: a shipped id (`t1`, `t2`) or a task file path (overrides coordinator.task).
     #[arg(long)]
     pub task: Option<String>,
 }
@@ -33,14 +34,16 @@ where
     I: IntoIterator<Item = T>,
     T: Into<std::ffi::OsString> + Clone,
 {
-    main_with(argv, |args, config| load_encoder(args.model.clone().or_else(|| config.coordinator.model.clone())))
+    main_with(argv, |args, config, task| {
+        load_encoder(args.model.clone().or_else(|| config.coordinator.model.clone()), task)
+    })
 }
 
 /// [`main_from`] with the encoder made by `make_encoder` (test binaries run the real loop with an encoder
 /// double this way; shipped binaries never do).
 pub fn main_with<I, T>(
     argv: I,
-    make_encoder: impl FnOnce(&Args, &falcon_common::FalconConfig) -> anyhow::Result<Box<dyn LatentEncoder>>,
+    make_encoder: impl FnOnce(&Args, &falcon_common::FalconConfig, &Task) -> anyhow::Result<Box<dyn LatentEncoder>>,
 ) -> ExitCode
 where
     I: IntoIterator<Item = T>,
@@ -53,7 +56,7 @@ where
 
 fn start(
     args: Args,
-    make_encoder: impl FnOnce(&Args, &falcon_common::FalconConfig) -> anyhow::Result<Box<dyn LatentEncoder>>,
+    make_encoder: impl FnOnce(&Args, &falcon_common::FalconConfig, &Task) -> anyhow::Result<Box<dyn LatentEncoder>>,
 ) -> anyhow::Result<()> {
     let mut config = args.common.resolve()?;
     if let Some(task) = &args.task {
@@ -63,12 +66,17 @@ fn start(
         print!("{}", config.to_toml());
         return Ok(());
     }
-    let encoder = make_encoder(&args, &config)?;
+    // The instruction and the phase prompts are what the encoder conditions on: an unknown or malformed task
+    // is refused before anything starts.
+    let task = Task::load(&config.coordinator.task)?;
+    tracing::info!(task = %task.id, phases = task.phases.len(), instruction = %task.instruction, "task");
+    let encoder = make_encoder(&args, &config, &task)?;
     run(Runtime::start(config, Role::Coordinator, Shutdown::install()?)?, encoder)
 }
 
-/// Loads the coordinator model. There is no built-in fallback: without a checkpoint the coordinator refuses.
-pub fn load_encoder(path: Option<PathBuf>) -> anyhow::Result<Box<dyn LatentEncoder>> {
+/// Loads the coordinator model for `task` (its instruction and K phase prompts). There is no built-in
+/// fallback: without a checkpoint the coordinator refuses.
+pub fn load_encoder(path: Option<PathBuf>, task: &Task) -> anyhow::Result<Box<dyn LatentEncoder>> {
     match path {
         None => anyhow::bail!(
             "no coordinator model: pass --model DIR or set coordinator.model; this build has no coordinator \

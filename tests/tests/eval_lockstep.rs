@@ -83,7 +83,7 @@ fn distributed(seed: u64) -> (Vec<StageResult>, CommandDigests) {
     assert!(up.is_some(), "the agents did not come up");
     std::thread::sleep(Duration::from_millis(500));
 
-    let task_file = c.write_file("t2-short.toml", &toml::to_string(&task()).unwrap());
+    let task_file = c.write_file("t2-short.toml", &toml::to_string(&*task()).unwrap());
     let seed_arg = seed.to_string();
     let mut sim = c.spawn(
         "falcon-sim",
