@@ -4,9 +4,9 @@
 //! space toggles the gripper. Gamepad: left stick x/y, right stick y z, right stick x yaw (velocity), A toggles
 //! the gripper. Script channels: `x y z yaw gripper` (absolute; yaw relative to the starting orientation).
 
-use falcon_common::msg::Pose;
 use falcon_agent::teleop::{Axis, TeleopEvent};
 use falcon_agent::TeleopMapping;
+use falcon_common::msg::Pose;
 use falcon_robot::ArmAction;
 
 use crate::side::ArmSide;

@@ -4,9 +4,9 @@
 //! `r`/`f` pitch +/-, `t`/`g` height +/-, space zeroes the velocities. Gamepad: left stick vx/vy, right stick
 //! wz, d-pad up/down height, left/right pitch. Script channels: `vx vy wz pitch height` (absolute).
 
-use falcon_common::config::BaseLimits;
 use falcon_agent::teleop::{Axis, TeleopEvent};
 use falcon_agent::TeleopMapping;
+use falcon_common::config::BaseLimits;
 
 use crate::side::BaseSide;
 use crate::BaseAction;

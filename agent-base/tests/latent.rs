@@ -68,8 +68,8 @@ fn perception(now: u64, with_latent: bool) -> Perception<BaseState> {
 fn a_z_t_conditioned_policy_holds_until_z_t_arrives() {
     let mut config = FalconConfig::default();
     config.safety.require_latent = false;
-    let mut side = SideControl::<BaseSide>::new(&config, Control::Policy(Box::new(NeedsLatent)), Inference::InTick)
-        .unwrap();
+    let mut side =
+        SideControl::<BaseSide>::new(&config, Control::Policy(Box::new(NeedsLatent)), Inference::InTick).unwrap();
     let tick_ns = 20_000_000; // 50 Hz
     for i in 0..10 {
         let out = side.tick(i * tick_ns, &perception(i * tick_ns, false), &[]);

@@ -56,7 +56,8 @@ impl<S: Side> Policy<Observation<S::State>, S::Action> for DiffusionPolicy<S> {
                 let images = S::CAMERAS
                     .iter()
                     .map(|&camera| {
-                        let frame = o.camera(camera).ok_or_else(|| anyhow::anyhow!("no `{}` frame yet", camera.name()))?;
+                        let frame =
+                            o.camera(camera).ok_or_else(|| anyhow::anyhow!("no `{}` frame yet", camera.name()))?;
                         Ok(Image { width: frame.width, height: frame.height, rgb8: &frame.rgb8 })
                     })
                     .collect::<anyhow::Result<Vec<_>>>()?;

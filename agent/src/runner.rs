@@ -216,7 +216,6 @@ impl PolicyTicker {
     }
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;

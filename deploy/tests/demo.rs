@@ -52,7 +52,7 @@ fn demo_runs_the_simulator_and_both_agents_over_zenoh_with_checkpoints() {
         tiny_checkpoint(side, &dir.join("episodes"), &dir.join("models/t2").join(name));
     }
     let task_file = dir.join("t2-short.toml");
-    std::fs::write(&task_file, toml::to_string(&task).unwrap()).unwrap();
+    std::fs::write(&task_file, toml::to_string(&*task).unwrap()).unwrap();
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let started = Instant::now();
     let out = Command::new(env!("CARGO_BIN_EXE_falcon"))

@@ -11,11 +11,11 @@ use falcon_common::config::FalconConfig;
 use falcon_common::msg::{ArmState, BaseState, Camera, CameraFrame, CommandSource};
 use falcon_common::safety::SafetyState;
 use falcon_common::WireMessage;
-use falcon_sim::collect::RigRenderer;
+use falcon_robot::ArmAction;
 use falcon_sim::bridge::{due, CLOCK_START_NS, DT_NS, STATE_HZ};
+use falcon_sim::collect::RigRenderer;
 use falcon_sim::episode::{report, EpisodeReport};
 use falcon_sim::experts::{ArmExpert, BaseExpert};
-use falcon_robot::ArmAction;
 use falcon_sim::sim::{EpisodeSpec, SimWorld, DT};
 use sha2::{Digest, Sha256};
 
@@ -153,7 +153,9 @@ impl<S: Side> Pilot<S> {
         Ok(match by {
             SideBy::Expert => Pilot::Expert(S::driver(config)?),
             // Simulated time stands still while the policy thinks: chunks land in the tick that asked.
-            SideBy::Policy(policy) => Pilot::Policy(SideControl::new(config, Control::Policy(policy), Inference::InTick)?),
+            SideBy::Policy(policy) => {
+                Pilot::Policy(SideControl::new(config, Control::Policy(policy), Inference::InTick)?)
+            }
         })
     }
 }
@@ -169,6 +171,11 @@ pub fn run_episode(
     base: SideBy<BaseSide>,
     arm: SideBy<ArmSide>,
 ) -> anyhow::Result<EpisodeRun> {
+    // No coordinator runs in this loop: requiring z_t would hold every side for the whole episode. A policy that
+    // is conditioned on z_t still holds (the runtime never runs it without one).
+    let mut config = config.clone();
+    config.safety.require_latent = false;
+    let config = &config;
     let base_every = steps_per_tick(BaseSide::driver_hz(config), "rates.base_cmd_hz")?;
     let arm_every = steps_per_tick(ArmSide::driver_hz(config), "rates.arm_driver_hz")?;
     let expert_arm_every = steps_per_tick(config.rates.policy_hz, "rates.policy_hz")?;

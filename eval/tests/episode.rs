@@ -90,8 +90,9 @@ fn experts_succeed_and_a_standing_base_never_navigates() {
     let calls = base.calls.load(Ordering::SeqCst);
     assert_eq!(calls, 4);
     assert_eq!(base.frames_seen.load(Ordering::SeqCst), 2 * calls);
-    // Every driver tick commanded: 3 s of base commands at 50 Hz, arm set-points and joint targets at 100 Hz.
-    assert_eq!((first.commands.base.count, first.commands.arm_joints.count), (150, 300), "{}", first.commands);
+    // Every driver tick commanded: 3 s (steps 0 to 300) of base commands at 50 Hz, arm set-points and joint
+    // targets at 100 Hz.
+    assert_eq!((first.commands.base.count, first.commands.arm_joints.count), (151, 301), "{}", first.commands);
     let again = run(&StandStill::default());
     assert_eq!(again.commands, first.commands, "the same seed commands the robot identically");
 

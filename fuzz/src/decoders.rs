@@ -8,9 +8,9 @@
 
 use std::fmt::Debug;
 
+use falcon_agent::teleop::ScriptInput;
 use falcon_common::codec::{decode, encode, WireMessage};
 use falcon_common::msg::*;
-use falcon_agent::teleop::ScriptInput;
 use falcon_common::transport::Introspection;
 use falcon_common::{FalconConfig, Keys};
 

@@ -7,11 +7,10 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use anyhow::{anyhow, bail, Context};
 use crate::{ARM_JOINT_NAMES, EMBEDDED_URDF, FINGER_JOINTS, FRAMES, LEGS, LEG_JOINT_NAMES, STANDING_HEIGHT};
+use anyhow::{anyhow, bail, Context};
 use falcon_common::msg::{ARM_JOINTS, LEG_JOINTS};
 use nalgebra::Isometry3;
-
 
 /// Primitive shapes; cylinders have their axis along the visual frame's z (URDF convention), all centred on
 /// the visual origin.

@@ -2,10 +2,10 @@
 //! The arm side goes through the same driver path as the arm agent: end-effector targets -> [`ArmDriver`]
 //! (workspace clamp, 100 Hz interpolation) -> [`JointDriver`] (IK) -> joint targets.
 
-use falcon_robot::{ArmAction, ArmDriver, ArmKinematics, JointDriver};
 use falcon_common::config::FalconConfig;
 use falcon_common::msg::{ArmJointCommand, ArmTarget, StageResult};
 use falcon_common::safety::SafetyState;
+use falcon_robot::{ArmAction, ArmDriver, ArmKinematics, JointDriver};
 
 use crate::experts::{ArmExpert, BaseExpert, BasePerturbation, Operator, OperatorProfile, Perturber};
 use crate::sim::{EpisodeSpec, SimWorld, DT};

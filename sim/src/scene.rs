@@ -9,9 +9,9 @@ use falcon_common::msg::{Camera, CameraFrame};
 
 use crate::geom::{Iso, Obb};
 use crate::render::{CameraIntrinsics, Material, Mesh, Renderer, Scene, Texture};
-use falcon_robot::model::Geometry;
 use crate::sim::SimWorld;
 use crate::world::{cabinet, toy, ROOM_HALF, WALL_HEIGHT};
+use falcon_robot::model::Geometry;
 
 /// Intrinsics of each camera at a given square resolution.
 pub fn intrinsics(camera: Camera, side: u32) -> CameraIntrinsics {

@@ -6,16 +6,16 @@ use nalgebra::{Point3, Translation3, UnitQuaternion, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-use falcon_robot::{pose_to_iso, ArmKinematics};
 use falcon_common::config::BaseLimits;
 use falcon_common::msg::{ArmState, BaseState, StageResult, ARM_JOINTS};
+use falcon_robot::{pose_to_iso, ArmKinematics};
 
 use crate::base::{BaseDynamics, BasePose, TrackingBase};
 use crate::geom::{Iso, Obb};
-use falcon_robot::model::{Geometry, RobotModel};
 use crate::stages::{self, Stage, StageFacts};
 use crate::task::TaskDef;
 use crate::world::{cabinet, toy, Cabinet, Toy, ToyState};
+use falcon_robot::model::{Geometry, RobotModel};
 
 /// Physics and arm-servo step (100 Hz, the arm driver's rate).
 pub const DT: f32 = 0.01;

@@ -14,7 +14,7 @@ use falcon_agent::diffusion::DiffusionPolicy;
 use falcon_agent_arm::ArmSide;
 use falcon_agent_base::BaseSide;
 use falcon_common::config::FalconConfig;
-use falcon_common::msg::{ArmJointCommand, ArmTarget, BaseCommand, EpisodeControl, StageResult};
+use falcon_common::msg::{ArmJointCommand, ArmTarget, BaseCommand, CommandSource, EpisodeControl, StageResult};
 use falcon_common::Role;
 use falcon_eval::{run_episode, CommandDigests, SideBy};
 use falcon_sim::sim::EpisodeSpec;
@@ -39,8 +39,14 @@ fn in_process(seed: u64) -> (Vec<StageResult>, CommandDigests) {
     let base = DiffusionPolicy::<BaseSide>::load(&models().join("base")).unwrap();
     let arm = DiffusionPolicy::<ArmSide>::load(&models().join("arm")).unwrap();
     let config = FalconConfig::default();
-    let run = run_episode(&spec, &config, IMAGE_SIZE.parse().unwrap(), SideBy::Policy(Box::new(base)), SideBy::Policy(Box::new(arm)))
-        .unwrap();
+    let run = run_episode(
+        &spec,
+        &config,
+        IMAGE_SIZE.parse().unwrap(),
+        SideBy::Policy(Box::new(base)),
+        SideBy::Policy(Box::new(arm)),
+    )
+    .unwrap();
     (run.report.stages, run.commands)
 }
 
@@ -48,6 +54,8 @@ fn in_process(seed: u64) -> (Vec<StageResult>, CommandDigests) {
 #[derive(Default)]
 struct Heard {
     commands: CommandDigests,
+    /// Base commands that came from the policy (not a safety hold): the policies really drove.
+    policy_base_commands: u64,
     result: Option<Vec<StageResult>>,
 }
 
@@ -57,12 +65,18 @@ fn distributed(seed: u64) -> (Vec<StageResult>, CommandDigests) {
     let keys = c.observer.node.keys().clone();
     let node = &c.observer.node;
     let h = heard.clone();
-    let s1 = node.subscribe(keys.base_cmd(), move |m: BaseCommand| h.lock().unwrap().commands.base.add(&m).unwrap());
+    let s1 = node.subscribe(keys.base_cmd(), move |m: BaseCommand| {
+        let mut heard = h.lock().unwrap();
+        heard.policy_base_commands += u64::from(m.source == CommandSource::Policy);
+        heard.commands.base.add(&m).unwrap();
+    });
     let h = heard.clone();
-    let s2 = node.subscribe(keys.arm_target(), move |m: ArmTarget| h.lock().unwrap().commands.arm_target.add(&m).unwrap());
+    let s2 =
+        node.subscribe(keys.arm_target(), move |m: ArmTarget| h.lock().unwrap().commands.arm_target.add(&m).unwrap());
     let h = heard.clone();
-    let s3 =
-        node.subscribe(keys.arm_joint_cmd(), move |m: ArmJointCommand| h.lock().unwrap().commands.arm_joints.add(&m).unwrap());
+    let s3 = node.subscribe(keys.arm_joint_cmd(), move |m: ArmJointCommand| {
+        h.lock().unwrap().commands.arm_joints.add(&m).unwrap()
+    });
     let h = heard.clone();
     let s4 = node.subscribe(keys.episode(), move |m: EpisodeControl| {
         if let EpisodeControl::Result { stages, .. } = m {
@@ -71,7 +85,8 @@ fn distributed(seed: u64) -> (Vec<StageResult>, CommandDigests) {
     });
     let _subs = [s1.unwrap(), s2.unwrap(), s3.unwrap(), s4.unwrap()];
 
-    let sim_clock = c.write_file("sim-clock.toml", "[clock]\nsource = \"sim\"\n");
+    // Simulated time, and no z_t required: no coordinator runs here, as in the in-process loop.
+    let sim_clock = c.write_file("sim-clock.toml", "[clock]\nsource = \"sim\"\n[safety]\nrequire_latent = false\n");
     let sim_clock = sim_clock.to_str().unwrap();
     let (arm_policy, base_policy) = (models().join("arm"), models().join("base"));
     let _arm = c.spawn("falcon-agent-arm", &["--config", sim_clock, "--policy", arm_policy.to_str().unwrap()]);
@@ -115,8 +130,13 @@ fn distributed(seed: u64) -> (Vec<StageResult>, CommandDigests) {
         last = n;
     }
     sim.terminate(Duration::from_secs(10));
-    let commands = heard.lock().unwrap().commands.clone();
-    (stages, commands)
+    let heard = heard.lock().unwrap();
+    assert!(
+        heard.policy_base_commands > 50,
+        "the base policy hardly drove: {} policy commands",
+        heard.policy_base_commands
+    );
+    (stages, heard.commands.clone())
 }
 
 fn outcome(stages: &[StageResult]) -> Vec<(String, bool)> {

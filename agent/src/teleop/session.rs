@@ -33,12 +33,8 @@ impl TeleopSession {
                 TeleopEvent::Quit => shutdown.request(),
                 TeleopEvent::EStop(engaged) => {
                     let reason = if engaged { "operator engaged estop" } else { "operator released estop" };
-                    let msg = EStop {
-                        stamp_ns: now_ns,
-                        engaged,
-                        source: self.role.name().into(),
-                        reason: reason.into(),
-                    };
+                    let msg =
+                        EStop { stamp_ns: now_ns, engaged, source: self.role.name().into(), reason: reason.into() };
                     self.estop.put(&msg)?;
                 }
                 other => side_events.push(other),

@@ -212,10 +212,9 @@ impl ObsEncoder {
                     feats.push(mlp.forward(z)?);
                 }
                 // A zero embedding would be an input the policy never saw: refuse, the side holds instead.
-                None => candle::bail!(
-                    "this policy is conditioned on z_t ({} values) and got none",
-                    self.cfg.latent_dim
-                ),
+                None => {
+                    candle::bail!("this policy is conditioned on z_t ({} values) and got none", self.cfg.latent_dim)
+                }
             }
         }
         Tensor::cat(&feats, 2)?.reshape((b, to * self.cfg.obs_feature_dim()))

@@ -7,8 +7,8 @@ use std::collections::VecDeque;
 
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
-use falcon_robot::iso_to_pose;
 use falcon_common::msg::{ArmTarget, CommandSource};
+use falcon_robot::iso_to_pose;
 
 use crate::geom::Iso;
 use crate::sim::SimWorld;

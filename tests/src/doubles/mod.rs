@@ -31,10 +31,8 @@ mod tests {
 
     #[test]
     fn take_flag_removes_the_flag_and_its_value() {
-        let mut argv: Vec<OsString> = ["prog", "--robot", "r", "--policy-double", "x=1", "--log", "info"]
-            .iter()
-            .map(OsString::from)
-            .collect();
+        let mut argv: Vec<OsString> =
+            ["prog", "--robot", "r", "--policy-double", "x=1", "--log", "info"].iter().map(OsString::from).collect();
         assert_eq!(take_flag(&mut argv, "--policy-double").as_deref(), Some("x=1"));
         assert_eq!(argv, ["prog", "--robot", "r", "--log", "info"].map(OsString::from).to_vec());
         let mut argv: Vec<OsString> = ["prog", "--policy-double=vx=0.2"].iter().map(OsString::from).collect();
