@@ -218,7 +218,7 @@ pub const DROP_CLASSES: [DropReason; 4] = [DropReason::Oversized, DropReason::Ma
 
 /// Camera-sized oversized blobs (8 MiB) go out on every this many rounds only, so loopback carries the rest at
 /// full speed too.
-pub const BIG_BLOB_EVERY: u64 = 50;
+pub const BIG_BLOB_EVERY: u64 = 100;
 
 /// What a flood sent: in total, and per key the payloads of each class of [`DROP_CLASSES`].
 #[derive(Debug, Clone, Default)]

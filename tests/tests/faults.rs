@@ -219,7 +219,7 @@ fn a_simulated_clock_that_jumps_forward_or_rewinds_neither_freezes_the_agents_no
 
 /// Rounds of the flood: every key gets each hostile payload this many times (the camera-sized blob on every
 /// `BIG_BLOB_EVERY`-th round), whatever the machine's speed.
-const FLOOD_ROUNDS: u64 = 150;
+const FLOOD_ROUNDS: u64 = 600;
 
 #[test]
 fn a_full_speed_flood_of_oversized_and_malformed_payloads_is_counted_with_bounded_memory() {
