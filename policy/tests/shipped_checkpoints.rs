@@ -140,7 +140,13 @@ fn every_checkpoint_under_models_loads_and_infers_an_action_chunk() {
             Err(e) => failures.push(format!("models/{name} looks like a checkpoint but fails: {e:#}")),
         }
     }
-    assert!(failures.is_empty(), "{} of {} shipped checkpoints fail:\n{}", failures.len(), dirs.len(), failures.join("\n"));
+    assert!(
+        failures.is_empty(),
+        "{} of {} shipped checkpoints fail:\n{}",
+        failures.len(),
+        dirs.len(),
+        failures.join("\n")
+    );
 }
 
 #[test]

@@ -214,7 +214,8 @@ fn publish_loop(node: &Node, options: &SourceOptions, knobs: &Knobs) -> anyhow::
 
 /// The classes a receiver counts refused payloads under, in the order of its introspection counters after
 /// `received`.
-pub const DROP_CLASSES: [DropReason; 4] = [DropReason::Oversized, DropReason::Malformed, DropReason::Version, DropReason::Invalid];
+pub const DROP_CLASSES: [DropReason; 4] =
+    [DropReason::Oversized, DropReason::Malformed, DropReason::Version, DropReason::Invalid];
 
 /// Camera-sized oversized blobs (8 MiB) go out on every this many rounds only, so loopback carries the rest at
 /// full speed too.
@@ -278,7 +279,8 @@ fn valid_and_invalid(kind: MessageKind) -> (Vec<u8>, Option<Vec<u8>>) {
         }
         MessageKind::CameraFrame => {
             // 200 x 1: the width is the only byte 200 in the encoding; width 0 is refused.
-            let f = CameraFrame { camera: Camera::Wrist, seq: 1, stamp_ns: 1, width: 200, height: 1, rgb8: vec![7; 600] };
+            let f =
+                CameraFrame { camera: Camera::Wrist, seq: 1, stamp_ns: 1, width: 200, height: 1, rgb8: vec![7; 600] };
             (enc(&f), Some(with_bad_value(&f, &[200], &[0])))
         }
         MessageKind::ArmState => {
@@ -383,7 +385,11 @@ pub fn hostile_payloads(kind: MessageKind) -> Vec<Hostile> {
         Hostile { name: "bad magic", bytes: edit(&|b| b[..2].copy_from_slice(b"XX")), class: DropReason::Malformed },
         Hostile { name: "short header", bytes: valid[..HEADER_LEN - 2].to_vec(), class: DropReason::Malformed },
         Hostile { name: "short body", bytes: valid[..valid.len() - 1].to_vec(), class: DropReason::Malformed },
-        Hostile { name: "trailing bytes", bytes: edit(&|b| b.extend_from_slice(&[0, 1, 2])), class: DropReason::Malformed },
+        Hostile {
+            name: "trailing bytes",
+            bytes: edit(&|b| b.extend_from_slice(&[0, 1, 2])),
+            class: DropReason::Malformed,
+        },
         Hostile { name: "wrong kind", bytes: edit(&|b| b[4] = other_kind as u8), class: DropReason::Malformed },
         Hostile {
             name: "wrong version",
@@ -412,8 +418,12 @@ pub fn flood(c: &Cluster, keys: &[String], rounds: u64) -> anyhow::Result<FloodS
     let targets = keys
         .iter()
         .map(|k| {
-            let kind =
-                c.observer.node.keys().kind_of(k).ok_or_else(|| anyhow::anyhow!("{k}: no message kind for this key"))?;
+            let kind = c
+                .observer
+                .node
+                .keys()
+                .kind_of(k)
+                .ok_or_else(|| anyhow::anyhow!("{k}: no message kind for this key"))?;
             let publisher = node
                 .session()
                 .declare_publisher(k.clone())

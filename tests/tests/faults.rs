@@ -291,7 +291,8 @@ fn a_full_speed_flood_of_oversized_and_malformed_payloads_is_counted_with_bounde
         for (key, got, sent) in counted(&report) {
             // Every class on every key (a clock tick has no invalid value).
             let clock = key == c.observer.node.keys().clock();
-            let covered = sent.iter().enumerate().all(|(i, &n)| n >= FLOOD_ROUNDS / BIG_BLOB_EVERY || (i == 3 && clock));
+            let covered =
+                sent.iter().enumerate().all(|(i, &n)| n >= FLOOD_ROUNDS / BIG_BLOB_EVERY || (i == 3 && clock));
             assert!(covered, "{key}: a class of payload left out of the schedule: {sent:?}");
             assert_eq!(
                 got, sent,
