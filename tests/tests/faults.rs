@@ -43,8 +43,11 @@ fn a_killed_coordinator_stops_both_agents_and_a_new_one_brings_them_back() {
     let mut coord = spawn_coordinator(&mut c);
     let (_arm, _base) = spawn_agents(&mut c, &[]);
     assert!(both_driving(&c, Instant::now(), Duration::from_secs(20)), "agents never drove from z_t");
-    let first = c.observer.report(Role::Coordinator).expect("coordinator answers");
-    assert!(first.status["published"].as_u64().unwrap_or(0) > 0, "{:?}", first.status);
+    // The coordinator refreshes its status every 200 ms, so the first report may predate its first z_t.
+    let first = wait_for(Duration::from_secs(3), || {
+        c.observer.report(Role::Coordinator).filter(|r| r.status["published"].as_u64().unwrap_or(0) > 0)
+    })
+    .unwrap_or_else(|| panic!("coordinator reports no z_t published: {:?}", c.observer.report(Role::Coordinator)));
 
     coord.kill(); // SIGKILL: no goodbye, the token just vanishes
     let killed = Instant::now();
