@@ -2,16 +2,18 @@
 """PyTorch reference timings for the fused CPU kernels in `falcon-kernels` (see kernels/src/bench.rs).
 
 Times the same op calls as `falcon_kernels::bench::standard_shapes()` forward + backward (gradients for every
-input of a random-weighted sum of the output), on 2 CPU threads, median of N runs after one warm-up, and prints
-one JSON line per call:
+input of a random-weighted sum of the output), on as many CPU threads as the Rust kernels use (`--threads`,
+which `falcon bench kernels` passes), median of N runs after one warm-up. Prints torch's version and the
+threads it runs on first, then one JSON line per call:
 
+    {"torch": "2.5.1", "threads": 2}
     {"op": "group_norm", "shapes": "[[32, 256, 8], [256], [256]] [8]", "torch_ms": 0.41}
 
 `shapes` is the same label the Rust side prints (`format!("{:?} {:?}", shapes, params)`), so lines can be
 matched to Rust timings by (op, shapes). Other calls (for example a recorded training step) can be passed as
 JSON lines on stdin with `--stdin`: {"op": "conv1d", "shapes": [[32, 64, 16], [128, 64, 5]], "params": [2, 1]}.
 
-Usage: python3 scripts/bench_kernels_torch.py [--runs 15] [--threads 2] [--stdin]
+Usage: python3 scripts/bench_kernels_torch.py --threads N [--runs 15] [--stdin]
 """
 import argparse
 import json
@@ -98,10 +100,12 @@ def time_call(op, shapes, params, runs):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=15)
-    ap.add_argument("--threads", type=int, default=2, help="torch.set_num_threads (the Rust kernels use 2 here)")
+    ap.add_argument("--threads", type=int, required=True, help="torch.set_num_threads: the Rust kernels' thread count")
     ap.add_argument("--stdin", action="store_true", help="read calls as JSON lines from stdin")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    # The threads torch actually takes, so the Rust side can check that both sides ran on as many.
+    print(json.dumps({"torch": torch.__version__, "threads": torch.get_num_threads()}), flush=True)
     if args.stdin:
         calls = [json.loads(l) for l in sys.stdin if l.strip()]
         calls = [(c["op"], c["shapes"], c.get("params", [])) for c in calls]

@@ -10,11 +10,13 @@
    224 x 224 images, random weights, inference mode.
 
 This is a port of our architecture, not LeRobot's: the parameter count is printed so it can be checked against
-the Rust side (`falcon bench kernels` prints it too). Prints one JSON line per workload:
+the Rust side (`falcon bench kernels` prints it too). Runs on `--threads` CPU threads (`falcon bench kernels`
+passes the Rust kernels' count). Prints torch's version and its threads first, then one JSON line per workload:
 
+    {"torch": "2.5.1", "threads": 2}
     {"workload": "policy_train_step", "torch_ms": 95.1, "params": 2420000}
 
-Usage: python3 scripts/bench_workloads_torch.py [--runs 5] [--threads 2] [--only WORKLOAD]
+Usage: python3 scripts/bench_workloads_torch.py --threads N [--runs 5] [--only WORKLOAD]
 
 `falcon bench kernels` runs it once per round and workload (`--only`), alternating with its own timings, so
 that a change of load on the machine between the two sides shows as spread across rounds, not as a ratio.
@@ -282,11 +284,13 @@ def median_ms(f, runs):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=5)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, required=True, help="torch.set_num_threads: the Rust kernels' thread count")
     workloads = {"policy_train_step": policy_train_step, "clip_vit_b32_3views": clip_forward}
     ap.add_argument("--only", choices=sorted(workloads), help="run this workload alone")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    # The threads torch actually takes, so the Rust side can check that both sides ran on as many.
+    print(json.dumps({"torch": torch.__version__, "threads": torch.get_num_threads()}), flush=True)
     for name, f in workloads.items():
         if args.only and name != args.only:
             continue

@@ -44,7 +44,7 @@ pub(crate) fn fast_exp(x: f32) -> f32 {
 /// Run `f` compiled for AVX-512 (16 lanes) or AVX2 (8 lanes), with FMA, when the CPU has them (SSE2's 4
 /// lanes otherwise); `f` and what it calls are inlined into the target-feature function, so the loops inside
 /// get the wider vectors. Quick GELU over [150, 3072] on one thread: 0.69 ms with AVX2, 0.42 ms with AVX-512
-/// here (`examples/qgelu_speed.rs` times the current path).
+/// here (`cargo bench -p falcon-kernels --bench design -- qgelu` times the current path).
 #[inline(always)]
 pub(crate) fn with_simd<R>(f: impl FnOnce() -> R) -> R {
     #[cfg(target_arch = "x86_64")]
@@ -367,7 +367,7 @@ pub fn silu_reference(xs: &Tensor) -> candle::Result<Tensor> {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::randn;
+    use crate::{randn, with_mode, Mode};
     use candle_core::{Device, Var};
     use rand::{rngs::StdRng, SeedableRng};
 
@@ -400,7 +400,8 @@ pub(crate) mod tests {
         Ok((y, gs))
     }
 
-    /// Compare the fused `f` against `reference` on `inputs`, forward and every input gradient.
+    /// Compare `f` in fused mode against `reference` in composed mode (so whatever public kernel the
+    /// reference calls is composed too) on `inputs`, forward and every input gradient.
     pub(crate) fn check(
         name: &str,
         f: &dyn Fn(&[Tensor]) -> candle::Result<Tensor>,
@@ -409,8 +410,8 @@ pub(crate) mod tests {
         rtol: f32,
         atol: f32,
     ) -> candle::Result<()> {
-        let (y, g) = run(f, inputs, 99)?;
-        let (yr, gr) = run(reference, inputs, 99)?;
+        let (y, g) = with_mode(Mode::Fused, || run(f, inputs, 99))?;
+        let (yr, gr) = with_mode(Mode::Composed, || run(reference, inputs, 99))?;
         let e = close(&y, &yr, rtol, atol)?;
         assert!(e <= 1.0, "{name}: forward off by {e}x tolerance");
         for (i, (a, b)) in g.iter().zip(&gr).enumerate() {

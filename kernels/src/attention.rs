@@ -158,6 +158,7 @@ fn self_attention_fused(
 mod tests {
     use super::*;
     use crate::activation::tests::close;
+    use crate::{with_mode, Mode};
     use candle_core::Device;
     use rand::{rngs::StdRng, SeedableRng};
 
@@ -173,7 +174,14 @@ mod tests {
             let mask = Tensor::from_vec(causal, (s, s), &Device::Cpu)?;
             let mask = masked.then_some(&mask);
             let ours = self_attention_fused(&qkv, b, s, heads, mask)?;
-            let theirs = self_attention_reference(&qkv, b, s, heads, mask)?;
+            // Composed mode: the reference's softmax is candle's too.
+            let theirs = with_mode(Mode::Composed, || self_attention_reference(&qkv, b, s, heads, mask))?;
+            // The public entry point in each mode, which picks the path itself.
+            for m in Mode::BOTH {
+                let y = with_mode(m, || self_attention(&qkv, b, s, heads, mask))?;
+                let e = close(&y, &theirs, 1e-4, 1e-5)?;
+                assert!(e <= 1.0, "self_attention in {} mode, b {b} s {s} heads {heads}: off by {e}x", m.name());
+            }
             let e = close(&ours, &theirs, 1e-4, 1e-5)?;
             assert!(e <= 1.0, "b {b} s {s} heads {heads} dh {dh} mask {masked}: off by {e}x");
         }

@@ -3,12 +3,12 @@
 //! through `scripts/bench_kernels_torch.py` (same op list, same labels).
 
 use std::path::Path;
-use std::time::Instant;
 
 use candle_core::{self as candle, Device, Tensor, Var};
 use rand::{rngs::StdRng, SeedableRng};
 
 use crate::profile::OpCall;
+use crate::timing::median_ms_composed_fused;
 
 /// Forward + backward time of one op call, composed against fused (median milliseconds).
 #[derive(Debug, Clone, PartialEq)]
@@ -118,32 +118,8 @@ fn packed_linear(call: &OpCall, t: &[Tensor]) -> candle::Result<crate::nn::Linea
     crate::nn::Linear::from_parts(t[1].t()?, bias)
 }
 
-/// Median milliseconds of `runs` calls of `f` after one warm-up call, for the composed (`set_fused(false)`) and
-/// the fused path. The two alternate run by run so that load from other processes hits both alike.
-fn median_ms_both(runs: usize, mut f: impl FnMut() -> candle::Result<()>) -> candle::Result<(f64, f64)> {
-    let mut ms = [Vec::new(), Vec::new()];
-    for i in 0..=runs.max(1) {
-        for (fused, times) in ms.iter_mut().enumerate() {
-            crate::set_fused(fused == 1);
-            let t = Instant::now();
-            let r = f();
-            let elapsed = t.elapsed().as_secs_f64() * 1e3;
-            crate::set_fused(true);
-            r?;
-            if i > 0 {
-                times.push(elapsed);
-            }
-        }
-    }
-    let median = |v: &mut Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
-    Ok((median(&mut ms[0]), median(&mut ms[1])))
-}
-
 /// Time one call forward + backward (gradients for every input, of a random-weighted sum of the output),
-/// composed and fused, `runs` times each after a warm-up. Leaves fused kernels on.
+/// composed and fused alternating, `runs` times each after a warm-up.
 pub fn time_op_call(call: &OpCall, runs: usize) -> candle::Result<OpTiming> {
     let mut rng = StdRng::seed_from_u64(0);
     let inputs = input_shapes(call)?
@@ -152,7 +128,7 @@ pub fn time_op_call(call: &OpCall, runs: usize) -> candle::Result<OpTiming> {
         .collect::<candle::Result<Vec<_>>>()?;
     let ts: Vec<Tensor> = inputs.iter().map(|v| v.as_tensor().clone()).collect();
     let w = crate::randn(&mut rng, forward(call, &ts)?.shape(), &Device::Cpu)?;
-    let (composed_ms, fused_ms) = median_ms_both(runs, || {
+    let (composed_ms, fused_ms) = median_ms_composed_fused::<candle::Error>(runs, || {
         let grads = (forward(call, &ts)? * &w)?.sum_all()?.backward()?;
         std::hint::black_box(grads);
         Ok(())
@@ -169,7 +145,7 @@ pub fn time_op_forward(call: &OpCall, runs: usize) -> candle::Result<OpTiming> {
         .collect::<candle::Result<Vec<_>>>()?;
     // Packed once, as at model load, not inside the timed call.
     let layer = (call.op == "linear_packed").then(|| packed_linear(call, &ts)).transpose()?;
-    let (composed_ms, fused_ms) = median_ms_both(runs, || {
+    let (composed_ms, fused_ms) = median_ms_composed_fused::<candle::Error>(runs, || {
         let y = match &layer {
             Some(l) => l.forward_with_residual(&ts[0], linear_residual(call, &ts))?,
             None => forward(call, &ts)?,
@@ -202,20 +178,6 @@ pub fn standard_shapes() -> Vec<OpCall> {
     ]
 }
 
-/// CPU model (from `/proc/cpuinfo`) and the number of threads the kernels use.
-pub fn machine_description() -> String {
-    let model = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split(':').nth(1))
-                .map(|m| m.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".to_string());
-    format!("{model}, {} threads", crate::cpu::threads())
-}
-
 /// One line of `scripts/bench_kernels_torch.py` output.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TorchTiming {
@@ -229,14 +191,28 @@ pub fn has_torch(python: &str) -> bool {
     std::process::Command::new(python).args(["-c", "import torch"]).output().is_ok_and(|o| o.status.success())
 }
 
-/// Stdout of `python script --runs N [extra_args]` if the interpreter has torch and the script succeeds.
-pub fn run_torch_script(python: &str, script: &Path, runs: usize, extra_args: &[&str]) -> Option<String> {
+/// What a PyTorch script printed, after its first line (`{"torch": "2.5.1", "threads": 2}`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TorchOutput {
+    /// torch's version.
+    pub version: String,
+    /// The intra-op threads torch ran on (`torch.get_num_threads()` after the script set them).
+    pub threads: usize,
+    /// The script's other lines.
+    pub lines: String,
+}
+
+/// `python script --runs N --threads T [extra_args]`, with `T` the kernels' own thread count so both sides
+/// use the same cores; `None` (saying why) if the interpreter lacks torch, the script fails, or torch did not
+/// take `T` threads.
+pub fn run_torch_script(python: &str, script: &Path, runs: usize, extra_args: &[&str]) -> Option<TorchOutput> {
     if !has_torch(python) {
         return None;
     }
+    let threads = crate::threads();
     let out = std::process::Command::new(python)
         .arg(script)
-        .args(["--runs", &runs.to_string()])
+        .args(["--runs", &runs.to_string(), "--threads", &threads.to_string()])
         .args(extra_args)
         .output()
         .ok()?;
@@ -244,29 +220,58 @@ pub fn run_torch_script(python: &str, script: &Path, runs: usize, extra_args: &[
         eprintln!("{} failed: {}", script.display(), String::from_utf8_lossy(&out.stderr));
         return None;
     }
-    Some(String::from_utf8_lossy(&out.stdout).into_owned())
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let Some(parsed) = parse_torch_output(&stdout) else {
+        eprintln!("{}: no `{{\"torch\": .., \"threads\": ..}}` first line in its output", script.display());
+        return None;
+    };
+    if parsed.threads != threads {
+        eprintln!(
+            "{}: torch ran on {} threads, not the {threads} asked: not compared",
+            script.display(),
+            parsed.threads
+        );
+        return None;
+    }
+    Some(parsed)
+}
+
+/// The header line (torch's version and threads) and the rest of a script's output.
+fn parse_torch_output(stdout: &str) -> Option<TorchOutput> {
+    let (first, rest) = stdout.split_once('\n').unwrap_or((stdout, ""));
+    let version = string_field(first, "torch")?;
+    let threads = number_field(first, "threads")?.parse().ok()?;
+    Some(TorchOutput { version, threads, lines: rest.to_string() })
 }
 
 /// Run the PyTorch op script at `script` (median of `runs`) if `python` can import torch; `None` otherwise or
 /// when the script fails. Lines are matched to [`OpTiming`]s by `(op, shapes)`.
-pub fn torch_timings(python: &str, script: &Path, runs: usize) -> Option<Vec<TorchTiming>> {
-    Some(run_torch_script(python, script, runs, &[])?.lines().filter_map(parse_torch_line).collect())
+pub fn torch_timings(python: &str, script: &Path, runs: usize) -> Option<(TorchOutput, Vec<TorchTiming>)> {
+    let out = run_torch_script(python, script, runs, &[])?;
+    let timings = out.lines.lines().filter_map(parse_torch_line).collect();
+    Some((out, timings))
 }
 
-/// Parse `{"op": "..", "shapes": "..", "torch_ms": 1.5}` (the script's `json.dumps`; labels have no quotes).
+/// The string value of `"key": "value"` in a line of the scripts' `json.dumps` (labels have no quotes).
+fn string_field(line: &str, key: &str) -> Option<String> {
+    let rest = &line[line.find(&format!("\"{key}\""))? + key.len() + 2..];
+    let rest = &rest[rest.find('"')? + 1..];
+    Some(rest[..rest.find('"')?].to_string())
+}
+
+/// The text of the number in `"key": 1.5`.
+fn number_field<'a>(line: &'a str, key: &str) -> Option<&'a str> {
+    let rest = &line[line.find(&format!("\"{key}\""))? + key.len() + 2..];
+    let rest = rest.trim_start_matches([' ', ':']);
+    Some(rest[..rest.find([',', '}']).unwrap_or(rest.len())].trim())
+}
+
+/// Parse `{"op": "..", "shapes": "..", "torch_ms": 1.5}`.
 fn parse_torch_line(line: &str) -> Option<TorchTiming> {
-    let string_field = |key: &str| {
-        let rest = &line[line.find(&format!("\"{key}\""))? + key.len() + 2..];
-        let rest = &rest[rest.find('"')? + 1..];
-        Some(rest[..rest.find('"')?].to_string())
-    };
-    let ms = &line[line.find("\"torch_ms\"")? + 10..];
-    let ms = ms.trim_start_matches([' ', ':']);
-    let end = ms.find([',', '}']).unwrap_or(ms.len());
     Some(TorchTiming {
-        op: string_field("op")?,
-        shapes: string_field("shapes")?,
-        torch_ms: ms[..end].trim().parse().ok()?,
+        op: string_field(line, "op")?,
+        shapes: string_field(line, "shapes")?,
+        torch_ms: number_field(line, "torch_ms")?.parse().ok()?,
     })
 }
 
@@ -365,13 +370,17 @@ mod tests {
             ("group_norm", "[[32, 256, 8], [256], [256]] [8]", 0.125)
         );
         assert_eq!(t.shapes, shapes_label(&standard_shapes()[0]));
+        let out = parse_torch_output(&format!("{{\"torch\": \"2.5.1+cpu\", \"threads\": 2}}\n{line}\n")).unwrap();
+        assert_eq!((out.version.as_str(), out.threads), ("2.5.1+cpu", 2));
+        assert_eq!(out.lines.lines().filter_map(parse_torch_line).collect::<Vec<_>>(), vec![t]);
+        assert!(parse_torch_output(line).is_none(), "an output without the header line is refused");
     }
 
     /// `cargo test -p falcon-kernels --release -- --ignored kernel_timing --nocapture`
     #[test]
     #[ignore]
     fn kernel_timing() -> candle::Result<()> {
-        println!("{}", machine_description());
+        println!("{}", crate::timing::machine());
         println!("{:<11} {:<36} {:>12} {:>10} {:>7}", "op", "shapes", "composed ms", "fused ms", "ratio");
         for call in standard_shapes() {
             let t = time_op_call(&call, 15)?;

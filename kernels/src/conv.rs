@@ -60,7 +60,7 @@ fn add_channel_bias(y: Tensor, bias: Option<&Tensor>) -> candle::Result<Tensor> 
     }
 }
 
-/// The fused path regardless of `use_fused` (tests call it directly: `set_fused` is process-wide).
+/// The fused path whatever the mode (tests compare it with the references directly).
 #[cfg(test)]
 fn conv1d_fused(x: &Tensor, w: &Tensor, padding: usize, stride: usize) -> candle::Result<Tensor> {
     conv1d_fused_with_bias(x, w, None, padding, stride)
@@ -132,7 +132,7 @@ pub fn conv2d_with_bias(
     }
 }
 
-/// The fused path regardless of `use_fused`.
+/// The fused path whatever the mode.
 #[cfg(test)]
 fn conv2d_fused(x: &Tensor, w: &Tensor, padding: usize, stride: usize) -> candle::Result<Tensor> {
     conv2d_fused_with_bias(x, w, None, padding, stride)

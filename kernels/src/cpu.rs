@@ -34,18 +34,20 @@ pub fn par_chunks<T: Send>(out: &mut [T], unit: usize, f: impl Fn(&mut [T], usiz
 
 /// `f(i)` for `i in 0..parts`, the results in order: part 0 on the calling thread, the others on the kernels'
 /// thread pool. Handing a part to a pooled thread costs about 10 us here where spawning a thread cost 40-70 us
-/// (`examples/spawn_cost.rs`), and a training step makes hundreds of these calls. A panic in any part is
-/// re-raised on the calling thread.
+/// (`cargo bench -p falcon-kernels --bench design -- spawn`), and a training step makes hundreds of these
+/// calls. A panic in any part is re-raised on the calling thread. Parts run in the caller's [`crate::Mode`].
 pub fn par_run<R: Send>(parts: usize, f: impl Fn(usize) -> R + Sync) -> Vec<R> {
     if parts <= 1 {
         return (0..parts).map(f).collect();
     }
     let slots: Vec<Mutex<Option<R>>> = (0..parts).map(|_| Mutex::new(None)).collect();
     let put = |i: usize| *slots[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(f(i));
+    // A pooled part decides nothing itself: any kernel it calls runs in the caller's mode.
+    let mode = crate::mode();
     pool().in_place_scope(|s| {
         let put = &put;
         for i in 1..parts {
-            s.spawn(move |_| put(i));
+            s.spawn(move |_| crate::with_mode(mode, || put(i)));
         }
         put(0);
     });

@@ -131,7 +131,8 @@ fn linear_fused_with(
             with_f32(&w_t, "linear", |ws| {
                 let (lhs, rhs) = (Operand::row_major(xs, k), Operand::row_major(ws, n));
                 // Each thread a single-threaded gemm over its slice of the weight: 3-7% faster than the gemm
-                // crate's own threading on ViT-B/32's linears (examples/linear_split.rs).
+                // crate's own threading on ViT-B/32's linears (`cargo bench -p falcon-kernels --bench design --
+                // split`).
                 let per = n.div_ceil(parts).div_ceil(16) * 16;
                 par_ranges(n, per, |c0, c1| {
                     let rhs = Operand { data: &rhs.data[c0..], ..rhs };

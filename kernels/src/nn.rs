@@ -12,9 +12,9 @@ use crate::packed::PackedWeight;
 ///
 /// A frozen f32 CPU weight (loaded from a checkpoint, not a training variable) is packed once for the
 /// AVX-512 microkernel ([`crate::linear_packed`]) and only packed: the plain `W^T` is rebuilt from the
-/// panels the first time a composed path asks for it (gradients through the input, `set_fused(false)`), so
+/// panels the first time a composed path asks for it (gradients through the input, [`crate::Mode::Composed`]), so
 /// a frozen CLIP is not held twice. Other weights keep `W^T` contiguous: candle's matmul against a
-/// transposed view is up to 2x slower (`examples/matmul_layout.rs`).
+/// transposed view is up to 2x slower (`cargo bench -p falcon-kernels --bench design -- layout`).
 #[derive(Debug, Clone)]
 pub struct Linear {
     weight_t: OnceLock<Tensor>,
@@ -199,7 +199,7 @@ pub struct GroupNorm {
 
 impl GroupNorm {
     pub fn new(vb: VarBuilder, num_groups: usize, channels: usize, eps: f64) -> candle::Result<Self> {
-        if num_groups == 0 || channels % num_groups != 0 {
+        if num_groups == 0 || !channels.is_multiple_of(num_groups) {
             candle::bail!("GroupNorm: {num_groups} groups do not divide {channels} channels");
         }
         let weight = vb.get_with_hints(channels, "weight", Init::Const(1.0))?;
@@ -240,6 +240,7 @@ impl Module for LayerNorm {
 mod tests {
     use super::*;
     use crate::activation::tests::close;
+    use crate::{with_mode, Mode};
     use candle_core::{Device, Var};
     use rand::{rngs::StdRng, SeedableRng};
 
@@ -252,10 +253,15 @@ mod tests {
         assert_eq!(layer.packed.is_some(), crate::packed::available());
         let x = crate::randn(&mut rng, (2, 5, 33), &dev)?;
         let r = crate::randn(&mut rng, (2, 5, 70), &dev)?;
-        let expected = (x.broadcast_matmul(&w.t()?)?.broadcast_add(&b)? + &r)?;
-        assert!(close(&layer.forward_with_residual(&x, Some(&r))?, &expected, 1e-4, 1e-4)? <= 1.0);
-        let expected = crate::activation::quick_gelu_reference(&x.broadcast_matmul(&w.t()?)?.broadcast_add(&b)?)?;
-        assert!(close(&layer.forward_quick_gelu(&x)?, &expected, 1e-4, 1e-4)? <= 1.0);
+        // The same packed layer in either mode (composed: candle's matmul on the weight rebuilt from the panels).
+        for mode in Mode::BOTH {
+            let expected = (x.broadcast_matmul(&w.t()?)?.broadcast_add(&b)? + &r)?;
+            let y = with_mode(mode, || layer.forward_with_residual(&x, Some(&r)))?;
+            assert!(close(&y, &expected, 1e-4, 1e-4)? <= 1.0, "{} mode", mode.name());
+            let expected = crate::activation::quick_gelu_reference(&x.broadcast_matmul(&w.t()?)?.broadcast_add(&b)?)?;
+            let y = with_mode(mode, || layer.forward_quick_gelu(&x))?;
+            assert!(close(&y, &expected, 1e-4, 1e-4)? <= 1.0, "{} mode, quick GELU", mode.name());
+        }
         // The weight comes back from the panels unchanged, and an input that tracks gradients gets them.
         assert_eq!(layer.weight()?.to_vec2::<f32>()?, w.to_vec2::<f32>()?);
         let xv = Var::from_tensor(&x)?;

@@ -263,7 +263,7 @@ pub fn group_norm(x: &Tensor, num_groups: usize, gamma: &Tensor, beta: &Tensor, 
         return group_norm_reference(x, num_groups, gamma, beta, eps);
     }
     let dims = x.dims();
-    if dims.len() < 2 || num_groups == 0 || dims[1] % num_groups != 0 {
+    if dims.len() < 2 || num_groups == 0 || !dims[1].is_multiple_of(num_groups) {
         candle::bail!("group_norm: {num_groups} groups do not divide the channels of {dims:?}");
     }
     let c = dims[1];
@@ -283,7 +283,7 @@ pub fn group_norm_reference(
     eps: f64,
 ) -> candle::Result<Tensor> {
     let dims = x.dims().to_vec();
-    if dims.len() < 2 || dims[1] % num_groups != 0 {
+    if dims.len() < 2 || !dims[1].is_multiple_of(num_groups) {
         candle::bail!("group_norm: {num_groups} groups do not divide the channels of {dims:?}");
     }
     let (b, c) = (dims[0], dims[1]);

@@ -7,8 +7,9 @@
 //! load into `[panel][K][64]` (one contiguous stream per panel) and the microkernel, while it computes a
 //! 6-token x 64-feature tile from the current panel (in L2), prefetches its share of the next panel, so
 //! memory traffic overlaps the arithmetic: 1.07x-1.29x faster than the gemm crate on ViT-B/32's 48 linears
-//! over several runs, interleaved, on this 2-core machine (`examples/packed_kernel.rs`). With the weights in
-//! cache the microkernel reaches about 146 GFLOP/s on one core against a measured 150 GFLOP/s FMA peak.
+//! over several runs, interleaved, on this 2-core machine (`cargo bench -p falcon-kernels --bench design --
+//! packed`). With the weights in cache the microkernel reaches about 146 GFLOP/s on one core against a
+//! measured 150 GFLOP/s FMA peak.
 
 use candle_core::{self as candle, Device, Tensor};
 
@@ -58,7 +59,7 @@ impl PackedWeight {
     /// Packs an f32 CPU `w_t [K, N]`; `None` where the microkernel cannot run (no AVX-512, other devices
     /// or dtypes), and the caller keeps the plain tensor.
     pub fn pack(w_t: &Tensor) -> candle::Result<Option<Self>> {
-        if !available() || !crate::use_fused(w_t) {
+        if !available() || !crate::fusable(w_t) {
             return Ok(None);
         }
         let (k, n) = w_t.dims2()?;
@@ -68,7 +69,7 @@ impl PackedWeight {
     /// [`PackedWeight::pack`] from PyTorch's `[N, K]` layout (`[out, in]`), without the transposed copy
     /// (candle's strided transpose of CLIP's weights took longer than loading them).
     pub fn pack_out_in(weight: &Tensor) -> candle::Result<Option<Self>> {
-        if !available() || !crate::use_fused(weight) {
+        if !available() || !crate::fusable(weight) {
             return Ok(None);
         }
         let (n, k) = weight.dims2()?;

@@ -1,4 +1,6 @@
 use super::*;
+use crate::timing::median_ms_interleaved;
+use crate::{with_mode, Mode};
 use candle_core::{DType, Var};
 use proptest::prelude::*;
 use rand::rngs::StdRng;
@@ -32,7 +34,7 @@ fn check(reference: ConvFn, x_shape: &[usize], w_shape: &[usize], pad: usize, st
     let w = crate::randn(&mut rng, w_shape, &Device::Cpu).unwrap();
     let fused: ConvFn = if x_shape.len() == 3 { conv1d_fused } else { conv2d_fused };
     let ours = run(fused, &x, &w, pad, stride, seed + 1);
-    let theirs = run(reference, &x, &w, pad, stride, seed + 1);
+    let theirs = with_mode(Mode::Composed, || run(reference, &x, &w, pad, stride, seed + 1));
     assert_eq!(ours[0].dims(), theirs[0].dims(), "output shape for x {x_shape:?} w {w_shape:?} p{pad} s{stride}");
     ours.iter().zip(&theirs).map(|(a, b)| rel_diff(a, b)).fold(0.0, f32::max)
 }
@@ -186,8 +188,9 @@ fn candle_conv2d_backward_fails_when_height_and_width_parity_differ() {
 #[test]
 #[ignore]
 fn conv_timing() {
-    crate::set_fused(true); // the public functions, with their dispatch
-    let cases: &[(&str, &[usize], &[usize], usize, usize)] = &[
+    // (op, x, w, padding, stride)
+    type Case = (&'static str, &'static [usize], &'static [usize], usize, usize);
+    let cases: &[Case] = &[
         ("conv1d", &[32, 256, 8], &[256, 256, 5], 2, 1),
         ("conv1d", &[32, 512, 4], &[512, 512, 5], 2, 1),
         ("conv1d", &[32, 2, 16], &[256, 2, 5], 2, 1),
@@ -198,43 +201,33 @@ fn conv_timing() {
         ("conv2d", &[64, 32, 42, 42], &[64, 32, 1, 1], 0, 2),
         ("conv2d", &[64, 64, 21, 21], &[128, 64, 1, 1], 0, 2),
     ];
-    // One forward (+ backward) of `f`, in ms; `grad` makes x and w variables.
-    let once = |f: ConvFn, x: &Tensor, w: &Tensor, p, s, grad: bool| -> f64 {
-        let (xv, wv) = (Var::from_tensor(x).unwrap(), Var::from_tensor(w).unwrap());
+    // One forward (+ backward) of `f`; `grad` makes x and w variables.
+    let once = |f: ConvFn, x: &Tensor, w: &Tensor, p, s, grad: bool| -> candle::Result<()> {
+        let (xv, wv) = (Var::from_tensor(x)?, Var::from_tensor(w)?);
         let (x, w) = if grad { (xv.as_tensor(), wv.as_tensor()) } else { (x, w) };
-        let t0 = std::time::Instant::now();
-        let y = f(x, w, p, s).unwrap();
+        let y = f(x, w, p, s)?;
         if grad {
-            std::hint::black_box(y.sum_all().unwrap().backward().unwrap());
+            std::hint::black_box(y.sum_all()?.backward()?);
         }
-        t0.elapsed().as_secs_f64() * 1e3
+        Ok(())
     };
-    let median = |mut v: Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
+    println!("{}", crate::timing::machine());
     println!("| op | x | w | pad | stride | reference fwd ms | fused fwd ms | reference fwd+bwd ms | fused fwd+bwd ms | speed-up |");
     println!("|---|---|---|---|---|---|---|---|---|---|");
     for &(op, xs, ws, p, s) in cases {
         let mut rng = StdRng::seed_from_u64(1);
         let x = crate::randn(&mut rng, xs, &Device::Cpu).unwrap();
         let w = crate::randn(&mut rng, ws, &Device::Cpu).unwrap();
+        // The public functions, with their dispatch, in fused mode; the references in composed mode.
         let (reference, fused): (ConvFn, ConvFn) =
             if op == "conv1d" { (conv1d_reference, conv1d) } else { (conv2d_reference, conv2d) };
-        // Interleaved so load from other processes hits both alike; the first round is a warm-up.
-        let mut t = [vec![], vec![], vec![], vec![]];
-        for round in 0..6 {
-            let r = [
-                once(reference, &x, &w, p, s, false),
-                once(fused, &x, &w, p, s, false),
-                once(reference, &x, &w, p, s, true),
-                once(fused, &x, &w, p, s, true),
-            ];
-            if round > 0 {
-                t.iter_mut().zip(r).for_each(|(v, r)| v.push(r));
-            }
-        }
-        let [rf, ff, rb, fb] = t.map(median);
+        let composed = |grad| with_mode(Mode::Composed, || once(reference, &x, &w, p, s, grad));
+        let fused = |grad| with_mode(Mode::Fused, || once(fused, &x, &w, p, s, grad));
+        let [rf, ff, rb, fb] = median_ms_interleaved(
+            5,
+            [&mut || composed(false), &mut || fused(false), &mut || composed(true), &mut || fused(true)],
+        )
+        .unwrap();
         println!("| {op} | {xs:?} | {ws:?} | {p} | {s} | {rf:.2} | {ff:.2} | {rb:.2} | {fb:.2} | {:.2}x |", rb / fb);
     }
 }
