@@ -2,7 +2,6 @@
 //! `falcon bench kernels` and the `clip_timing` test.
 
 use std::collections::HashMap;
-use std::time::Instant;
 
 use anyhow::{bail, Result};
 use candle_core::{DType, Device, Module, Tensor};
@@ -12,6 +11,7 @@ use candle_transformers::models::clip as ct;
 use crate::config::{Activation, ClipConfig, EncoderConfig};
 use crate::vision::ClipVisionTransformer;
 use falcon_kernels::nn::Linear;
+use falcon_kernels::timing::{median_ms, median_ms_interleaved};
 
 /// candle-transformers' config for `cfg`. It hard-codes quick GELU and LayerNorm eps 1e-5, so other configs
 /// are refused.
@@ -51,31 +51,6 @@ pub fn candle_transformers_config(cfg: &ClipConfig) -> Result<ct::ClipConfig> {
         logit_scale_init_value: cfg.logit_scale_init as f32,
         image_size: cfg.vision.image_size,
     })
-}
-
-fn median(mut ms: Vec<f64>) -> f64 {
-    ms.sort_by(f64::total_cmp);
-    ms[ms.len() / 2]
-}
-
-/// Median milliseconds of `a` and `b` over `runs` runs each, after one warm-up each (first-touch allocations,
-/// thread-pool start). The runs alternate so that load from other processes hits both alike.
-fn median_ms_interleaved(
-    runs: usize,
-    mut a: impl FnMut() -> Result<()>,
-    mut b: impl FnMut() -> Result<()>,
-) -> Result<(f64, f64)> {
-    a()?;
-    b()?;
-    let (mut ta, mut tb) = (Vec::new(), Vec::new());
-    for _ in 0..runs.max(1) {
-        for (f, times) in [(&mut a as &mut dyn FnMut() -> Result<()>, &mut ta), (&mut b, &mut tb)] {
-            let t = Instant::now();
-            f()?;
-            times.push(t.elapsed().as_secs_f64() * 1e3);
-        }
-    }
-    Ok((median(ta), median(tb)))
 }
 
 /// A builder over random weights that are plain tensors, not variables, as when the coordinator loads a frozen
@@ -143,21 +118,16 @@ impl VitB32Bench {
         Ok(())
     }
 
-    /// Median milliseconds of ours over `runs` runs after a warm-up.
+    /// Median milliseconds of ours over `runs` runs after a warm-up, in the calling thread's kernel mode.
     pub fn ours_ms(&self, runs: usize) -> Result<f64> {
-        self.run_ours()?;
-        let mut ms = Vec::new();
-        for _ in 0..runs.max(1) {
-            let t = Instant::now();
-            self.run_ours()?;
-            ms.push(t.elapsed().as_secs_f64() * 1e3);
-        }
-        Ok(median(ms))
+        median_ms(runs, || self.run_ours())
     }
 
-    /// `(ours, candle_transformers)` median milliseconds, runs alternating.
+    /// `(ours, candle_transformers)` median milliseconds, runs alternating, ours in the calling thread's
+    /// kernel mode.
     pub fn both_ms(&self, runs: usize) -> Result<(f64, f64)> {
-        median_ms_interleaved(runs, || self.run_ours(), || self.run_theirs())
+        let [ours, theirs] = median_ms_interleaved(runs, [&mut || self.run_ours(), &mut || self.run_theirs()])?;
+        Ok((ours, theirs))
     }
 }
 

@@ -5,14 +5,16 @@
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::time::Instant;
 
 use candle_core::Device;
 use clap::Args;
 use falcon_kernels::bench::{
     run_torch_script, shapes_label, standard_shapes, time_op_call, time_op_forward, torch_timings, OpTiming,
+    TorchOutput,
 };
 use falcon_kernels::profile::{self, OpCall};
+use falcon_kernels::timing::{median, median_ms, median_ms_composed_fused};
+use falcon_kernels::{with_mode, Mode};
 use falcon_policy::model::synthetic::TrainingStep;
 use falcon_policy::model::DiffusionPolicy;
 use rand::{rngs::StdRng, SeedableRng};
@@ -61,7 +63,9 @@ impl TorchRounds {
         let mut params = 0;
         for _ in 0..args.rounds.max(1) {
             let out = run_torch_script(&args.python, &args.torch_workloads, args.runs, &["--only", workload]);
-            let Some(&(torch_ms, p)) = out.as_deref().map(parse_workloads).unwrap_or_default().get(workload) else {
+            let Some(&(torch_ms, p)) =
+                out.as_ref().map(|o| parse_workloads(&o.lines)).unwrap_or_default().get(workload)
+            else {
                 return Ok(None);
             };
             params = p;
@@ -77,52 +81,15 @@ impl TorchRounds {
         let each: Vec<String> = ratios.iter().map(|r| format!("{r:.2}x")).collect();
         format!(
             "PyTorch {:.0} ms, ours fused {:.0} ms (ours / PyTorch = {:.2}x, median of {} alternating rounds: {}; PyTorch model {} parameters{})",
-            median(self.rounds.iter().map(|r| r.0).collect()),
-            median(self.rounds.iter().map(|r| r.1).collect()),
-            median(ratios),
+            median(&self.rounds.iter().map(|r| r.0).collect::<Vec<_>>()),
+            median(&self.rounds.iter().map(|r| r.1).collect::<Vec<_>>()),
+            median(&ratios),
             self.rounds.len(),
             each.join(" "),
             self.params,
             if self.params as usize == our_params { ", same as ours" } else { ", DIFFERENT from ours" }
         )
     }
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
-/// Median ms of `f` with fused kernels off and on, alternating run by run.
-fn both(runs: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow::Result<(f64, f64)> {
-    let mut t = [Vec::new(), Vec::new()];
-    for i in 0..=runs.max(1) {
-        for (fused, times) in t.iter_mut().enumerate() {
-            falcon_kernels::set_fused(fused == 1);
-            let start = Instant::now();
-            let r = f();
-            let ms = start.elapsed().as_secs_f64() * 1e3;
-            falcon_kernels::set_fused(true);
-            r?;
-            if i > 0 {
-                times.push(ms);
-            }
-        }
-    }
-    let [a, b] = t;
-    Ok((median(a), median(b)))
-}
-
-/// Median ms of `f` with fused kernels on, after a warm-up (the rounds against PyTorch time only these).
-fn fused_ms(runs: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow::Result<f64> {
-    f()?;
-    let mut t = Vec::new();
-    for _ in 0..runs.max(1) {
-        let start = Instant::now();
-        f()?;
-        t.push(start.elapsed().as_secs_f64() * 1e3);
-    }
-    Ok(median(t))
 }
 
 fn op_table(title: &str, rows: &[OpTiming], torch: Option<&[falcon_kernels::bench::TorchTiming]>) {
@@ -228,7 +195,7 @@ fn policy_workload(args: &KernelBenchArgs, with_torch: bool) -> anyhow::Result<(
     let b = 32;
     let (varmap, policy) = DiffusionPolicy::init(&cfg, &dev)?;
     let mut step = TrainingStep::new(&cfg, &varmap, b, &mut rng, &dev)?;
-    let whole = both(args.runs, || Ok(step.run(&policy, &mut rng, 1e-5)?))?;
+    let whole = median_ms_composed_fused(args.runs, || step.run(&policy, &mut rng, 1e-5))?;
     println!(
         "\ndiffusion policy train step ({:.2} M parameters, batch {b}, two 56 px cameras): composed {:.0} ms, fused {:.0} ms, {:.2}x; {:.1} vs {:.1} samples/s",
         falcon_policy::model::param_count(&varmap) as f64 / 1e6,
@@ -240,7 +207,7 @@ fn policy_workload(args: &KernelBenchArgs, with_torch: bool) -> anyhow::Result<(
     );
     let torch = if with_torch {
         TorchRounds::measure(args, "policy_train_step", || {
-            fused_ms(args.runs, || Ok(step.run(&policy, &mut rng, 1e-5)?))
+            Ok(with_mode(Mode::Fused, || median_ms(args.runs, || step.run(&policy, &mut rng, 1e-5)))?)
         })?
     } else {
         None
@@ -254,11 +221,8 @@ fn policy_workload(args: &KernelBenchArgs, with_torch: bool) -> anyhow::Result<(
 
 fn clip_workload(args: &KernelBenchArgs, with_torch: bool) -> anyhow::Result<()> {
     let vit = falcon_clip::bench::VitB32Bench::new()?;
-    let (ours_fused, theirs) = vit.both_ms(args.runs)?;
-    falcon_kernels::set_fused(false);
-    let composed = vit.both_ms(args.runs);
-    falcon_kernels::set_fused(true);
-    let (ours_composed, theirs2) = composed?;
+    let (ours_fused, theirs) = with_mode(Mode::Fused, || vit.both_ms(args.runs))?;
+    let (ours_composed, theirs2) = with_mode(Mode::Composed, || vit.both_ms(args.runs))?;
     let theirs = theirs.min(theirs2);
     println!(
         "\nCLIP ViT-B/32 image features, 3 x 224 x 224: candle-transformers {theirs:.0} ms, ours composed {ours_composed:.0} ms, ours fused {ours_fused:.0} ms ({:.2}x vs candle-transformers)",
@@ -277,8 +241,11 @@ fn clip_workload(args: &KernelBenchArgs, with_torch: bool) -> anyhow::Result<()>
         .filter(|(name, _)| name.starts_with("vision_model") || name.starts_with("visual_projection"))
         .map(|(_, n)| n)
         .sum();
-    let torch =
-        if with_torch { TorchRounds::measure(args, "clip_vit_b32_3views", || vit.ours_ms(args.runs))? } else { None };
+    let torch = if with_torch {
+        TorchRounds::measure(args, "clip_vit_b32_3views", || with_mode(Mode::Fused, || vit.ours_ms(args.runs)))?
+    } else {
+        None
+    };
     drop(vit);
     println!("  {}", torch_line(torch.as_ref(), vision_params));
     profile::start();
@@ -288,20 +255,23 @@ fn clip_workload(args: &KernelBenchArgs, with_torch: bool) -> anyhow::Result<()>
 }
 
 pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {
-    println!("machine: {}", crate::machine::describe());
+    println!("machine: {}; the kernels use {} threads", crate::machine::describe(), falcon_kernels::threads());
     println!("medians of {} runs; composed and fused alternate run by run", args.runs);
     let mut rows = Vec::new();
     for call in standard_shapes() {
         rows.push(time_op_call(&call, args.runs)?);
     }
     let torch = torch_timings(&args.python, &args.torch_script, args.runs);
-    if torch.is_none() {
-        println!(
-            "PyTorch: `{}` cannot import torch (set --python or FALCON_PYTHON); the torch columns stay empty",
+    match &torch {
+        Some((TorchOutput { version, threads, .. }, _)) => {
+            println!("PyTorch {version} on {threads} threads (torch.set_num_threads), ours on {}", falcon_kernels::threads())
+        }
+        None => println!(
+            "PyTorch: `{}` cannot import torch or its script failed (set --python or FALCON_PYTHON); the torch columns stay empty",
             args.python
-        );
+        ),
     }
-    op_table("ops, forward + backward", &rows, torch.as_deref());
+    op_table("ops, forward + backward", &rows, torch.as_ref().map(|(_, t)| t.as_slice()));
     policy_workload(args, torch.is_some())?;
     if !args.skip_clip {
         clip_workload(args, torch.is_some())?;

@@ -1,7 +1,8 @@
 //! `falcon bench latency`: z_t publish -> agent-callback latency through the FALCON path (typed publisher,
 //! codec, bounded decode + validation, callback) against raw Zenoh pub/sub of the same bytes over the same
 //! two sessions, in one run. Two sessions in one process over TCP on 127.0.0.1, so one monotonic clock
-//! times both ends.
+//! times both ends. The two paths alternate sample by sample, so whatever else runs on the machine meets both
+//! alike, and each mode takes at least 1000 samples per path by default, so a p99 rests on ten of them.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -17,10 +18,10 @@ use zenoh::Wait;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct LatencyArgs {
-    /// Samples per mode at 10 Hz.
-    #[arg(long, default_value_t = 100)]
+    /// Samples per path at 10 Hz (each path publishing at 10 Hz, the two interleaved: 100 s for 1000).
+    #[arg(long, default_value_t = 1000)]
     pub slow_samples: usize,
-    /// Samples per mode at the highest rate (closed loop: next publish when the previous one arrived).
+    /// Samples per path at the highest rate (closed loop: next publish when the previous one arrived).
     #[arg(long, default_value_t = 5000)]
     pub fast_samples: usize,
     /// Localhost TCP port for the two sessions.
@@ -79,31 +80,44 @@ enum Pacing {
     ClosedLoop,
 }
 
-/// Publishes `n` messages with `send(seq)` and waits for each per the pacing; returns latencies and duration.
-fn drive(n: usize, pacing: &Pacing, sink: &Sink, mut send: impl FnMut(u64)) -> (Vec<u64>, Duration) {
-    sink.take();
+/// One path under test: where its arrivals land and how it publishes sample `seq`.
+struct Path<'a> {
+    sink: &'a Sink,
+    send: &'a dyn Fn(u64),
+}
+
+/// Publishes `n` samples on each path, the two alternating sample by sample, paced as `pacing` says (at
+/// `Hz` each path keeps that rate, a publish every half period in all). Returns each path's latencies, in
+/// path order, and the duration.
+fn drive(n: usize, pacing: &Pacing, paths: &[Path; 2]) -> ([Vec<u64>; 2], Duration) {
+    paths.iter().for_each(|p| drop(p.sink.take()));
     let start = Instant::now();
     for i in 0..n as u64 {
-        let before = sink.arrived.load(Ordering::Acquire);
-        send(i);
-        match pacing {
-            Pacing::Hz(hz) => {
-                let due = start + Duration::from_secs_f64((i + 1) as f64 / hz);
-                std::thread::sleep(due.saturating_duration_since(Instant::now()));
-            }
-            Pacing::ClosedLoop => {
-                let deadline = Instant::now() + Duration::from_secs(1);
-                while sink.arrived.load(Ordering::Acquire) == before && Instant::now() < deadline {
-                    // Yield rather than spin: on a 2-core machine a spinning thread starves Zenoh's own threads.
-                    std::thread::yield_now();
+        // Which path goes first swaps every sample, so neither always follows the other.
+        let order = if i % 2 == 0 { [0, 1] } else { [1, 0] };
+        for (position, path) in order.map(|j| &paths[j]).into_iter().enumerate() {
+            let before = path.sink.arrived.load(Ordering::Acquire);
+            (path.send)(i);
+            match pacing {
+                Pacing::Hz(hz) => {
+                    let slot = 2 * i + position as u64 + 1;
+                    let due = start + Duration::from_secs_f64(slot as f64 / (2.0 * hz));
+                    std::thread::sleep(due.saturating_duration_since(Instant::now()));
+                }
+                Pacing::ClosedLoop => {
+                    let deadline = Instant::now() + Duration::from_secs(1);
+                    while path.sink.arrived.load(Ordering::Acquire) == before && Instant::now() < deadline {
+                        // Yield rather than spin: on a 2-core machine a spinning thread starves Zenoh's own threads.
+                        std::thread::yield_now();
+                    }
                 }
             }
         }
     }
     let elapsed = start.elapsed();
-    // Let the last messages land before the block is read out.
+    // Let the last messages land before the samples are read out.
     std::thread::sleep(Duration::from_millis(50));
-    (sink.take(), elapsed)
+    ([paths[0].sink.take(), paths[1].sink.take()], elapsed)
 }
 
 pub fn run(args: &LatencyArgs) -> anyhow::Result<()> {
@@ -165,43 +179,39 @@ pub fn run(args: &LatencyArgs) -> anyhow::Result<()> {
         bytes[..8].copy_from_slice(&(base.elapsed().as_nanos() as u64).to_le_bytes());
         raw_pub.put(bytes).wait().expect("publish");
     };
-    // Warm-up both paths.
-    drive(500, &Pacing::ClosedLoop, &falcon_sink, send_falcon);
-    drive(500, &Pacing::ClosedLoop, &raw_sink, send_raw);
+    let paths = [Path { sink: &raw_sink, send: &send_raw }, Path { sink: &falcon_sink, send: &send_falcon }];
+    drive(500, &Pacing::ClosedLoop, &paths); // warm-up
 
     println!("falcon bench latency: z_t publish -> subscriber callback, {payload_len}-byte payload, TCP 127.0.0.1");
     println!("machine: {}", crate::machine::describe());
-    println!("{:<22} {:>10} {:>10} {:>10} {:>10} {:>9}", "mode", "rate Hz", "p50 us", "p99 us", "max us", "samples");
+    println!("raw Zenoh and FALCON z_t alternate sample by sample; rate is each path's own");
+    println!(
+        "{:<26} {:>10} {:>10} {:>10} {:>10} {:>9} {:>6}",
+        "mode", "rate Hz", "p50 us", "p99 us", "max us", "samples", "lost"
+    );
     for (label, n, pacing) in
         [("10 Hz", args.slow_samples, Pacing::Hz(10.0)), ("highest rate", args.fast_samples, Pacing::ClosedLoop)]
     {
-        // Alternate blocks so drift on the machine affects both paths alike.
-        let (mut raw, mut falcon) = (Vec::new(), Vec::new());
-        let (mut raw_t, mut falcon_t) = (Duration::ZERO, Duration::ZERO);
-        let blocks = 20;
-        for _ in 0..blocks {
-            let (r, t) = drive(n / blocks, &pacing, &raw_sink, send_raw);
-            raw.extend(r);
-            raw_t += t;
-            let (f, t) = drive(n / blocks, &pacing, &falcon_sink, send_falcon);
-            falcon.extend(f);
-            falcon_t += t;
+        if n < 1000 {
+            println!("{label}: {n} samples per path, fewer than 1000: the p99 rests on fewer than ten samples");
         }
-        let (r, f) = (summarize(&raw, raw_t), summarize(&falcon, falcon_t));
+        let ([raw, falcon], elapsed) = drive(n, &pacing, &paths);
+        let (r, f) = (summarize(&raw, elapsed), summarize(&falcon, elapsed));
         let us = |ns: u64| ns as f64 / 1e3;
-        for (name, s, count) in [("raw zenoh", &r, raw.len()), ("falcon z_t", &f, falcon.len())] {
+        for (name, s, got) in [("raw zenoh", &r, raw.len()), ("falcon z_t", &f, falcon.len())] {
             println!(
-                "{:<22} {:>10.0} {:>10.1} {:>10.1} {:>10.1} {:>9}",
+                "{:<26} {:>10.0} {:>10.1} {:>10.1} {:>10.1} {:>9} {:>6}",
                 format!("{label}, {name}"),
                 s.rate_hz,
                 us(s.p50),
                 us(s.p99),
                 us(s.max),
-                count
+                got,
+                n.saturating_sub(got)
             );
         }
         println!(
-            "{:<22} overhead ratio p50 {:.2}x, p99 {:.2}x (target: p99 < 1000 us, ratio <= 1.2)",
+            "{:<26} overhead ratio p50 {:.2}x, p99 {:.2}x (target: p99 < 1000 us, ratio <= 1.2)",
             label,
             f.p50 as f64 / r.p50.max(1) as f64,
             f.p99 as f64 / r.p99.max(1) as f64

@@ -70,7 +70,7 @@ pub struct TrainPolicyArgs {
 }
 
 pub fn train_policy(args: &TrainPolicyArgs) -> anyhow::Result<()> {
-    falcon_kernels::set_fused(!args.no_fused);
+    let _kernels = falcon_kernels::Mode::from_fused(!args.no_fused).enter(); // this thread trains
     let model = match &args.model {
         Some(path) => PolicyConfig::from_json(
             &std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?,

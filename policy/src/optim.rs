@@ -205,6 +205,33 @@ mod tests {
         Ok(())
     }
 
+    /// `AdamW::step` itself in each kernel mode (the caller's choice, not a process-wide one) moves the same
+    /// variable the same way.
+    #[test]
+    fn step_agrees_in_both_kernel_modes() -> anyhow::Result<()> {
+        use falcon_kernels::{with_mode, Mode};
+        let dev = Device::Cpu;
+        let target = Tensor::new(&[1.5f32, -2.0, 0.25, 4.0], &dev)?;
+        let run = |mode: Mode| -> anyhow::Result<Vec<f32>> {
+            with_mode(mode, || {
+                let x = Var::new(&[0.5f32, 0., -1., 3.], &dev)?;
+                let p = AdamWParams { weight_decay: 0.1, ..Default::default() };
+                let mut opt = AdamW::new(vec![("x".into(), x.clone())], p)?;
+                for s in 0..30 {
+                    let loss = (x.as_tensor() - &target)?.sqr()?.sum_all()?;
+                    opt.step(&loss.backward()?, cosine_lr(0.05, s, 5, 30))?;
+                }
+                Ok(x.as_tensor().to_vec1()?)
+            })
+        };
+        let (composed, fused) = (run(Mode::Composed)?, run(Mode::Fused)?);
+        assert_ne!(fused, vec![0.5f32, 0., -1., 3.], "the variable moved");
+        for (x, y) in fused.iter().zip(&composed) {
+            assert!((x - y).abs() <= 1e-5 * (1.0 + y.abs()), "fused {x} vs composed {y}");
+        }
+        Ok(())
+    }
+
     #[test]
     fn cosine_schedule_warms_up_and_decays() {
         assert!((cosine_lr(1.0, 0, 10, 100) - 0.1).abs() < 1e-12);

@@ -352,7 +352,7 @@ fn save_checkpoint(
             train_loss: rows.last().map_or(f32::NAN, |r| r.train),
             val_loss: val,
             train_s,
-            fused_kernels: falcon_kernels::fused_enabled(),
+            fused_kernels: falcon_kernels::mode().is_fused(),
         },
         weights_sha256: String::new(),
     };
