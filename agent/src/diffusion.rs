@@ -48,6 +48,16 @@ impl<S: Side> Policy<Observation<S::State>, S::Action> for DiffusionPolicy<S> {
     }
 
     fn infer(&mut self, window: &[Observation<S::State>]) -> anyhow::Result<Vec<S::Action>> {
+        if let Some(expected) = self.runtime.coordinator_hash() {
+            // A z_t from another coordinator model means something else: never act on it.
+            if let Some(z) = window.iter().filter_map(|o| o.latent.as_ref()).find(|z| z.model_hash != expected) {
+                anyhow::bail!(
+                    "z_t comes from coordinator model {}, but this policy was trained with coordinator model {expected}: \
+                     run the coordinator checkpoint trained together with this policy",
+                    z.model_hash
+                );
+            }
+        }
         let latents: Vec<Option<Vec<f32>>> = window.iter().map(|o| o.latent.as_ref().map(|z| z.to_vector())).collect();
         let steps = window
             .iter()

@@ -74,18 +74,11 @@ fn start(
     run(Runtime::start(config, Role::Coordinator, Shutdown::install()?)?, encoder)
 }
 
-/// Loads the coordinator model for `task` (its instruction and K phase prompts). There is no built-in
-/// fallback: without a checkpoint the coordinator refuses.
+/// Loads the coordinator checkpoint for `task` (a `falcon train` output: adapter, the task's prompts, the
+/// CLIP it reads). There is no built-in fallback: without a checkpoint the coordinator refuses.
 pub fn load_encoder(path: Option<PathBuf>, task: &Task) -> anyhow::Result<Box<dyn LatentEncoder>> {
-    match path {
-        None => anyhow::bail!(
-            "no coordinator model: pass --model DIR or set coordinator.model; this build has no coordinator \
-             training command and no runtime that loads one yet (only `falcon train-policy`, for the agents)"
-        ),
-        Some(path) => anyhow::bail!(
-            "cannot load coordinator model {}: this build has no CLIP coordinator runtime yet, and no command \
-             that trains a coordinator model",
-            path.display()
-        ),
-    }
+    let Some(path) = path else {
+        anyhow::bail!("no coordinator model: pass --model DIR or set coordinator.model (e.g. models/t1/coordinator)")
+    };
+    Ok(Box::new(crate::clip_encoder::ClipCoordinator::load(&path, task)?))
 }

@@ -2,8 +2,9 @@
 //! `z_t = [h_t, rho_t, p_t]` out, at 10 Hz or more. It is the only program both agents listen to.
 
 pub mod cli;
+pub mod clip_encoder;
 pub mod coordinator;
 pub mod encoder;
-pub mod phase_head;
+pub mod model;
 
 pub use encoder::{CoordinatorObservation, LatentEncoder, LatentParts};

@@ -67,6 +67,9 @@ pub enum Command {
     },
     /// Train one side's diffusion policy on recorded episodes (progress bar, loss CSV and PNG, resumable).
     TrainPolicy(crate::policy_cmds::TrainPolicyArgs),
+    /// Joint training of both policies and the coordinator (L_diff_arm + L_diff_quad + delta L_coord):
+    /// writes the coordinator, arm and base checkpoints of one task.
+    Train(crate::train_cmd::TrainArgs),
     /// Run policies (or experts) on the simulator in-process and print the stage-wise success table.
     EvalPolicy(crate::policy_cmds::EvalPolicyArgs),
     /// The demo: simulator, arm agent and base agent as separate processes over Zenoh with the shipped
@@ -124,6 +127,7 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
         }
         Command::Demo(a) => crate::demo::run(&a, &config),
         Command::TrainPolicy(a) => crate::policy_cmds::train_policy(&a),
+        Command::Train(a) => crate::train_cmd::run(&a),
         Command::EvalPolicy(a) => crate::policy_cmds::eval_policy(&a, &config),
         Command::Bench(Bench::Latency(a)) => crate::bench_latency::run(&a),
         Command::Bench(Bench::Policy(a)) => crate::bench_policy::run(&a),

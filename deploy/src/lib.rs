@@ -12,4 +12,5 @@ pub mod policy_cmds;
 pub mod roles;
 pub mod security;
 pub mod tools;
+pub mod train_cmd;
 pub mod up;

@@ -136,11 +136,24 @@ pub struct EvalPolicyArgs {
     /// Camera side; default: the checkpoints' image side.
     #[arg(long)]
     pub image_size: Option<u32>,
+    /// Coordinator checkpoint (`falcon train`): its z_t drives both sides, as in the deployed system.
+    /// Without it the sides run without z_t (the decoupled no-z_t pair).
+    #[arg(long)]
+    pub coordinator: Option<PathBuf>,
+    /// Also print the table as one README row per stage-wise result (`| task | base | arm | ... |`).
+    #[arg(long)]
+    pub markdown: bool,
 }
 
 pub fn eval_policy(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<()> {
     let table = evaluate(args, config)?;
     print!("{table}");
+    if args.markdown {
+        let label = |who: &str| if who == "expert" { "expert" } else { "policy" };
+        let z = if args.coordinator.is_some() { "z_t" } else { "no z_t" };
+        println!("{}", table.markdown_header());
+        println!("{}", table.markdown_row(&args.task.to_uppercase(), label(&args.base), label(&args.arm), z));
+    }
     Ok(())
 }
 
@@ -152,6 +165,10 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
     // runtime moves a policy onto its worker thread), so every episode starts from the same sampler state.
     side_by::<BaseSide>(&args.base)?;
     side_by::<ArmSide>(&args.arm)?;
+    let coordinator = |task: &falcon_tasks::Task| -> anyhow::Result<Option<Box<dyn falcon_coordinator::LatentEncoder>>> {
+        args.coordinator.as_ref().map(|dir| falcon_coordinator::cli::load_encoder(Some(dir.clone()), task)).transpose()
+    };
+    coordinator(&task)?;
     let image_size = match args.image_size {
         Some(s) => s,
         None => checkpoint_image_side(&args.base).or_else(|| checkpoint_image_side(&args.arm)).unwrap_or(96),
@@ -162,7 +179,7 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
     let started = Instant::now();
     for i in 0..args.episodes {
         let spec = EpisodeSpec { task: task.clone(), region: args.region.clone(), seed: args.seed + i };
-        let run = run_episode(&spec, config, image_size, side_by(&args.base)?, side_by(&args.arm)?)?;
+        let run = run_episode(&spec, config, image_size, side_by(&args.base)?, side_by(&args.arm)?, coordinator(&task)?)?;
         let report = run.report;
         tracing::debug!(seed = spec.seed, success = report.success, reason = %report.reason,
             commands = %run.commands, "episode");

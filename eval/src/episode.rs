@@ -8,7 +8,8 @@ use falcon_agent::{Control, Inference, Perception, Received, Side, SideControl, 
 use falcon_agent_arm::ArmSide;
 use falcon_agent_base::BaseSide;
 use falcon_common::config::FalconConfig;
-use falcon_common::msg::{ArmState, BaseState, Camera, CameraFrame, CommandSource};
+use falcon_common::msg::{ArmState, BaseState, Camera, CameraFrame, CommandSource, Latent};
+use falcon_coordinator::{CoordinatorObservation, LatentEncoder};
 use falcon_common::safety::SafetyState;
 use falcon_common::WireMessage;
 use falcon_robot::ArmAction;
@@ -33,6 +34,16 @@ pub enum SideBy<S: Side> {
 pub struct EpisodeRun {
     pub report: EpisodeReport,
     pub commands: CommandDigests,
+    /// The coordinator's phase belief and progress at each `z_t` (empty without a coordinator).
+    pub phases: Vec<PhaseSample>,
+}
+
+/// `rho_t` and `p_t` of one `z_t`, at simulated time `time_s`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PhaseSample {
+    pub time_s: f32,
+    pub rho: Vec<f32>,
+    pub progress: f32,
 }
 
 /// One digest per command stream (the streams of the keys `base/cmd`, `arm/target`, `arm/joint_cmd`).
@@ -115,6 +126,7 @@ struct Inbox {
     frames: Vec<(Camera, Received<CameraFrame>)>,
     arm: Option<Received<ArmState>>,
     base: Option<Received<BaseState>>,
+    latent: Option<Received<Latent>>,
 }
 
 impl Inbox {
@@ -136,9 +148,48 @@ impl Inbox {
                 .iter()
                 .map(|c| (*c, self.frames.iter().find(|(l, _)| l == c).map(|(_, f)| f.clone())))
                 .collect(),
-            latent: None,
+            latent: self.latent.clone(),
             estop: false,
         }
+    }
+}
+
+/// The coordinator in the loop: at its rate it encodes what it has received (the latest frame of every camera
+/// and both states, as its Zenoh loop does) into `z_t`, which both sides receive like any other stream. It
+/// encodes nothing until every input has arrived, as the deployed coordinator publishes nothing until then.
+struct CoordinatorPilot {
+    encoder: Box<dyn LatentEncoder>,
+    every: u64,
+    seq: u64,
+}
+
+impl CoordinatorPilot {
+    fn tick(&mut self, inbox: &Inbox, now: u64) -> anyhow::Result<Option<Latent>> {
+        let frame = |c: Camera| inbox.frames.iter().find(|(k, _)| *k == c).map(|(_, f)| f.value.clone());
+        let (Some(wrist), Some(body), Some(head), Some(arm), Some(base)) =
+            (frame(Camera::Wrist), frame(Camera::Body), frame(Camera::Head), &inbox.arm, &inbox.base)
+        else {
+            return Ok(None);
+        };
+        let obs = CoordinatorObservation {
+            stamp_ns: now,
+            wrist,
+            body,
+            head,
+            arm: arm.value.clone(),
+            base: base.value.clone(),
+        };
+        let parts = self.encoder.encode(&obs)?;
+        self.seq += 1;
+        Ok(Some(Latent {
+            seq: self.seq,
+            stamp_ns: now,
+            task_id: self.encoder.task_id(),
+            model_hash: self.encoder.model_hash(),
+            h: parts.h,
+            rho: parts.rho,
+            progress: parts.progress,
+        }))
     }
 }
 
@@ -162,20 +213,31 @@ impl<S: Side> Pilot<S> {
 
 /// Runs one episode of `spec`; cameras render at their rates at `image_size`. Simulated time runs as in a
 /// lockstep run of `falcon-sim run` (from [`CLOCK_START_NS`], one [`DT_NS`] per step), so the commands are the
-/// ones the agent programs send over Zenoh for the same seed. The sides see no `z_t` (the coordinator is not
-/// part of this loop yet).
+/// ones the agent programs send over Zenoh for the same seed. With a `coordinator`, both sides receive its
+/// `z_t` at `rates.latent_hz`; without one (the no-z_t pair), no side requires `z_t`, and a policy conditioned
+/// on it holds, as the runtime never runs it without one.
 pub fn run_episode(
     spec: &EpisodeSpec,
     config: &FalconConfig,
     image_size: u32,
     base: SideBy<BaseSide>,
     arm: SideBy<ArmSide>,
+    coordinator: Option<Box<dyn LatentEncoder>>,
 ) -> anyhow::Result<EpisodeRun> {
-    // No coordinator runs in this loop: requiring z_t would hold every side for the whole episode. A policy that
-    // is conditioned on z_t still holds (the runtime never runs it without one).
     let mut config = config.clone();
-    config.safety.require_latent = false;
+    if coordinator.is_none() {
+        config.safety.require_latent = false;
+    }
     let config = &config;
+    let mut coordinator = match coordinator {
+        Some(encoder) => Some(CoordinatorPilot {
+            encoder,
+            every: steps_per_tick(config.rates.latent_hz, "rates.latent_hz")?,
+            seq: 0,
+        }),
+        None => None,
+    };
+    let mut rho_trace = Vec::new();
     let base_every = steps_per_tick(BaseSide::driver_hz(config), "rates.base_cmd_hz")?;
     let arm_every = steps_per_tick(ArmSide::driver_hz(config), "rates.arm_driver_hz")?;
     let expert_arm_every = steps_per_tick(config.rates.policy_hz, "rates.policy_hz")?;
@@ -193,6 +255,13 @@ pub fn run_episode(
         let g = world.steps;
         let now = CLOCK_START_NS + g * DT_NS;
         inbox.deliver(&world, &mut rig, g, now, previous_tick_ns);
+        if let Some(c) = coordinator.as_mut().filter(|c| g % c.every == 0) {
+            if let Some(z) = c.tick(&inbox, now)? {
+                rho_trace.push(PhaseSample { time_s: world.time_s, rho: z.rho.clone(), progress: z.progress });
+                // Received at the next tick's clock, as the sides receive every other stream in lockstep.
+                inbox.latent = Some(Received { value: z, received_ns: now });
+            }
+        }
         previous_tick_ns = now;
         if g % base_every == 0 {
             let command = match &mut base {
@@ -237,5 +306,5 @@ pub fn run_episode(
         Pilot::Expert(driver) => driver.ik_failures(),
         Pilot::Policy(side) => side.driver().ik_failures(),
     };
-    Ok(EpisodeRun { report: report(&world, ik_failures), commands: digests })
+    Ok(EpisodeRun { report: report(&world, ik_failures), commands: digests, phases: rho_trace })
 }

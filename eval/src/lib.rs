@@ -5,5 +5,5 @@
 pub mod episode;
 pub mod table;
 
-pub use episode::{run_episode, CommandDigests, EpisodeRun, SideBy, StreamDigest};
+pub use episode::{run_episode, CommandDigests, EpisodeRun, PhaseSample, SideBy, StreamDigest};
 pub use table::StageTable;

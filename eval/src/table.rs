@@ -45,6 +45,23 @@ impl StageTable {
     }
 }
 
+impl StageTable {
+    /// The README's table header for this task's stages: `| task | base | arm | z_t | episodes | <stages> | task success |`.
+    pub fn markdown_header(&self) -> String {
+        let stages: String = self.stages.iter().map(|s| format!(" {s} |")).collect();
+        let rule: String = self.stages.iter().map(|_| "---|").collect();
+        format!("| task | base | arm | z_t | episodes |{stages} task success |\n|---|---|---|---|---|{rule}---|")
+    }
+
+    /// One README row: each stage's successes and rate, then the task success.
+    pub fn markdown_row(&self, task: &str, base: &str, arm: &str, latent: &str) -> String {
+        let n = self.episodes();
+        let cell = |k: usize| if n == 0 { "0".to_string() } else { format!("{k} ({:.0}%)", 100.0 * k as f64 / n as f64) };
+        let stages: String = self.stages.iter().map(|s| format!(" {} |", cell(self.reached(s)))).collect();
+        format!("| {task} | {base} | {arm} | {latent} | {n} |{stages} {} |", cell(self.successes()))
+    }
+}
+
 impl fmt::Display for StageTable {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let n = self.reports.len();
@@ -93,6 +110,18 @@ mod tests {
             tcp_at_end: [0.0; 3],
             toy_at_end: [0.0; 3],
         }
+    }
+
+    #[test]
+    fn markdown_rows_show_every_stage_and_the_task_success() {
+        let mut t = StageTable::new("t", vec!["Navigation".into(), "Place Toy".into()]);
+        t.push(report(1, true, &[("Navigation", true), ("Place Toy", true)]));
+        t.push(report(2, false, &[("Navigation", false), ("Place Toy", true)]));
+        assert_eq!(
+            t.markdown_header(),
+            "| task | base | arm | z_t | episodes | Navigation | Place Toy | task success |\n|---|---|---|---|---|---|---|---|"
+        );
+        assert_eq!(t.markdown_row("T2", "policy", "policy", "z_t"), "| T2 | policy | policy | z_t | 2 | 1 (50%) | 2 (100%) | 1 (50%) |");
     }
 
     #[test]

@@ -71,7 +71,7 @@ fn experts_succeed_and_a_standing_base_never_navigates() {
     let config = FalconConfig::default();
     let task = TaskDef::load("t2").unwrap();
     let spec = EpisodeSpec { task: task.clone(), region: "center".into(), seed: 3 };
-    let expert = run_episode(&spec, &config, 32, SideBy::Expert, SideBy::Expert).unwrap().report;
+    let expert = run_episode(&spec, &config, 32, SideBy::Expert, SideBy::Expert, None).unwrap().report;
     assert!(expert.success, "{expert:?}");
 
     let mut short = task.clone();
@@ -79,7 +79,7 @@ fn experts_succeed_and_a_standing_base_never_navigates() {
     let spec = EpisodeSpec { task: short, region: "center".into(), seed: 3 };
     let base = StandStill::default();
     let run = |base: &StandStill| {
-        run_episode(&spec, &config, 32, SideBy::Policy(Box::new(base.clone())), SideBy::Policy(Box::new(HoldArm)))
+        run_episode(&spec, &config, 32, SideBy::Policy(Box::new(base.clone())), SideBy::Policy(Box::new(HoldArm)), None)
             .unwrap()
     };
     let first = run(&base);

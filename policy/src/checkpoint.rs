@@ -48,6 +48,10 @@ pub struct CheckpointMeta {
     pub dataset: DatasetConfig,
     pub stats: Normalizers,
     pub training: TrainingRecord,
+    /// Content hash of the coordinator checkpoint this policy was trained with (`falcon train`): the agent
+    /// refuses `z_t` from any other. None for policies that take no `z_t` (or were trained on recorded ones).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coordinator_hash: Option<String>,
     /// SHA-256 of `model.safetensors`, hex.
     pub weights_sha256: String,
 }

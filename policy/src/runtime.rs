@@ -70,6 +70,11 @@ impl PolicyRuntime {
         self.checkpoint.meta.policy.n_action_steps
     }
 
+    /// The coordinator checkpoint this policy was trained with, when `falcon train` recorded one.
+    pub fn coordinator_hash(&self) -> Option<&str> {
+        self.checkpoint.meta.coordinator_hash.as_deref()
+    }
+
     pub fn uses_latent(&self) -> bool {
         self.checkpoint.meta.policy.latent_dim > 0
     }

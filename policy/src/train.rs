@@ -354,6 +354,7 @@ fn save_checkpoint(
             train_s,
             fused_kernels: falcon_kernels::mode().is_fused(),
         },
+        coordinator_hash: None,
         weights_sha256: String::new(),
     };
     Checkpoint::save(&job.out, meta, &ema.tensors())

@@ -45,6 +45,7 @@ fn in_process(seed: u64) -> (Vec<StageResult>, CommandDigests) {
         IMAGE_SIZE.parse().unwrap(),
         SideBy::Policy(Box::new(base)),
         SideBy::Policy(Box::new(arm)),
+        None,
     )
     .unwrap();
     (run.report.stages, run.commands)

@@ -1,0 +1,116 @@
+//! `falcon train`: joint training of the arm policy, the base policy and the coordinator's adapter for one
+//! task (`falcon_train::joint`), writing `OUT/coordinator`, `OUT/arm`, `OUT/base`.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+use falcon_coordinator::model::CoordinatorConfig;
+use falcon_policy::dataset::DatasetConfig;
+use falcon_policy::train::TrainConfig;
+use falcon_train::JointJob;
+
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// t1, t2 or a task file: its instruction and phase prompts condition the coordinator.
+    #[arg(long)]
+    pub task: String,
+    /// Episode files or directories of them (`falcon collect`, `falcon record`): both sides on one time base.
+    #[arg(long, required = true, num_args = 1..)]
+    pub data: Vec<PathBuf>,
+    /// Output directory: gets coordinator/, arm/, base/, loss.csv, loss.png, train_state/.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The frozen CLIP (a Hugging Face style folder; the shipped one is models/clip).
+    #[arg(long, default_value = "models/clip")]
+    pub clip: PathBuf,
+    /// Coordinator sizes and loss constants as JSON (a `CoordinatorConfig`); default: the shipped ones.
+    #[arg(long)]
+    pub coordinator_config: Option<PathBuf>,
+    #[arg(long, default_value_t = 2000)]
+    pub steps: usize,
+    #[arg(long, default_value_t = TrainConfig::default().batch_size)]
+    pub batch_size: usize,
+    #[arg(long, default_value_t = TrainConfig::default().lr)]
+    pub lr: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Random-crop side of the arm's images in training (centre crop at inference); default: no crop.
+    #[arg(long)]
+    pub arm_crop: Option<u32>,
+    /// Random-crop side of the base's images.
+    #[arg(long)]
+    pub base_crop: Option<u32>,
+    /// The ablation without the coordination-aware contrastive loss (delta = 0).
+    #[arg(long)]
+    pub no_contrastive: bool,
+    /// The ablation without the phase/progress head (rho uniform, p = 0, in training and at run time).
+    #[arg(long)]
+    pub no_phase: bool,
+    #[arg(long)]
+    pub resume: bool,
+    /// Stop after this many total steps (continue later with --resume).
+    #[arg(long)]
+    pub stop_after: Option<usize>,
+}
+
+pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
+    let task = falcon_tasks::Task::load(&args.task)?;
+    let mut coordinator = match &args.coordinator_config {
+        Some(path) => serde_json::from_str::<CoordinatorConfig>(
+            &std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?,
+        )
+        .with_context(|| format!("{} refused", path.display()))?,
+        None => CoordinatorConfig::default(),
+    };
+    if args.no_contrastive {
+        coordinator.contrastive.weight = 0.0;
+    }
+    if args.no_phase {
+        coordinator.phase.enabled = false;
+    }
+    // The adapter reads CLIP's embedding width from the model it is trained on.
+    coordinator.adapter.clip_dim = falcon_clip::ClipModel::load(&args.clip, &candle_core::Device::Cpu)
+        .with_context(|| format!("loading CLIP from {}", args.clip.display()))?
+        .config()
+        .projection_dim;
+    let dataset = |crop| DatasetConfig { crop, ..DatasetConfig::default() };
+    let job = JointJob {
+        task,
+        data: args.data.clone(),
+        out: args.out.clone(),
+        clip: args.clip.clone(),
+        train: TrainConfig {
+            steps: args.steps,
+            batch_size: args.batch_size,
+            lr: args.lr,
+            seed: args.seed,
+            ..TrainConfig::default()
+        },
+        arm_dataset: dataset(args.arm_crop),
+        base_dataset: dataset(args.base_crop),
+        policy: falcon_policy::model::shipped_config(),
+        coordinator,
+        resume: args.resume,
+        stop_after: args.stop_after,
+        progress: true,
+        command: std::env::args().collect::<Vec<_>>().join(" "),
+    };
+    let s = falcon_train::train(&job)?;
+    println!(
+        "{} steps on {} joint samples in {:.0} s: L_diff arm {:.4}, L_diff quad {:.4}, L_coord {:.4}, L_tot {:.4}{}",
+        s.steps,
+        s.samples,
+        s.train_s,
+        s.last.arm,
+        s.last.base,
+        s.last.coord,
+        s.last.total,
+        s.last.val_total.map_or(String::new(), |v| format!(" (validation {v:.4})"))
+    );
+    println!("zero-shot phase (argmax rho) over the training ticks: {:?}", s.phase_histogram);
+    for (name, hash) in [("coordinator", &s.coordinator_hash), ("arm", &s.arm_hash), ("base", &s.base_hash)] {
+        println!("{} (hash {})", args.out.join(name).display(), &hash[..16]);
+    }
+    Ok(())
+}
