@@ -108,6 +108,39 @@ impl ClipConfig {
         }
     }
 
+    /// The embedded model FALCON pretrains on its simulator (`falcon pretrain-clip`, shipped in `models/clip`).
+    ///
+    /// - OpenAI's vocabulary (49408 tokens) so [`crate::ClipTokenizer`] works unchanged; 32 positions fit the
+    ///   scene captions and the task files' phase prompts (< 25 tokens each).
+    /// - 64 px images, patch 8 (an 8 x 8 grid, 65 tokens): the coordinator's camera renders are 64 px.
+    /// - Width 192, 4 layers, 4 heads (head dim 48), MLP 4x, in both towers: the token embedding is most of
+    ///   the text tower (49408 x 192 = 9.5 M of 13.2 M parameters), so f16 weights are ~25 MiB (<= 30 MiB), and
+    ///   a 3-view forward is ~0.7 GFLOP (a few ms on two cores with the fused kernels). Width 256 would be
+    ///   ~33 MiB.
+    /// - Projection 256, the width of `h_t` the coordinator's adapter reads.
+    pub fn falcon_small() -> Self {
+        Self {
+            text: ClipTextConfig { encoder: encoder(192, 768, 4, 4), vocab_size: 49408, max_position_embeddings: 32 },
+            vision: ClipVisionConfig { encoder: encoder(192, 768, 4, 4), image_size: 64, patch_size: 8, num_channels: 3 },
+            projection_dim: 256,
+            logit_scale_init: 2.6592,
+        }
+    }
+
+    /// Number of parameters (weights the safetensors file holds).
+    pub fn parameter_count(&self) -> usize {
+        let layers = |e: &EncoderConfig| {
+            let (d, i) = (e.hidden_size, e.intermediate_size);
+            e.num_hidden_layers * (4 * (d * d + d) + 2 * d * i + i + d + 4 * d)
+        };
+        let (t, v) = (&self.text, &self.vision);
+        let (dt, dv) = (t.encoder.hidden_size, v.encoder.hidden_size);
+        let text = (t.vocab_size + t.max_position_embeddings) * dt + layers(&t.encoder) + 2 * dt;
+        let patch = dv * v.num_channels * v.patch_size * v.patch_size;
+        let vision = patch + dv + v.num_positions() * dv + layers(&v.encoder) + 4 * dv;
+        text + vision + (dt + dv) * self.projection_dim + 1
+    }
+
     /// A few-thousand-parameter model for tests (text and vision widths differ on purpose, to catch mix-ups).
     pub fn tiny() -> Self {
         Self {
@@ -273,7 +306,7 @@ mod tests {
 
     #[test]
     fn hf_json_round_trips_and_ignores_unknown_fields() {
-        for cfg in [ClipConfig::vit_b_32(), ClipConfig::tiny()] {
+        for cfg in [ClipConfig::vit_b_32(), ClipConfig::tiny(), ClipConfig::falcon_small()] {
             let mut j = cfg.to_hf_json();
             j["text_config"]["bos_token_id"] = json!(0);
             j["vision_config_dict"] = Value::Null;

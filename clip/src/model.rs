@@ -3,10 +3,12 @@
 use std::path::Path;
 
 use anyhow::{bail, Context};
-use candle_core::{DType, Device, Result, Tensor, D};
+use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 
 use crate::config::ClipConfig;
+use crate::features::unit;
+use crate::tokenizer::ClipTokenizer;
 use crate::text::{ClipTextTransformer, TextOutput};
 use crate::vision::{ClipVisionTransformer, VisionOutput};
 use falcon_kernels::nn::Linear;
@@ -37,7 +39,8 @@ impl ClipModel {
         })
     }
 
-    /// Loads a Hugging Face model folder: `config.json` and `model.safetensors` (any float dtype, read as f32).
+    /// Loads a Hugging Face model folder: `config.json` and `model.safetensors` (any float dtype, f16 and bf16
+    /// included, read as f32). [`crate::save::save_model_folder`] writes such a folder.
     pub fn load(dir: &Path, device: &Device) -> anyhow::Result<Self> {
         let config_path = dir.join("config.json");
         let weights_path = dir.join("model.safetensors");
@@ -85,9 +88,24 @@ impl ClipModel {
         self.text_projection.forward(&self.text_outputs(ids)?.pooled)
     }
 
+    /// Tokenizes `texts` at this model's context (`max_position_embeddings`) and returns their text features
+    /// `[B, projection_dim]` (not L2-normalised). The model must have OpenAI's vocabulary.
+    pub fn encode_text(&self, tok: &ClipTokenizer, texts: &[&str]) -> anyhow::Result<Tensor> {
+        let vocab = self.config.text.vocab_size;
+        if vocab < crate::tokenizer::VOCAB_SIZE {
+            bail!("encode_text: the model's text_config.vocab_size {vocab} is smaller than OpenAI's 49408 tokens");
+        }
+        let ids = tok.encode_batch(texts, self.config.text.max_position_embeddings, &self.device)?;
+        Ok(self.text_features(&ids)?)
+    }
+
+    /// The `logit_scale` parameter (a log scale: logits are `exp(logit_scale) * cos`).
+    pub fn logit_scale(&self) -> &Tensor {
+        &self.logit_scale
+    }
+
     /// `exp(logit_scale) * cos(image_i, text_j)`: `[B_image, B_text]` (HF `logits_per_image`).
     pub fn logits_per_image(&self, image_features: &Tensor, text_features: &Tensor) -> Result<Tensor> {
-        let unit = |t: &Tensor| t.broadcast_div(&t.sqr()?.sum_keepdim(D::Minus1)?.sqrt()?);
         let cos = unit(image_features)?.matmul(&unit(text_features)?.t()?)?;
         cos.broadcast_mul(&self.logit_scale.exp()?)
     }

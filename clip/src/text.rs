@@ -1,9 +1,9 @@
 //! The CLIP text transformer (`text_model.*`): token + position embeddings, causal self-attention encoder,
 //! `final_layer_norm`, pooled at the end-of-text token.
 //!
-//! It takes token ids, not strings: the coordinator issue adds the BPE tokenizer (loaded from the model
-//! folder's `tokenizer.json` / `vocab.json` + `merges.txt`). The pooled token is the position of the largest
-//! id in each row, which is `<|endoftext|>` (49407) for the OpenAI vocabulary, as HF does for these checkpoints.
+//! It takes token ids ([`crate::ClipTokenizer`] makes them from text). The pooled token is the position of the
+//! largest id in each row, which is `<|endoftext|>` (49407) for the OpenAI vocabulary, as HF does for these
+//! checkpoints.
 
 use candle_core::{bail, DType, Device, Module, Result, Tensor, D};
 use candle_nn::{Init, VarBuilder};

@@ -69,6 +69,10 @@ pub enum Command {
     TrainPolicy(crate::policy_cmds::TrainPolicyArgs),
     /// Run policies (or experts) on the simulator in-process and print the stage-wise success table.
     EvalPolicy(crate::policy_cmds::EvalPolicyArgs),
+    /// Pretrain the embedded CLIP (models/clip) on simulator scenes and their state captions.
+    PretrainClip(crate::clip_cmds::PretrainClipArgs),
+    /// Zero-shot phase accuracy of a CLIP folder on held-out simulator episodes, per task.
+    ClipPhaseAccuracy(crate::clip_cmds::ClipPhaseAccuracyArgs),
     /// The demo: simulator, arm agent and base agent as separate processes over Zenoh with the shipped
     /// checkpoints, Task 1 and Task 2 from the center region, stage-wise results.
     Demo(crate::demo::DemoArgs),
@@ -125,6 +129,8 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
         Command::Demo(a) => crate::demo::run(&a, &config),
         Command::TrainPolicy(a) => crate::policy_cmds::train_policy(&a),
         Command::EvalPolicy(a) => crate::policy_cmds::eval_policy(&a, &config),
+        Command::PretrainClip(a) => crate::clip_cmds::pretrain_clip(&a),
+        Command::ClipPhaseAccuracy(a) => crate::clip_cmds::clip_phase_accuracy(&a),
         Command::Bench(Bench::Latency(a)) => crate::bench_latency::run(&a),
         Command::Bench(Bench::Policy(a)) => crate::bench_policy::run(&a),
         Command::Bench(Bench::Kernels(a)) => crate::bench_kernels::run(&a),

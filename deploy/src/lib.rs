@@ -5,6 +5,7 @@ pub mod bench_latency;
 pub mod bench_policy;
 pub mod certs;
 pub mod cli;
+pub mod clip_cmds;
 pub mod credentials;
 pub mod demo;
 pub mod machine;

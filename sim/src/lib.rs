@@ -3,11 +3,14 @@
 pub mod base;
 pub mod bench;
 pub mod bridge;
+pub mod caption;
 pub mod cli;
+pub mod clip_data;
 pub mod collect;
 pub mod episode;
 pub mod experts;
 pub mod geom;
+pub mod phase_truth;
 pub mod picture;
 pub mod render;
 pub mod scene;
