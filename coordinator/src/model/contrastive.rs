@@ -13,6 +13,7 @@
 
 use candle_core::{Module, Result, Tensor, D};
 use candle_nn::{linear, Linear, VarBuilder};
+use falcon_clip::unit as unit_rows;
 use rand::Rng;
 
 use super::config::ContrastiveConfig;
@@ -44,11 +45,6 @@ impl Mlp {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         self.fc2.forward(&self.fc1.forward(x)?.gelu_erf()?)
     }
-}
-
-/// Rows scaled to unit length.
-pub fn unit_rows(x: &Tensor) -> Result<Tensor> {
-    x.broadcast_div(&(x.sqr()?.sum_keepdim(D::Minus1)? + 1e-12)?.sqrt()?)
 }
 
 /// The projection heads `z_bar -> v` and `u -> w` (variables `z_head.*`, `u_head.*`).

@@ -4,7 +4,8 @@
 use std::path::Path;
 
 use anyhow::{ensure, Context};
-use candle_core::{Device, Tensor, D};
+use candle_core::{Device, Tensor};
+use falcon_clip::unit as unit_rows;
 use falcon_clip::{ClipModel, ClipTokenizer};
 use falcon_policy::checkpoint::sha256_hex;
 
@@ -13,11 +14,6 @@ pub struct FrozenClip {
     tokenizer: ClipTokenizer,
     /// SHA-256 of the folder's `model.safetensors`.
     pub weights_sha256: String,
-}
-
-/// Rows of `x [N, P]` scaled to unit length.
-pub fn unit_rows(x: &Tensor) -> candle_core::Result<Tensor> {
-    x.broadcast_div(&(x.sqr()?.sum_keepdim(D::Minus1)? + 1e-12)?.sqrt()?)
 }
 
 impl FrozenClip {
