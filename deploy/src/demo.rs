@@ -1,6 +1,9 @@
-//! `falcon demo`: the simulator, the arm agent and the base agent as separate processes on Zenoh (through a
-//! local router on 127.0.0.1), driven by the shipped policy checkpoints, for each task from the chosen
-//! region; prints the stage-wise result as the simulator reports it on the `episode` key.
+//! `falcon demo`: the router, the simulator, the coordinator, the arm agent and the base agent as five separate
+//! processes on Zenoh (127.0.0.1), driven by the shipped checkpoints of each task (`models/<task>/{coordinator,
+//! arm,base}`) with `z_t` required, from the chosen region; prints the stage-wise result as the simulator
+//! reports it on the `episode` key, the rate of every stream as an outside subscriber sees it, the policies'
+//! inference times and late chunks and the simulator's overruns, and writes a PNG of `rho_t` and `p_t` over the
+//! first episode beside the true phase ([`crate::demo_watch`]).
 //!
 //! Every process authenticates as its own role with credentials drawn for this run (in the run's temporary
 //! directory, removed afterwards), and the router applies the deployment's access control
@@ -49,6 +52,9 @@ pub struct DemoArgs {
     /// Camera side the simulator renders; default: the checkpoints' image side.
     #[arg(long)]
     pub image_size: Option<u32>,
+    /// Where the phase plots go (`<task>-phases.png`).
+    #[arg(long, default_value = "demo-plots")]
+    pub plots: PathBuf,
 }
 
 /// How long the router may take to listen, and the agents to load their checkpoints and join.
@@ -102,12 +108,17 @@ pub fn run(args: &DemoArgs, base_config: &FalconConfig) -> anyhow::Result<()> {
     for task_id in args.tasks.split(',').map(str::trim).filter(|t| !t.is_empty()) {
         let task = TaskDef::load(task_id)?;
         let models = args.models.join(&task.id);
-        for side in ["arm", "base"] {
+        for (side, file) in [
+            ("arm", falcon_policy::checkpoint::META_FILE),
+            ("base", falcon_policy::checkpoint::META_FILE),
+            ("coordinator", falcon_coordinator::model::checkpoint::META_FILE),
+        ] {
             ensure!(
-                models.join(side).join(falcon_policy::checkpoint::META_FILE).is_file(),
-                "no {side} checkpoint for {} in {} (train one with `falcon train-policy --side {side}`)",
+                models.join(side).join(file).is_file(),
+                "no {side} checkpoint for {} in {} (train the three with `falcon train --task {}`)",
                 task.id,
-                models.join(side).display()
+                models.join(side).display(),
+                task.id
             );
         }
         println!("== {}: {} ({} episodes from {})", task.id, task.instruction, args.episodes, args.region);
@@ -130,15 +141,14 @@ impl Configs {
     fn write(dir: &Path, credentials: &Path, base: &FalconConfig, sim_mode: &str) -> anyhow::Result<Configs> {
         let zenoh_file = credentials.join(format!("{}.json5", falcon_common::transport::ROLE_PLACEHOLDER));
         let router_file = credentials.join(crate::credentials::ROUTER_FILE);
-        // z_t is off until the coordinator exists: the agents must not wait for it.
-        // In lockstep the agents run on the simulator's clock.
+        // The agents act only on a fresh z_t, as deployed. In lockstep they run on the simulator's clock.
         let clock = if sim_mode == "lockstep" { "\n[clock]\nsource = \"sim\"\n" } else { "" };
         let toml_path = |p: &Path| toml_string(&p.to_string_lossy());
         let programs = dir.join("falcon.toml");
         std::fs::write(
             &programs,
             format!(
-                "robot = {}\n\n[zenoh]\nconfig_file = {}\n\n[safety]\nrequire_latent = false\n{clock}",
+                "robot = {}\n\n[zenoh]\nconfig_file = {}\n\n[safety]\nrequire_latent = true\n{clock}",
                 toml_string(&base.robot),
                 toml_path(&zenoh_file)
             ),
@@ -155,6 +165,40 @@ impl Configs {
 /// A TOML basic string (the temporary directory may hold any character).
 fn toml_string(s: &str) -> String {
     serde_json::to_string(s).expect("a string serialises")
+}
+
+/// Prints the streams' rates over the episodes (from the first start to the last result), the programs'
+/// timing, and writes the first episode's phase plot.
+fn report_measurements(
+    args: &DemoArgs,
+    task: &TaskDef,
+    watch: &crate::demo_watch::Watch,
+    events: &[(Instant, EpisodeControl)],
+    reports: &[falcon_common::transport::Introspection],
+) -> anyhow::Result<()> {
+    let starts: Vec<Instant> =
+        events.iter().filter(|(_, m)| matches!(m, EpisodeControl::Start { .. })).map(|(t, _)| *t).collect();
+    let ends: Vec<Instant> =
+        events.iter().filter(|(_, m)| matches!(m, EpisodeControl::Result { .. })).map(|(t, _)| *t).collect();
+    let (Some(&first), Some(&last)) = (starts.first(), ends.last()) else {
+        println!("  (no episode ran: no rates measured)");
+        return Ok(());
+    };
+    crate::demo_watch::print_rates(&watch.rates(first, last));
+    crate::demo_watch::print_program_status(reports);
+    let first_end = ends.iter().copied().find(|t| *t > first).unwrap_or(last);
+    let samples = watch.phases(first, first_end);
+    if samples.is_empty() {
+        println!("  no z_t received during the first episode: no phase plot");
+        return Ok(());
+    }
+    std::fs::create_dir_all(&args.plots).with_context(|| format!("cannot create {}", args.plots.display()))?;
+    let path = args.plots.join(format!("{}-phases.png", task.id));
+    let names: Vec<String> = task.phases.iter().map(|p| p.name.clone()).collect();
+    let title = format!("{} seed {}: z_t phase belief and progress over Zenoh", task.id, args.seed);
+    falcon_eval::phase_plot::phase_png(&path, &title, &names, &samples)?;
+    println!("  phase plot: {}", path.display());
+    Ok(())
 }
 
 /// Waits until the router accepts TCP connections, as long as it runs.
@@ -246,22 +290,29 @@ fn run_task(
     config.zenoh.connect = vec![endpoint.to_string()];
     config.zenoh.listen.clear();
     config.zenoh.config_file = Some(configs.zenoh_file.clone());
-    let node = Node::open(&config, Role::Tool, Clock::Wall)?;
-    let results: Arc<Mutex<Vec<EpisodeControl>>> = Arc::default();
+    let node = Arc::new(Node::open(&config, Role::Tool, Clock::Wall)?);
+    // Counting every stream takes a session that may subscribe to them all: the recorder's identity.
+    let recorder = Node::open(&config, Role::Recorder, Clock::Wall)?;
+    let results: Arc<Mutex<Vec<(Instant, EpisodeControl)>>> = Arc::default();
     let sink = results.clone();
     let sub = node.subscribe::<EpisodeControl, _>(node.keys().episode(), move |m| {
-        if matches!(m, EpisodeControl::Result { .. } | EpisodeControl::Reset { .. }) {
-            sink.lock().unwrap().push(m);
+        if matches!(m, EpisodeControl::Result { .. } | EpisodeControl::Reset { .. } | EpisodeControl::Start { .. }) {
+            sink.lock().unwrap().push((Instant::now(), m));
         }
     })?;
+    let mut watch = crate::demo_watch::Watch::start(&recorder, node.clone())?;
 
+    let mut coordinator = client("coordinator");
+    coordinator.extend(["--model".to_string(), models.join("coordinator").display().to_string()]);
+    coordinator.extend(["--task".to_string(), task.id.clone()]);
+    procs.0.push(spawn(exe, "coordinator", &coordinator)?);
     for (side, program) in [("arm", "agent-arm"), ("base", "agent-base")] {
         let mut a = client(program);
         a.extend(["--policy".to_string(), models.join(side).display().to_string()]);
         procs.0.push(spawn(exe, program, &a)?);
     }
-    // An agent declares its liveliness token once its checkpoint is loaded.
-    wait_for_agents(&node, &mut procs, &[Role::AgentArm, Role::AgentBase])?;
+    // A program declares its liveliness token once its checkpoint is loaded.
+    wait_for_agents(&node, &mut procs, &[Role::Coordinator, Role::AgentArm, Role::AgentBase])?;
     let image_size = args
         .image_size
         .or_else(|| crate::policy_cmds::checkpoint_image_side(&models.join("base").display().to_string()))
@@ -302,21 +353,26 @@ fn run_task(
     ensure!(status.success(), "the simulator exited with {status}");
     // The simulator closed its session after its last result, so that result is at the router or beyond:
     // wait for it here (bounded) rather than guessing how long the last hop takes.
-    let results_in = |r: &[EpisodeControl]| r.iter().filter(|m| matches!(m, EpisodeControl::Result { .. })).count();
+    let results_in =
+        |r: &[(Instant, EpisodeControl)]| r.iter().filter(|(_, m)| matches!(m, EpisodeControl::Result { .. })).count();
     let deadline = Instant::now() + RESULTS_AFTER_EXIT;
     while (results_in(&results.lock().unwrap()) as u64) < args.episodes && Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(20));
     }
-    // Our own session first, while the router still runs to take its goodbye.
+    let reports = watch.finish();
+    report_measurements(args, task, &watch, &results.lock().unwrap(), &reports)?;
+    // Our own sessions first, while the router still runs to take their goodbye.
+    drop(watch);
     drop(sub);
+    drop(recorder);
     drop(node);
     drop(procs);
 
     let stages = task.stages().iter().map(|s| s.name().to_string()).collect();
     let mut table =
-        StageTable::new(format!("{} from {} (simulator + two agents over Zenoh)", task.id, args.region), stages);
+        StageTable::new(format!("{} from {} (simulator, coordinator and two agents over Zenoh)", task.id, args.region), stages);
     let mut seed = args.seed;
-    for m in results.lock().unwrap().iter() {
+    for (_, m) in results.lock().unwrap().iter() {
         match m {
             EpisodeControl::Reset { seed: s, .. } => seed = *s,
             EpisodeControl::Result { success, reason, stages, duration_s, .. } => table.push(EpisodeReport {

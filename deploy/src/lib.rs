@@ -8,6 +8,7 @@ pub mod cli;
 pub mod clip_cmds;
 pub mod credentials;
 pub mod demo;
+pub mod demo_watch;
 pub mod machine;
 pub mod policy_cmds;
 pub mod roles;

@@ -143,6 +143,9 @@ pub struct EvalPolicyArgs {
     /// Also print the table as one README row per stage-wise result (`| task | base | arm | ... |`).
     #[arg(long)]
     pub markdown: bool,
+    /// With --coordinator: write a PNG of rho_t and p_t over the first episode, beside the true phase.
+    #[arg(long)]
+    pub phase_plot: Option<PathBuf>,
 }
 
 pub fn eval_policy(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<()> {
@@ -180,6 +183,14 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
     for i in 0..args.episodes {
         let spec = EpisodeSpec { task: task.clone(), region: args.region.clone(), seed: args.seed + i };
         let run = run_episode(&spec, config, image_size, side_by(&args.base)?, side_by(&args.arm)?, coordinator(&task)?)?;
+        if i == 0 {
+            if let Some(path) = &args.phase_plot {
+                let names: Vec<String> = task.phases.iter().map(|p| p.name.clone()).collect();
+                let title = format!("{} seed {}: coordinator phase belief and progress", task.id, spec.seed);
+                falcon_eval::phase_plot::phase_png(path, &title, &names, &run.phases)?;
+                tracing::info!(path = %path.display(), "phase plot written");
+            }
+        }
         let report = run.report;
         tracing::debug!(seed = spec.seed, success = report.success, reason = %report.reason,
             commands = %run.commands, "episode");

@@ -44,6 +44,8 @@ pub struct PhaseSample {
     pub time_s: f32,
     pub rho: Vec<f32>,
     pub progress: f32,
+    /// The phase the simulator measures from scene state (for comparison only; no program sees it).
+    pub true_phase: Option<usize>,
 }
 
 /// One digest per command stream (the streams of the keys `base/cmd`, `arm/target`, `arm/joint_cmd`).
@@ -257,7 +259,12 @@ pub fn run_episode(
         inbox.deliver(&world, &mut rig, g, now, previous_tick_ns);
         if let Some(c) = coordinator.as_mut().filter(|c| g % c.every == 0) {
             if let Some(z) = c.tick(&inbox, now)? {
-                rho_trace.push(PhaseSample { time_s: world.time_s, rho: z.rho.clone(), progress: z.progress });
+                rho_trace.push(PhaseSample {
+                    time_s: world.time_s,
+                    rho: z.rho.clone(),
+                    progress: z.progress,
+                    true_phase: falcon_sim::phase_truth::true_phase(&world).ok(),
+                });
                 // Received at the next tick's clock, as the sides receive every other stream in lockstep.
                 inbox.latent = Some(Received { value: z, received_ns: now });
             }

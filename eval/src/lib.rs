@@ -3,6 +3,7 @@
 //! (simulated time waits for inference), and episodes are scored stage by stage. The paper-reproduction experiments build on [`run_episode`] and [`StageTable`].
 
 pub mod episode;
+pub mod phase_plot;
 pub mod table;
 
 pub use episode::{run_episode, CommandDigests, EpisodeRun, PhaseSample, SideBy, StreamDigest};

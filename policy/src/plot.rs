@@ -19,8 +19,8 @@ const FONT_PATHS: [&str; 3] = [
     "/usr/share/fonts/dejavu/DejaVuSans.ttf",
 ];
 
-/// Registers a system font as "sans-serif" once; whether text can be drawn.
-fn fonts() -> bool {
+/// Registers a system font as "sans-serif" once; whether text can be drawn (every plot of the project uses it).
+pub fn fonts() -> bool {
     static READY: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *READY.get_or_init(|| {
         FONT_PATHS.iter().filter_map(|p| std::fs::read(p).ok()).any(|bytes| {

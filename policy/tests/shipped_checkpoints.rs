@@ -15,13 +15,16 @@ fn models_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../models")
 }
 
-/// Directories under `root` (recursively) holding either checkpoint file: each must load as a checkpoint.
+/// Directories under `root` (recursively) holding either policy checkpoint file: each must load as one. The
+/// coordinator's checkpoints (`coordinator.json`) and the CLIP folder (`config.json`) hold a
+/// `model.safetensors` too; coordinator/tests/shipped_coordinators.rs loads those.
 fn checkpoint_dirs(root: &Path) -> Vec<PathBuf> {
     let mut found = Vec::new();
     let mut pending = vec![root.to_path_buf()];
     while let Some(dir) = pending.pop() {
         let entries = std::fs::read_dir(&dir).unwrap_or_else(|e| panic!("cannot list {}: {e}", dir.display()));
         let mut looks_like_checkpoint = false;
+        let other_format = ["coordinator.json", "config.json"].iter().any(|f| dir.join(f).is_file());
         for entry in entries {
             let entry = entry.unwrap_or_else(|e| panic!("cannot list {}: {e}", dir.display()));
             let path = entry.path();
@@ -31,7 +34,7 @@ fn checkpoint_dirs(root: &Path) -> Vec<PathBuf> {
                 looks_like_checkpoint = true;
             }
         }
-        if looks_like_checkpoint {
+        if looks_like_checkpoint && (!other_format || dir.join(META_FILE).is_file()) {
             found.push(dir);
         }
     }

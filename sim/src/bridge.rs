@@ -459,7 +459,7 @@ impl<'n> Bridge<'n> {
                 world.step(a_quad);
                 g += 1;
                 self.summary.steps += 1;
-                self.status(episode_id, &world);
+                self.status(episode_id, &world, rate.stats.overruns);
             }
             let r = report(&world, 0);
             self.put_episode(EpisodeControl::Result {
@@ -615,7 +615,7 @@ impl<'n> Bridge<'n> {
         }
     }
 
-    fn status(&mut self, episode_id: u64, world: &SimWorld) {
+    fn status(&mut self, episode_id: u64, world: &SimWorld, overruns: u64) {
         if self.last_status.elapsed() < Duration::from_millis(200) {
             return;
         }
@@ -628,11 +628,14 @@ impl<'n> Bridge<'n> {
             "seed": world.seed,
             "sim_time_s": world.time_s,
             "stage": world.stage().map(|s| s.name()),
+            // For measuring the coordinator's phase belief against (never an input to any program).
+            "true_phase": crate::phase_truth::true_phase(world).ok(),
             "steps": self.summary.steps,
             "base_cmds": inbox.base_count,
             "arm_cmds": inbox.arm_count,
             "base_cmd_missing_steps": self.summary.base_cmd_missing_steps,
             "lockstep_timeouts": self.summary.lockstep_timeouts,
+            "realtime_overruns": overruns,
             "absent": self.absent.keys().map(|c| c.name()).collect::<Vec<_>>(),
         }));
     }
