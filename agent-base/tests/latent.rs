@@ -92,3 +92,65 @@ fn a_z_t_conditioned_policy_holds_until_z_t_arrives() {
     }
     assert!(moved, "the side resumed once z_t was fresh: {}", side.status());
 }
+
+mod coordinator_hash {
+    //! A policy trained with a coordinator (`falcon train`) acts only on that coordinator's `z_t`.
+    use falcon_agent::diffusion::DiffusionPolicy;
+    use falcon_agent::{Observation, Policy};
+    use falcon_agent_base::BaseSide;
+    use falcon_common::msg::{Camera, Latent};
+    use falcon_policy::checkpoint::{Checkpoint, CheckpointMeta, TrainingRecord, CHECKPOINT_FORMAT};
+    use falcon_policy::dataset::{DatasetConfig, Normalizer, Normalizers, Side};
+    use falcon_policy::model::{CameraConfig, DiffusionPolicy as Model};
+
+    use super::{frame, perception};
+
+    const TRAINED_WITH: &str = "c0ffee00c0ffee00c0ffee00c0ffee00c0ffee00c0ffee00c0ffee00c0ffee00";
+
+    fn write_checkpoint(dir: &std::path::Path) {
+        let side = Side::Base;
+        let mut cfg = falcon_policy::model::tiny_config();
+        cfg.action_dim = side.action_dim();
+        cfg.proprio_dim = side.proprio_dim();
+        cfg.cameras = side.cameras().iter().map(|c| CameraConfig::new(c.name(), 4, 4)).collect();
+        cfg.latent_dim = 512 + 1 + 1;
+        let (vars, _) = Model::init(&cfg, &candle_core::Device::Cpu).unwrap();
+        let weights = vars.data().lock().unwrap().iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect();
+        let range = |n: usize| Normalizer { min: vec![-1.0; n], max: vec![1.0; n] };
+        let meta = CheckpointMeta {
+            format: CHECKPOINT_FORMAT,
+            side,
+            dataset: DatasetConfig { obs_horizon: cfg.obs_horizon, pred_horizon: cfg.pred_horizon, ..DatasetConfig::default() },
+            policy: cfg,
+            stats: Normalizers { side, proprio: range(side.proprio_dim()), action: range(side.action_dim()) },
+            training: TrainingRecord::default(),
+            coordinator_hash: Some(TRAINED_WITH.into()),
+            weights_sha256: String::new(),
+        };
+        Checkpoint::save(dir, meta, &weights).unwrap();
+    }
+
+    fn window(hash: &str) -> Vec<Observation<falcon_common::msg::BaseState>> {
+        let p = perception(1_000, true);
+        let latent = Latent { model_hash: hash.into(), ..p.latent.unwrap().value };
+        let obs = Observation {
+            tick: 1,
+            stamp_ns: 1_000,
+            cameras: [Camera::Head, Camera::Body].iter().map(|&c| (c, Some(frame(c)))).collect(),
+            state: p.state.unwrap().value,
+            latent: Some(latent),
+        };
+        vec![obs.clone(), obs]
+    }
+
+    #[test]
+    fn z_t_of_another_coordinator_is_refused_naming_both_hashes() {
+        let dir = std::env::temp_dir().join(format!("falcon-hash-check-{}", std::process::id()));
+        write_checkpoint(&dir);
+        let mut policy = DiffusionPolicy::<BaseSide>::load(&dir).unwrap();
+        let err = policy.infer(&window("0123456789abcdef")).unwrap_err().to_string();
+        assert!(err.contains("0123456789abcdef") && err.contains(TRAINED_WITH), "{err}");
+        assert_eq!(policy.infer(&window(TRAINED_WITH)).unwrap().len(), 8, "the matching coordinator drives it");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

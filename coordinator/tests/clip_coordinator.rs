@@ -160,7 +160,7 @@ fn refusals_name_the_task_the_clip_the_weights_and_the_kind() {
     let tampered = err(ClipCoordinator::load(&dir, &t1));
     assert!(tampered.contains("does not match `weights_sha256`"), "{tampered}");
 
-    let policy = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/t1/arm");
+    let policy = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/no-zt/t1/arm");
     let kind = err(ClipCoordinator::load(&policy, &t1));
     assert!(kind.contains("is a policy checkpoint"), "{kind}");
 }

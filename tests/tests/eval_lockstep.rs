@@ -25,7 +25,7 @@ const IMAGE_SIZE: &str = "64";
 const TIME_LIMIT_S: f32 = 4.0;
 
 fn models() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/t2")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/no-zt/t2")
 }
 
 fn task() -> TaskDef {
