@@ -1,0 +1,139 @@
+//! `falcon train` on two short recorded episodes with a random small CLIP: three checkpoints, each loadable
+//! only by its own program and tied together by the coordinator's hash; a resumed run ends where an
+//! uninterrupted one does; the ablation switches reach the checkpoint.
+
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device};
+use candle_nn::{VarBuilder, VarMap};
+use falcon_common::config::FalconConfig;
+use falcon_coordinator::clip_encoder::ClipCoordinator;
+use falcon_coordinator::model::config::AdapterConfig;
+use falcon_coordinator::model::{CoordinatorCheckpoint, CoordinatorConfig};
+use falcon_policy::checkpoint::Checkpoint;
+use falcon_policy::dataset::DatasetConfig;
+use falcon_policy::train::TrainConfig;
+use falcon_sim::task::TaskDef;
+use falcon_train::JointJob;
+
+struct Fixture {
+    dir: PathBuf,
+    task: TaskDef,
+}
+
+impl Fixture {
+    fn new(name: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("falcon-joint-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut task = TaskDef::load("t2").unwrap();
+        task.time_limit_s = 2.0;
+        falcon_sim::collect::collect(&task, "center", 2, 0, &dir.join("episodes"), 32, &FalconConfig::default())
+            .unwrap();
+        let mut cfg = falcon_clip::ClipConfig::tiny();
+        cfg.text = falcon_clip::ClipTextConfig { vocab_size: 49408, max_position_embeddings: 32, ..cfg.text };
+        let varmap = VarMap::new();
+        falcon_clip::ClipModel::new(VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu), &cfg).unwrap();
+        falcon_clip::save_model_folder(&dir.join("clip"), &cfg, &varmap).unwrap();
+        Self { dir, task }
+    }
+
+    fn job(&self, out: &str, steps: usize) -> JointJob {
+        let mut coordinator = CoordinatorConfig::default();
+        coordinator.adapter = AdapterConfig {
+            clip_dim: falcon_clip::ClipConfig::tiny().projection_dim,
+            d_model: 16,
+            layers: 1,
+            heads: 2,
+            ff_dim: 16,
+            proprio_hidden: 16,
+            ..coordinator.adapter
+        };
+        let dataset = DatasetConfig { val_fraction: 0.5, ..DatasetConfig::default() };
+        JointJob {
+            task: (*self.task).clone(),
+            data: vec![self.dir.join("episodes")],
+            out: self.dir.join(out),
+            clip: self.dir.join("clip"),
+            train: TrainConfig {
+                steps,
+                batch_size: 4,
+                warmup_steps: 1,
+                val_every: 2,
+                val_batches: 1,
+                checkpoint_every: 2,
+                ..TrainConfig::default()
+            },
+            arm_dataset: dataset.clone(),
+            base_dataset: dataset,
+            policy: falcon_policy::model::tiny_config(),
+            coordinator,
+            resume: false,
+            stop_after: None,
+            progress: false,
+            command: "train/tests/joint.rs".into(),
+        }
+    }
+}
+
+impl Drop for Fixture {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+fn weights(dir: &Path) -> Vec<u8> {
+    std::fs::read(dir.join("model.safetensors")).unwrap()
+}
+
+#[test]
+fn three_checkpoints_each_for_its_own_program_tied_by_the_coordinator_hash() {
+    let f = Fixture::new("three");
+    let summary = falcon_train::train(&f.job("out", 4)).unwrap();
+    assert!(summary.last.arm.is_finite() && summary.last.base.is_finite() && summary.last.coord.is_finite());
+    assert!(f.dir.join("out/loss.png").is_file() && f.dir.join("out/loss.csv").is_file());
+    let out = f.dir.join("out");
+    let coordinator = CoordinatorCheckpoint::load(&out.join("coordinator"), &Device::Cpu).unwrap();
+    assert_eq!(coordinator.hash, summary.coordinator_hash);
+    assert_eq!(coordinator.meta.task.id, "t2");
+    assert_eq!(coordinator.meta.clip.path, PathBuf::from("../../clip"), "relative to the checkpoint");
+    for side in ["arm", "base"] {
+        let policy = Checkpoint::load(&out.join(side), &Device::Cpu).unwrap();
+        assert_eq!(policy.meta.coordinator_hash.as_deref(), Some(summary.coordinator_hash.as_str()), "{side}");
+        assert_eq!(policy.meta.policy.latent_dim, 512 + f.task.phases.len() + 1, "{side}");
+        // The coordinator's loader refuses a policy directory, and the reverse.
+        let err = CoordinatorCheckpoint::load(&out.join(side), &Device::Cpu).err().unwrap().to_string();
+        assert!(err.contains("policy checkpoint"), "{err}");
+    }
+    let err = Checkpoint::load(&out.join("coordinator"), &Device::Cpu).err().unwrap().to_string();
+    assert!(err.contains("policy checkpoint"), "{err}");
+    // The running coordinator loads it for its task.
+    ClipCoordinator::load(&out.join("coordinator"), &f.task).unwrap();
+}
+
+#[test]
+fn a_resumed_run_ends_where_an_uninterrupted_one_does_and_ablations_reach_the_checkpoint() {
+    let f = Fixture::new("resume");
+    falcon_train::train(&f.job("whole", 4)).unwrap();
+    let mut first = f.job("parts", 4);
+    first.stop_after = Some(2);
+    falcon_train::train(&first).unwrap();
+    let mut rest = f.job("parts", 4);
+    rest.resume = true;
+    let summary = falcon_train::train(&rest).unwrap();
+    assert_eq!(summary.steps, 4);
+    for part in ["coordinator", "arm", "base"] {
+        assert!(weights(&f.dir.join("whole").join(part)) == weights(&f.dir.join("parts").join(part)), "{part} differs");
+    }
+    let mut ablation = f.job("ablation", 2);
+    ablation.coordinator.phase.enabled = false;
+    ablation.coordinator.contrastive.weight = 0.0;
+    falcon_train::train(&ablation).unwrap();
+    let meta = CoordinatorCheckpoint::load(&f.dir.join("ablation/coordinator"), &Device::Cpu).unwrap().meta;
+    assert!(!meta.config.phase.enabled && meta.config.contrastive.weight == 0.0);
+    // Another seed must not resume this run.
+    let mut other = f.job("parts", 6);
+    other.resume = true;
+    other.train.seed = 9;
+    let err = falcon_train::train(&other).err().unwrap().to_string();
+    assert!(err.contains("cannot resume"), "{err}");
+}
