@@ -222,7 +222,7 @@ impl Default for Rates {
 pub struct CoordinatorSection {
     /// Coordinator checkpoint directory (adapter + phase head + CLIP reference).
     pub model: Option<PathBuf>,
-    /// Task id whose instruction and phases the coordinator encodes (`t1`, `t2`).
+    /// Task whose instruction and phases the coordinator encodes: a shipped id (`t1`, `t2`) or a task file path.
     pub task: String,
 }
 

@@ -280,7 +280,7 @@ pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {
 }
 
 /// `workload -> (torch_ms, params)` from the workload script's JSON lines.
-fn parse_workloads(out: &str) -> BTreeMap<String, (f64, u64)> {
+pub(crate) fn parse_workloads(out: &str) -> BTreeMap<String, (f64, u64)> {
     out.lines()
         .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
         .filter_map(|v| Some((v["workload"].as_str()?.to_string(), (v["torch_ms"].as_f64()?, v["params"].as_u64()?))))

@@ -99,6 +99,8 @@ pub enum Bench {
     Latency(crate::bench_latency::LatencyArgs),
     /// Diffusion-policy chunk inference (DDIM / DDPM) and training throughput, composed vs fused kernels.
     Policy(crate::bench_policy::PolicyBenchArgs),
+    /// Milliseconds per z_t tick: the shipped coordinator and a ViT-B/32 one (and PyTorch CLIP if installed).
+    Coordinator(crate::bench_coordinator::CoordinatorBenchArgs),
     /// Fused CPU kernels vs composed candle ops (and PyTorch if installed), per op and for the policy
     /// training step and the CLIP ViT-B/32 forward, with per-op profiles.
     Kernels(crate::bench_kernels::KernelBenchArgs),
@@ -138,6 +140,7 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
         Command::Bench(Bench::Latency(a)) => crate::bench_latency::run(&a),
         Command::Bench(Bench::Policy(a)) => crate::bench_policy::run(&a),
         Command::Bench(Bench::Kernels(a)) => crate::bench_kernels::run(&a),
+        Command::Bench(Bench::Coordinator(a)) => crate::bench_coordinator::run(&a),
         Command::Up(a) => crate::up::run(&a, &args.common),
         Command::Certs(a) => crate::certs::run(&a),
         Command::Credentials(a) => crate::credentials::run(&a),

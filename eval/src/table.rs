@@ -27,8 +27,8 @@ impl StageTable {
     }
 
     /// Episodes whose stage `stage` succeeded (whatever the other stages did).
-    pub fn reached(&self, stage: &str) -> usize {
-        self.reports.iter().filter(|r| r.reached(stage)).count()
+    pub fn succeeded(&self, stage: &str) -> usize {
+        self.reports.iter().filter(|r| r.succeeded(stage)).count()
     }
 
     pub fn successes(&self) -> usize {
@@ -40,7 +40,7 @@ impl StageTable {
         if self.reports.is_empty() {
             0.0
         } else {
-            self.reached(stage) as f64 / self.reports.len() as f64
+            self.succeeded(stage) as f64 / self.reports.len() as f64
         }
     }
 }
@@ -57,7 +57,7 @@ impl StageTable {
     pub fn markdown_row(&self, task: &str, base: &str, arm: &str, latent: &str) -> String {
         let n = self.episodes();
         let cell = |k: usize| if n == 0 { "0".to_string() } else { format!("{k} ({:.0}%)", 100.0 * k as f64 / n as f64) };
-        let stages: String = self.stages.iter().map(|s| format!(" {} |", cell(self.reached(s)))).collect();
+        let stages: String = self.stages.iter().map(|s| format!(" {} |", cell(self.succeeded(s)))).collect();
         format!("| {task} | {base} | {arm} | {latent} | {n} |{stages} {} |", cell(self.successes()))
     }
 }
@@ -69,7 +69,7 @@ impl fmt::Display for StageTable {
         writeln!(f, "{}: {n} episodes", self.title)?;
         writeln!(f, "  {:<14} {:>9} {:>7}", "stage", "succeeded", "rate")?;
         for stage in &self.stages {
-            let k = self.reached(stage);
+            let k = self.succeeded(stage);
             writeln!(f, "  {:<14} {:>9} {:>6.0}%", stage, format!("{k}/{n}"), pct(k))?;
         }
         let ok = self.successes();
@@ -131,7 +131,7 @@ mod tests {
         // The base stopped short, the arm still placed the toy and closed the drawer.
         table.push(report(0, true, &[("Navigation", false), ("Place Toy", true), ("Close Drawer", true)]));
         table.push(report(1, false, &[("Navigation", true), ("Place Toy", true), ("Close Drawer", false)]));
-        assert_eq!([table.reached(stages[0]), table.reached(stages[1]), table.reached(stages[2])], [1, 2, 1]);
+        assert_eq!([table.succeeded(stages[0]), table.succeeded(stages[1]), table.succeeded(stages[2])], [1, 2, 1]);
         assert_eq!(table.successes(), 1);
         let text = table.to_string();
         assert!(text.contains("Place Toy") && text.contains("2/2") && text.contains("100%"), "{text}");

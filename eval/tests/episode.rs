@@ -84,7 +84,7 @@ fn experts_succeed_and_a_standing_base_never_navigates() {
     };
     let first = run(&base);
     let report = first.report.clone();
-    assert!(!report.success && !report.reached("Navigation"), "{report:?}");
+    assert!(!report.success && !report.succeeded("Navigation"), "{report:?}");
     assert!(report.reason.contains("time limit"), "{}", report.reason);
     // 3 s at 10 Hz, re-planning every 8 ticks: 4 inferences, every window with both cameras.
     let calls = base.calls.load(Ordering::SeqCst);

@@ -162,7 +162,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 let r = run_with_operators(&spec, &config, operators, None)?;
                 successes += r.success as u64;
                 for (n, stage) in succeeded.iter_mut().zip(def.stages()) {
-                    *n += r.reached(stage.name()) as u64;
+                    *n += r.succeeded(stage.name()) as u64;
                 }
                 let stages: Vec<String> = r
                     .stages

@@ -116,8 +116,8 @@ impl CollectSummary {
         self.episodes.iter().map(|e| e.report.duration_s as f64).sum()
     }
 
-    /// Episodes that reached `stage`.
-    pub fn reached(&self, stage: &str) -> Option<u64> {
+    /// Episodes that succeeded at `stage`.
+    pub fn succeeded(&self, stage: &str) -> Option<u64> {
         self.stages.iter().position(|s| s == stage).map(|i| self.reached[i])
     }
 }
@@ -200,7 +200,7 @@ pub fn collect_with(
         let spec = EpisodeSpec { task: task.clone(), region: region.to_string(), seed };
         let episode = record_episode(&spec, index, out_dir, image_size, &keys, config, operators)?;
         for (i, stage) in stages.iter().enumerate() {
-            reached[i] += episode.report.reached(stage) as u64;
+            reached[i] += episode.report.succeeded(stage) as u64;
         }
         collected.push(episode);
         let ok = collected.iter().filter(|e| e.report.success).count();
@@ -343,7 +343,7 @@ pub fn record_episode(
         ("reason", outcome.reason.clone()),
         ("robot", config.robot.clone()),
         ("image_size", image_size.to_string()),
-        ("recorder", "falcon-sim collect (scripted experts)".to_string()),
+        ("recorder", "falcon collect (scripted experts)".to_string()),
         ("base_perturbation", serde_json::to_string(&operators.base_perturbation).unwrap_or_default()),
     ];
     let meta = EpisodeMeta {

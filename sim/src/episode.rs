@@ -31,7 +31,7 @@ pub struct EpisodeReport {
 
 impl EpisodeReport {
     /// Whether the named stage succeeded.
-    pub fn reached(&self, stage: &str) -> bool {
+    pub fn succeeded(&self, stage: &str) -> bool {
         self.stages.iter().any(|s| s.stage == stage && s.success)
     }
 }

@@ -126,7 +126,7 @@ fn collected_episodes_read_back_with_every_stream() {
     }
     // The stage-wise counts are the episodes' stage results.
     for (stage, &n) in summary.stages.iter().zip(&summary.reached) {
-        assert_eq!(n, summary.episodes.iter().filter(|e| e.report.reached(stage)).count() as u64);
+        assert_eq!(n, summary.episodes.iter().filter(|e| e.report.succeeded(stage)).count() as u64);
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -10,9 +10,9 @@ pub struct StateEncoder {
 }
 
 impl StateEncoder {
-    /// `phases=K` (default 4).
-    pub fn parse(spec: &str, task: &str) -> anyhow::Result<Self> {
-        let mut phases = 4;
+    /// `phases=K` (default: the task's own phase count, as the real encoder's `rho` has).
+    pub fn parse(spec: &str, task: &falcon_tasks::Task) -> anyhow::Result<Self> {
+        let mut phases = task.phases.len();
         for part in spec.split(',').filter(|p| !p.is_empty()) {
             match part.split_once('=') {
                 Some(("phases", v)) => phases = v.parse()?,
@@ -20,7 +20,7 @@ impl StateEncoder {
             }
         }
         anyhow::ensure!((1..=16).contains(&phases), "encoder double: phases must be 1..=16");
-        Ok(Self { phases, task: task.to_string() })
+        Ok(Self { phases, task: task.id.clone() })
     }
 }
 
