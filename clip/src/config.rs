@@ -121,7 +121,12 @@ impl ClipConfig {
     pub fn falcon_small() -> Self {
         Self {
             text: ClipTextConfig { encoder: encoder(192, 768, 4, 4), vocab_size: 49408, max_position_embeddings: 32 },
-            vision: ClipVisionConfig { encoder: encoder(192, 768, 4, 4), image_size: 64, patch_size: 8, num_channels: 3 },
+            vision: ClipVisionConfig {
+                encoder: encoder(192, 768, 4, 4),
+                image_size: 64,
+                patch_size: 8,
+                num_channels: 3,
+            },
             projection_dim: 256,
             logit_scale_init: 2.6592,
         }

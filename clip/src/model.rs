@@ -8,8 +8,8 @@ use candle_nn::{Init, VarBuilder};
 
 use crate::config::ClipConfig;
 use crate::features::unit;
-use crate::tokenizer::ClipTokenizer;
 use crate::text::{ClipTextTransformer, TextOutput};
+use crate::tokenizer::ClipTokenizer;
 use crate::vision::{ClipVisionTransformer, VisionOutput};
 use falcon_kernels::nn::Linear;
 

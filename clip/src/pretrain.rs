@@ -132,11 +132,14 @@ pub fn clip_loss(
         onehot[i * u + c] = 1.0;
     }
     let onehot = Tensor::from_vec(onehot, (b, u), device)?;
-    let i2t = (candle_nn::ops::log_softmax(&logits, D::Minus1)? * &onehot)?.sum_all()?.neg()?.affine(1.0 / b as f64, 0.0)?;
+    let i2t =
+        (candle_nn::ops::log_softmax(&logits, D::Minus1)? * &onehot)?.sum_all()?.neg()?.affine(1.0 / b as f64, 0.0)?;
     let per_caption = Tensor::from_vec(counts, (u, 1), device)?;
     let t2i_targets = onehot.t()?.broadcast_div(&per_caption)?;
-    let t2i =
-        (candle_nn::ops::log_softmax(&logits.t()?, D::Minus1)? * t2i_targets)?.sum_all()?.neg()?.affine(1.0 / u as f64, 0.0)?;
+    let t2i = (candle_nn::ops::log_softmax(&logits.t()?, D::Minus1)? * t2i_targets)?
+        .sum_all()?
+        .neg()?
+        .affine(1.0 / u as f64, 0.0)?;
     Ok(((i2t + t2i)? * 0.5)?)
 }
 
@@ -239,7 +242,8 @@ pub fn pretrain(
         let captions: Vec<usize> = picked.iter().map(|&i| data.caption_of[i]).collect();
         let (distinct, local) = dedup_captions(&captions);
         let image_idx = Tensor::from_vec(picked.iter().map(|&i| i as u32).collect::<Vec<_>>(), batch, &device)?;
-        let text_idx = Tensor::from_vec(distinct.iter().map(|&i| i as u32).collect::<Vec<_>>(), distinct.len(), &device)?;
+        let text_idx =
+            Tensor::from_vec(distinct.iter().map(|&i| i as u32).collect::<Vec<_>>(), distinct.len(), &device)?;
         // Rebuilt from the variables every step (module doc): the fused q/k/v weight follows the updates.
         let model = ClipModel::new(VarBuilder::from_varmap(varmap, DType::F32, &device), cfg)?;
         let img = model.image_features(&data.images.index_select(&image_idx, 0)?)?;
@@ -257,7 +261,17 @@ pub fn pretrain(
         let scale: f32 = logit_scale.as_tensor().exp()?.to_scalar()?;
         report.losses.push(loss);
         report.logit_scales.push(scale);
-        bar.set_message(format!("loss {:.3}, scale {scale:.1}, {} captions/batch", report.tail_loss(20), distinct.len()));
+        let message = format!("loss {:.3}, scale {scale:.1}, {} captions/batch", report.tail_loss(20), distinct.len());
+        // Without a terminal (a background run's log) the bar is hidden: log a line every 5% instead.
+        if opts.progress && bar.is_hidden() && (step + 1) % (opts.steps / 20).max(1) == 0 {
+            eprintln!(
+                "pretrain-clip step {}/{}: {message} ({:.0} s)",
+                step + 1,
+                opts.steps,
+                started.elapsed().as_secs_f64()
+            );
+        }
+        bar.set_message(message);
         bar.inc(1);
     }
     bar.finish_and_clear();

@@ -89,7 +89,8 @@ fn f16_folder_round_trips_and_loads_as_f32() {
     let d = max_abs_diff(&a, &original.image_features(&pixels).unwrap());
     assert!(d < 2e-2, "f16 rounding moved image features by {d}");
     let tok = ClipTokenizer::new().unwrap();
-    let d = max_abs_diff(&loaded.encode_text(&tok, &["a toy"]).unwrap(), &original.encode_text(&tok, &["a toy"]).unwrap());
+    let d =
+        max_abs_diff(&loaded.encode_text(&tok, &["a toy"]).unwrap(), &original.encode_text(&tok, &["a toy"]).unwrap());
     assert!(d < 2e-2, "f16 rounding moved text features by {d}");
     // Seeded initialisation: the same seed gives the same weights, another seed others.
     let again = init_varmap(&cfg, 5, &Device::Cpu).unwrap();
@@ -169,7 +170,12 @@ fn identical_captions_are_not_negatives() {
 /// Four captions, each a coloured square at a place; 8 noisy images of each.
 fn tiny_pairs(cfg: &ClipConfig) -> PairData {
     let s = cfg.vision.image_size;
-    let captions = ["a red square on the left", "a red square on the right", "a blue square on the left", "a blue square on the right"];
+    let captions = [
+        "a red square on the left",
+        "a red square on the right",
+        "a blue square on the left",
+        "a blue square on the right",
+    ];
     let mut images = Vec::new();
     let mut caption_of = Vec::new();
     let mut noise = 1u32;

@@ -221,7 +221,13 @@ pub fn pretrain_clip(a: &PretrainClipArgs) -> Result<()> {
     let device = Device::Cpu;
     let tok = ClipTokenizer::new()?;
     let side = cfg.vision.image_size as u32;
-    println!("collecting {} training episodes (seeds {}..{}), a scene every {} steps", a.episodes, a.seed, a.seed + a.episodes, a.every_steps);
+    println!(
+        "collecting {} training episodes (seeds {}..{}), a scene every {} steps",
+        a.episodes,
+        a.seed,
+        a.seed + a.episodes,
+        a.every_steps
+    );
     let samples = collect(a.episodes, a.seed, a.every_steps, side)?;
     let collect_s = started.elapsed().as_secs_f64();
     let data = pairs(&samples, cfg.vision.image_size)?;
@@ -243,7 +249,10 @@ pub fn pretrain_clip(a: &PretrainClipArgs) -> Result<()> {
     };
     let report = pretrain(&varmap, &cfg, &data, &tok, &opts)?;
     let final_loss = report.tail_loss(50);
-    println!("trained {} steps in {:.0} s: loss {:.3} -> {final_loss:.3} (mean of the last 50)", a.steps, report.wall_s, report.losses[0]);
+    println!(
+        "trained {} steps in {:.0} s: loss {:.3} -> {final_loss:.3} (mean of the last 50)",
+        a.steps, report.wall_s, report.losses[0]
+    );
     drop(data);
     falcon_clip::save_model_folder(&a.out, &cfg, &varmap)?;
     falcon_clip::plot::loss_curve_png(&a.out.join("loss.png"), "falcon-small CLIP pretraining", &report.losses, 50)?;
@@ -322,7 +331,13 @@ fn readme(cfg: &ClipConfig, r: &serde_json::Value, acc: &[PhaseAccuracy]) -> Str
     s.push_str(&format!("Command (release build): `{}`\n\n", r["command"].as_str().unwrap_or("")));
     s.push_str(&format!(
         "- seed {}, training episodes {} (seeds {}..{}), {} scenes / {} images, {} distinct captions\n",
-        r["seed"], r["train_episodes"], r["train_seeds"][0], r["train_seeds"][1], r["train_scenes"], r["train_images"], r["distinct_captions"]
+        r["seed"],
+        r["train_episodes"],
+        r["train_seeds"][0],
+        r["train_seeds"][1],
+        r["train_scenes"],
+        r["train_images"],
+        r["distinct_captions"]
     ));
     s.push_str(&format!(
         "- {} steps, batch {}, lr {}, weight decay {}; loss {:.3} -> {:.3} (mean of the last 50 steps), final logit scale {:.1}\n",
@@ -332,20 +347,29 @@ fn readme(cfg: &ClipConfig, r: &serde_json::Value, acc: &[PhaseAccuracy]) -> Str
     ));
     s.push_str(&format!(
         "- wall time {:.0} s ({:.0} s collecting, {:.0} s training) on {} threads\n\n",
-        r["wall_s"].as_f64().unwrap_or(0.0), r["collect_s"].as_f64().unwrap_or(0.0), r["train_s"].as_f64().unwrap_or(0.0), r["threads"]
+        r["wall_s"].as_f64().unwrap_or(0.0),
+        r["collect_s"].as_f64().unwrap_or(0.0),
+        r["train_s"].as_f64().unwrap_or(0.0),
+        r["threads"]
     ));
     s.push_str(&format!(
         "Zero-shot phase accuracy on {} held-out episodes (seeds {}..{}, {} scenes): prediction \
          `argmax_k <f_t, e_k>` with `f_t` the scene embedding of the three views and `e_k` the unit text features \
          of each phase's `ongoing` prompt, against `falcon_sim::phase_truth::true_phase`.\n\n",
         r["held_out_seeds"][1].as_u64().unwrap_or(0) - r["held_out_seeds"][0].as_u64().unwrap_or(0),
-        r["held_out_seeds"][0], r["held_out_seeds"][1], r["held_out_scenes"]
+        r["held_out_seeds"][0],
+        r["held_out_seeds"][1],
+        r["held_out_scenes"]
     ));
     s.push_str("| task | scenes | accuracy | chance | majority class |\n|---|---|---|---|---|\n");
     for t in acc {
         s.push_str(&format!(
             "| {} | {} | {:.1}% | {:.1}% | {:.1}% |\n",
-            t.task, t.total(), 100.0 * t.accuracy(), 100.0 * t.chance(), 100.0 * t.majority()
+            t.task,
+            t.total(),
+            100.0 * t.accuracy(),
+            100.0 * t.chance(),
+            100.0 * t.majority()
         ));
     }
     s.push_str("\nConfusion (rows true phase, columns predicted):\n\n```\n");
@@ -378,7 +402,13 @@ pub fn clip_phase_accuracy(a: &ClipPhaseAccuracyArgs) -> Result<()> {
     let tok = ClipTokenizer::new()?;
     let side = model.config().vision.image_size as u32;
     let samples = collect(a.episodes, a.seed, a.every_steps, side)?;
-    println!("{} held-out scenes from {} episodes (seeds {}..{})", samples.len(), a.episodes, a.seed, a.seed + a.episodes);
+    println!(
+        "{} held-out scenes from {} episodes (seeds {}..{})",
+        samples.len(),
+        a.episodes,
+        a.seed,
+        a.seed + a.episodes
+    );
     for t in phase_accuracy(&model, &tok, &samples)? {
         print!("{t}");
     }
@@ -422,7 +452,9 @@ mod tests {
         cfg.text.vocab_size = 49408;
         cfg.vision.image_size = 16;
         let varmap = init_varmap(&cfg, 0, &Device::Cpu).unwrap();
-        let model = ClipModel::new(candle_nn::VarBuilder::from_varmap(&varmap, candle_core::DType::F32, &Device::Cpu), &cfg).unwrap();
+        let model =
+            ClipModel::new(candle_nn::VarBuilder::from_varmap(&varmap, candle_core::DType::F32, &Device::Cpu), &cfg)
+                .unwrap();
         let tok = ClipTokenizer::new().unwrap();
         let mut samples = Vec::new();
         for (task, seed) in [("t1", 1), ("t2", 2)] {

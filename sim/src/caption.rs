@@ -192,7 +192,9 @@ impl CaptionFacts {
         let mut out = Vec::new();
         for distance in [Distance::Far, Distance::FewSteps, Distance::InFront] {
             for heading in [Heading::Ahead, Heading::Left, Heading::Right] {
-                for drawer in [DrawerOpening::Closed, DrawerOpening::Slightly, DrawerOpening::Half, DrawerOpening::Fully] {
+                for drawer in
+                    [DrawerOpening::Closed, DrawerOpening::Slightly, DrawerOpening::Half, DrawerOpening::Fully]
+                {
                     for toy in [ToyPlace::CabinetTop, ToyPlace::Gripper, ToyPlace::Drawer, ToyPlace::Floor] {
                         for near in [Near::Handle, Near::Toy, Near::DrawerOpening, Near::Nothing] {
                             for holding in [false, true] {
