@@ -106,7 +106,8 @@ impl PretrainReport {
 /// `logits = exp(logit_scale) * cos(image_i, text_u)`: the image->text term is the cross-entropy of each row
 /// against its caption; the text->image term is, for each caption, the cross-entropy of its column against
 /// the uniform distribution over the images carrying it. The loss is their mean. With all captions distinct
-/// this is CLIP's loss.
+/// this is CLIP's loss. A caption carried by `n` images cannot score below the entropy `ln n` of its target,
+/// so a perfect model's loss is `sum_u ln(n_u) / (2U)`, not 0 (the gradients are those of the KL divergence).
 pub fn clip_loss(
     image_features: &Tensor,
     text_features: &Tensor,

@@ -155,13 +155,17 @@ fn identical_captions_are_not_negatives() {
     assert_eq!((distinct.as_slice(), local.as_slice()), ([7, 2].as_slice(), [0, 0, 1].as_slice()));
     let txt = Tensor::new(&[[1f32, 0.0], [0.0, 1.0]], &Device::Cpu).unwrap();
     let loss: f32 = clip_loss(&img, &txt, &local, &log_scale(100.0)).unwrap().to_scalar().unwrap();
-    // Each image's one positive wins; each caption's positives share the target mass as its softmax does.
-    assert!(loss < 1e-3, "deduplicated loss {loss}");
-    // The naive batch (the caption's text twice, each the other's negative) cannot go below ln 2 per duplicate.
+    // Each image's one positive wins (image->text ~0); the shared caption's column spreads evenly over its two
+    // images, the uniform target itself: its cross-entropy is the target's entropy ln 2, the least it can be.
+    let perfect = (0.0 + (2f32.ln() + 0.0) / 2.0) / 2.0;
+    assert!((loss - perfect).abs() < 1e-3, "deduplicated loss {loss} vs {perfect}");
+    // The naive batch (the caption's text twice, each the other's negative) pays ln 2 on both sides for each
+    // duplicate: more than the de-duplicated loss at the same perfect alignment.
     let dup = Tensor::new(&[[1f32, 0.0], [1.0, 0.0], [0.0, 1.0]], &Device::Cpu).unwrap();
     let naive: f32 = clip_loss(&img, &dup, &[0, 1, 2], &log_scale(100.0)).unwrap().to_scalar().unwrap();
     let floor = (2.0f32.ln() * 2.0 / 3.0 + 2.0f32.ln() * 2.0 / 3.0) / 2.0;
     assert!((naive - floor).abs() < 1e-3, "naive {naive} vs {floor}");
+    assert!(naive > loss + 0.2);
     // Unused text rows or out-of-range indices are refused.
     assert!(clip_loss(&img, &txt, &[0, 0, 0], &log_scale(1.0)).is_err());
     assert!(clip_loss(&img, &txt, &[0, 1, 2], &log_scale(1.0)).is_err());
