@@ -338,8 +338,9 @@ mod tests {
         let all = CaptionFacts::all();
         let texts: std::collections::HashSet<String> = all.iter().map(|f| f.text()).collect();
         assert_eq!(texts.len(), all.len());
-        // Words and punctuation marks: each is at least one CLIP token, and these plain words are one each.
+        // Words and punctuation marks: each is at least one CLIP token, and these plain words are one each. The
+        // shipped CLIP's context is 32 tokens, two of them the start and end markers.
         let longest = texts.iter().map(|t| t.split_whitespace().count() + t.matches([',', ';']).count()).max();
-        assert!(longest.unwrap() <= 28, "{longest:?}");
+        assert!(longest.unwrap() <= 30, "{longest:?}");
     }
 }

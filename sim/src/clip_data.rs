@@ -172,7 +172,8 @@ mod tests {
         let spec = EpisodeSpec { task, region: "center".into(), seed: 9 };
         let config = FalconConfig::default();
         let (a, report) = episode_samples(&spec, &config, 25, 16).unwrap();
-        assert_eq!(a.len(), 4, "steps 0, 25, 50, 75 of a 1 s episode ({:?})", report.reason);
+        // The time limit ends the episode after its 100th step, so the scene at step 100 is taken too.
+        assert_eq!(a.len(), 5, "steps 0, 25, 50, 75, 100 of a 1 s episode ({:?})", report.reason);
         assert!(a.iter().all(|s| s.views.iter().all(|v| v.len() == 16 * 16 * 3)));
         assert!(a[0].caption.contains("toy in the gripper"), "{}", a[0].caption);
         assert_eq!(a[0].phase, 0);
