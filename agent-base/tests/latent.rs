@@ -120,7 +120,11 @@ mod coordinator_hash {
         let meta = CheckpointMeta {
             format: CHECKPOINT_FORMAT,
             side,
-            dataset: DatasetConfig { obs_horizon: cfg.obs_horizon, pred_horizon: cfg.pred_horizon, ..DatasetConfig::default() },
+            dataset: DatasetConfig {
+                obs_horizon: cfg.obs_horizon,
+                pred_horizon: cfg.pred_horizon,
+                ..DatasetConfig::default()
+            },
             policy: cfg,
             stats: Normalizers { side, proprio: range(side.proprio_dim()), action: range(side.action_dim()) },
             training: TrainingRecord::default(),

@@ -136,7 +136,8 @@ impl<O: Clone + Send + 'static, A: Clone + Send + 'static> PolicyRunner<O, A> {
         let action = self.queue.pop(tick);
         // Ask while the current chunk still covers the ticks the next one takes to compute (the last latency,
         // at least one tick), so the robot never waits for a plan.
-        if self.inference == Inference::Background && self.queue.needs_refill_ahead(self.lead_ticks) && !self.in_flight {
+        if self.inference == Inference::Background && self.queue.needs_refill_ahead(self.lead_ticks) && !self.in_flight
+        {
             self.request(tick);
         }
         action

@@ -27,7 +27,11 @@ impl ClipCoordinator {
     pub fn load(dir: &Path, task: &Task) -> anyhow::Result<Self> {
         let device = Device::Cpu;
         let checkpoint = CoordinatorCheckpoint::load(dir, &device)?;
-        checkpoint.meta.task.check_matches(task).with_context(|| format!("coordinator checkpoint {}", dir.display()))?;
+        checkpoint
+            .meta
+            .task
+            .check_matches(task)
+            .with_context(|| format!("coordinator checkpoint {}", dir.display()))?;
         let clip_dir = checkpoint.clip_dir();
         let clip = FrozenClip::load(&clip_dir, &device)
             .with_context(|| format!("loading the CLIP of coordinator checkpoint {}", dir.display()))?;

@@ -94,13 +94,23 @@ fn vit_b32_coordinator(dir: &std::path::Path, task: &Task) -> anyhow::Result<Cli
     let mut config = CoordinatorConfig::default();
     config.adapter.clip_dim = clip.dim();
     let (vars, _) = init_adapter(&config, &Device::Cpu)?;
-    let weights = vars.data().lock().map_err(|_| anyhow::anyhow!("VarMap lock"))?.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect();
+    let weights = vars
+        .data()
+        .lock()
+        .map_err(|_| anyhow::anyhow!("VarMap lock"))?
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+        .collect();
     let meta = CoordinatorMeta {
         kind: String::new(),
         format: 0,
         config,
         task: TaskPrompts::of(task),
-        clip: ClipReference { path: PathBuf::from("../clip"), weights_sha256: clip.weights_sha256.clone(), logit_scale: clip.logit_scale()? },
+        clip: ClipReference {
+            path: PathBuf::from("../clip"),
+            weights_sha256: clip.weights_sha256.clone(),
+            logit_scale: clip.logit_scale()?,
+        },
         proprio_stats: Normalizer { min: vec![-1.0; 18], max: vec![1.0; 18] },
         training: TrainingRecord::default(),
         weights_sha256: String::new(),
@@ -130,8 +140,13 @@ pub fn run(args: &CoordinatorBenchArgs) -> anyhow::Result<()> {
             None => None,
         };
         let torch = if vit.is_some() {
-            falcon_kernels::bench::run_torch_script(&args.python, &args.torch_workloads, args.ticks.min(20), &["--only", "clip_vit_b32_3views"])
-                .and_then(|o| crate::bench_kernels::parse_workloads(&o.lines).get("clip_vit_b32_3views").map(|w| w.0))
+            falcon_kernels::bench::run_torch_script(
+                &args.python,
+                &args.torch_workloads,
+                args.ticks.min(20),
+                &["--only", "clip_vit_b32_3views"],
+            )
+            .and_then(|o| crate::bench_kernels::parse_workloads(&o.lines).get("clip_vit_b32_3views").map(|w| w.0))
         } else {
             None
         };

@@ -380,8 +380,10 @@ fn run_task(
     drop(procs);
 
     let stages = task.stages().iter().map(|s| s.name().to_string()).collect();
-    let mut table =
-        StageTable::new(format!("{} from {} (simulator, coordinator and two agents over Zenoh)", task.id, args.region), stages);
+    let mut table = StageTable::new(
+        format!("{} from {} (simulator, coordinator and two agents over Zenoh)", task.id, args.region),
+        stages,
+    );
     let mut seed = args.seed;
     for (_, m) in results.lock().unwrap().iter() {
         match m {

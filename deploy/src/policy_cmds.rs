@@ -168,9 +168,13 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
     // runtime moves a policy onto its worker thread), so every episode starts from the same sampler state.
     side_by::<BaseSide>(&args.base)?;
     side_by::<ArmSide>(&args.arm)?;
-    let coordinator = |task: &falcon_tasks::Task| -> anyhow::Result<Option<Box<dyn falcon_coordinator::LatentEncoder>>> {
-        args.coordinator.as_ref().map(|dir| falcon_coordinator::cli::load_encoder(Some(dir.clone()), task)).transpose()
-    };
+    let coordinator =
+        |task: &falcon_tasks::Task| -> anyhow::Result<Option<Box<dyn falcon_coordinator::LatentEncoder>>> {
+            args.coordinator
+                .as_ref()
+                .map(|dir| falcon_coordinator::cli::load_encoder(Some(dir.clone()), task))
+                .transpose()
+        };
     coordinator(&task)?;
     let image_size = match args.image_size {
         Some(s) => s,
@@ -182,7 +186,8 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
     let started = Instant::now();
     for i in 0..args.episodes {
         let spec = EpisodeSpec { task: task.clone(), region: args.region.clone(), seed: args.seed + i };
-        let run = run_episode(&spec, config, image_size, side_by(&args.base)?, side_by(&args.arm)?, coordinator(&task)?)?;
+        let run =
+            run_episode(&spec, config, image_size, side_by(&args.base)?, side_by(&args.arm)?, coordinator(&task)?)?;
         if i == 0 {
             if let Some(path) = &args.phase_plot {
                 let names: Vec<String> = task.phases.iter().map(|p| p.name.clone()).collect();

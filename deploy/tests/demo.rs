@@ -47,7 +47,14 @@ fn tiny_checkpoints(task: &falcon_tasks::Task, data: &Path, clip: &Path, out: &P
         data: vec![data.to_path_buf()],
         out: out.to_path_buf(),
         clip: clip.to_path_buf(),
-        train: TrainConfig { steps: 3, batch_size: 4, warmup_steps: 1, val_every: 3, val_batches: 1, ..TrainConfig::default() },
+        train: TrainConfig {
+            steps: 3,
+            batch_size: 4,
+            warmup_steps: 1,
+            val_every: 3,
+            val_batches: 1,
+            ..TrainConfig::default()
+        },
         arm_dataset: dataset.clone(),
         base_dataset: dataset,
         policy: falcon_policy::model::tiny_config(),
@@ -85,7 +92,10 @@ fn demo_runs_the_simulator_and_both_agents_over_zenoh_with_checkpoints() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "demo failed\nstdout:\n{stdout}\nstderr:\n{stderr}");
-    assert!(stdout.contains("t2 from center (simulator, coordinator and two agents over Zenoh): 1 episodes"), "{stdout}");
+    assert!(
+        stdout.contains("t2 from center (simulator, coordinator and two agents over Zenoh): 1 episodes"),
+        "{stdout}"
+    );
     for stream in ["cam/body", "latent", "arm/joint_cmd", "base/cmd"] {
         assert!(stdout.contains(stream), "no rate of `{stream}`:\n{stdout}");
     }

@@ -8,8 +8,14 @@ use plotters::prelude::*;
 
 use crate::episode::PhaseSample;
 
-const PALETTE: [RGBColor; 6] =
-    [RGBColor(30, 90, 200), RGBColor(30, 160, 60), RGBColor(200, 120, 0), RGBColor(150, 50, 180), RGBColor(0, 150, 160), RGBColor(120, 120, 120)];
+const PALETTE: [RGBColor; 6] = [
+    RGBColor(30, 90, 200),
+    RGBColor(30, 160, 60),
+    RGBColor(200, 120, 0),
+    RGBColor(150, 50, 180),
+    RGBColor(0, 150, 160),
+    RGBColor(120, 120, 120),
+];
 
 fn err(e: impl std::fmt::Display) -> anyhow::Error {
     anyhow::anyhow!("{e}")
@@ -49,10 +55,8 @@ pub fn phase_png(path: &Path, title: &str, phases: &[String], samples: &[PhaseSa
         draw(points, PALETTE[j % PALETTE.len()], 1, format!("rho: {name}"))?;
     }
     draw(samples.iter().map(|s| (s.time_s as f64, s.progress as f64)).collect(), BLACK, 3, "p_t".into())?;
-    let truth: Vec<(f64, f64)> = samples
-        .iter()
-        .filter_map(|s| s.true_phase.map(|p| (s.time_s as f64, (p as f64 + 0.5) / k)))
-        .collect();
+    let truth: Vec<(f64, f64)> =
+        samples.iter().filter_map(|s| s.true_phase.map(|p| (s.time_s as f64, (p as f64 + 0.5) / k))).collect();
     if !truth.is_empty() {
         draw(truth, RGBColor(220, 30, 30), 2, "true phase (k + 0.5) / K".into())?;
     }

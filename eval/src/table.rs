@@ -56,7 +56,8 @@ impl StageTable {
     /// One README row: each stage's successes and rate, then the task success.
     pub fn markdown_row(&self, task: &str, base: &str, arm: &str, latent: &str) -> String {
         let n = self.episodes();
-        let cell = |k: usize| if n == 0 { "0".to_string() } else { format!("{k} ({:.0}%)", 100.0 * k as f64 / n as f64) };
+        let cell =
+            |k: usize| if n == 0 { "0".to_string() } else { format!("{k} ({:.0}%)", 100.0 * k as f64 / n as f64) };
         let stages: String = self.stages.iter().map(|s| format!(" {} |", cell(self.succeeded(s)))).collect();
         format!("| {task} | {base} | {arm} | {latent} | {n} |{stages} {} |", cell(self.successes()))
     }
@@ -121,7 +122,10 @@ mod tests {
             t.markdown_header(),
             "| task | base | arm | z_t | episodes | Navigation | Place Toy | task success |\n|---|---|---|---|---|---|---|---|"
         );
-        assert_eq!(t.markdown_row("T2", "policy", "policy", "z_t"), "| T2 | policy | policy | z_t | 2 | 1 (50%) | 2 (100%) | 1 (50%) |");
+        assert_eq!(
+            t.markdown_row("T2", "policy", "policy", "z_t"),
+            "| T2 | policy | policy | z_t | 2 | 1 (50%) | 2 (100%) | 1 (50%) |"
+        );
     }
 
     #[test]

@@ -97,7 +97,12 @@ struct Models {
 
 impl Models {
     fn groups(&self) -> [(&'static str, &VarMap); 4] {
-        [("arm", &self.arm_vars), ("base", &self.base_vars), ("adapter", &self.adapter_vars), ("heads", &self.head_vars)]
+        [
+            ("arm", &self.arm_vars),
+            ("base", &self.base_vars),
+            ("adapter", &self.adapter_vars),
+            ("heads", &self.head_vars),
+        ]
     }
 }
 
@@ -168,7 +173,8 @@ pub fn train(job: &JointJob) -> anyhow::Result<JointSummary> {
     job.coordinator.validate()?;
     ensure!(job.train.batch_size >= 2, "`batch_size` must be at least 2 (the contrastive loss needs negatives)");
     let device = Device::Cpu;
-    let clip = FrozenClip::load(&job.clip, &device).with_context(|| format!("loading CLIP from {}", job.clip.display()))?;
+    let clip =
+        FrozenClip::load(&job.clip, &device).with_context(|| format!("loading CLIP from {}", job.clip.display()))?;
     ensure!(
         clip.dim() == job.coordinator.adapter.clip_dim,
         "`adapter.clip_dim` is {} but the CLIP model in {} embeds in {}",
@@ -187,8 +193,7 @@ pub fn train(job: &JointJob) -> anyhow::Result<JointSummary> {
         enabled: job.coordinator.phase.enabled,
     };
     let instruction = Tensor::new(clip.text_embeddings(&[&task.instruction])?.remove(0), &device)?;
-    let (data, report) =
-        JointData::load(&job.data, &job.arm_dataset, &job.base_dataset, &clip, &head, job.progress)?;
+    let (data, report) = JointData::load(&job.data, &job.arm_dataset, &job.base_dataset, &clip, &head, job.progress)?;
     tracing::info!("{report}");
     let histogram = data.phase_histogram();
     tracing::info!(?histogram, "zero-shot phase (argmax rho) over the training ticks");
@@ -256,12 +261,13 @@ pub fn train(job: &JointJob) -> anyhow::Result<JointSummary> {
     let mut window: Vec<[f32; 4]> = Vec::new();
     let mut last_val = rows.iter().rev().find_map(|r| r.val_total);
     let end = job.stop_after.map_or(job.train.steps, |s| s.min(job.train.steps));
-    let save_all = |done: usize, rows: &[LossRow], last_val: Option<f32>, elapsed: f64, opt: &AdamW, emas: &[Ema; 3]| {
-        write_csv(&job.out.join("loss.csv"), rows)?;
-        state::save(&job.out, done, &fingerprint, &models, opt, emas)?;
-        let ctx = SaveContext { job, data: &data, clip: &clip, clip_scale, arm_cfg: &arm_cfg, base_cfg: &base_cfg };
-        ctx.checkpoints(emas, rows, done, last_val, elapsed)
-    };
+    let save_all =
+        |done: usize, rows: &[LossRow], last_val: Option<f32>, elapsed: f64, opt: &AdamW, emas: &[Ema; 3]| {
+            write_csv(&job.out.join("loss.csv"), rows)?;
+            state::save(&job.out, done, &fingerprint, &models, opt, emas)?;
+            let ctx = SaveContext { job, data: &data, clip: &clip, clip_scale, arm_cfg: &arm_cfg, base_cfg: &base_cfg };
+            ctx.checkpoints(emas, rows, done, last_val, elapsed)
+        };
     let mut hashes = None;
     for step in start_step..end {
         let mut rng = step_rng(job.train.seed, step);
@@ -291,7 +297,8 @@ pub fn train(job: &JointJob) -> anyhow::Result<JointSummary> {
         let done = step + 1;
         let validate = (done % job.train.val_every == 0 || done == job.train.steps) && !val_idx.is_empty();
         if validate {
-            last_val = Some(val_loss(&emas, &models, &arm_cfg, &base_cfg, job, &data, &val_idx, &instruction, &device)?);
+            last_val =
+                Some(val_loss(&emas, &models, &arm_cfg, &base_cfg, job, &data, &val_idx, &instruction, &device)?);
         }
         if done % 10 == 0 || done == end {
             let mean = |k: usize| window.iter().map(|w| w[k]).sum::<f32>() / window.len().max(1) as f32;
@@ -400,7 +407,14 @@ struct SaveContext<'a> {
 }
 
 impl SaveContext<'_> {
-    fn record(&self, rows: &[LossRow], steps: usize, val: Option<f32>, train_s: f64, loss: fn(&LossRow) -> f32) -> TrainingRecord {
+    fn record(
+        &self,
+        rows: &[LossRow],
+        steps: usize,
+        val: Option<f32>,
+        train_s: f64,
+        loss: fn(&LossRow) -> f32,
+    ) -> TrainingRecord {
         TrainingRecord {
             command: self.job.command.clone(),
             seed: self.job.train.seed,
@@ -498,7 +512,10 @@ mod tests {
 
     #[test]
     fn relative_paths_climb_to_the_common_folder() {
-        assert_eq!(relative_path(Path::new("/r/models/t1/coordinator"), Path::new("/r/models/clip")), PathBuf::from("../../clip"));
+        assert_eq!(
+            relative_path(Path::new("/r/models/t1/coordinator"), Path::new("/r/models/clip")),
+            PathBuf::from("../../clip")
+        );
         assert_eq!(relative_path(Path::new("/r/a"), Path::new("/r/a/b")), PathBuf::from("b"));
         assert_eq!(relative_path(Path::new("/r/./a/../c"), Path::new("/r/d")), PathBuf::from("../d"));
     }
@@ -547,7 +564,14 @@ mod state {
         out.join("train_state").join("state.safetensors")
     }
 
-    pub(super) fn save(out: &Path, step: usize, fp: &Fingerprint, models: &Models, opt: &AdamW, emas: &[Ema; 3]) -> anyhow::Result<()> {
+    pub(super) fn save(
+        out: &Path,
+        step: usize,
+        fp: &Fingerprint,
+        models: &Models,
+        opt: &AdamW,
+        emas: &[Ema; 3],
+    ) -> anyhow::Result<()> {
         let mut tensors = opt.state();
         for (prefix, vars) in models.groups() {
             for (name, var) in vars.data().lock().map_err(|_| anyhow::anyhow!("VarMap lock poisoned"))?.iter() {
@@ -571,7 +595,13 @@ mod state {
     }
 
     /// The step to continue from, or None when there is no state.
-    pub(super) fn load(out: &Path, fp: &Fingerprint, models: &Models, opt: &mut AdamW, emas: &mut [Ema; 3]) -> anyhow::Result<Option<usize>> {
+    pub(super) fn load(
+        out: &Path,
+        fp: &Fingerprint,
+        models: &Models,
+        opt: &mut AdamW,
+        emas: &mut [Ema; 3],
+    ) -> anyhow::Result<Option<usize>> {
         let file = path(out);
         if !file.exists() {
             return Ok(None);
@@ -614,7 +644,11 @@ fn write_csv(path: &Path, rows: &[LossRow]) -> anyhow::Result<()> {
     writeln!(out, "{CSV_HEADER}")?;
     for r in rows {
         let val = r.val_total.map_or(String::new(), |v| format!("{v:.6}"));
-        writeln!(out, "{},{:.6},{:.6},{:.6},{:.6},{val},{:.3e},{:.1}", r.step, r.arm, r.base, r.coord, r.total, r.lr, r.elapsed_s)?;
+        writeln!(
+            out,
+            "{},{:.6},{:.6},{:.6},{:.6},{val},{:.3e},{:.1}",
+            r.step, r.arm, r.base, r.coord, r.total, r.lr, r.elapsed_s
+        )?;
     }
     write_atomic(path, &out)
 }

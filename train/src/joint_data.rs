@@ -72,7 +72,8 @@ impl JointData {
         let arm_files: Vec<&PathBuf> = arm.episodes().iter().map(|e| &e.path).collect();
         let base_files: Vec<&PathBuf> = base.episodes().iter().map(|e| &e.path).collect();
         if arm_files != base_files {
-            let only = |a: &[&PathBuf], b: &[&PathBuf]| a.iter().find(|p| !b.contains(p)).map(|p| p.display().to_string());
+            let only =
+                |a: &[&PathBuf], b: &[&PathBuf]| a.iter().find(|p| !b.contains(p)).map(|p| p.display().to_string());
             bail!(
                 "joint training needs every episode for both sides; arm-only: {:?}, base-only: {:?}\n{report}{base_report}",
                 only(&arm_files, &base_files),
@@ -110,7 +111,9 @@ impl JointData {
     }
 
     fn indices_in(&self, episodes: &[usize]) -> Vec<usize> {
-        (0..self.samples.len()).filter(|&i| episodes.contains(&self.arm.samples()[self.samples[i].arm].episode)).collect()
+        (0..self.samples.len())
+            .filter(|&i| episodes.contains(&self.arm.samples()[self.samples[i].arm].episode))
+            .collect()
     }
 
     /// Joint sample indices of the training episodes.
@@ -180,8 +183,10 @@ fn coordinator_inputs(
     let bar = progress.then(|| {
         let b = indicatif::ProgressBar::new(ticks as u64);
         b.set_style(
-            indicatif::ProgressStyle::with_template("CLIP features [{elapsed_precise}] {bar:30} {pos}/{len} ticks ({per_sec}, eta {eta})")
-                .expect("static template"),
+            indicatif::ProgressStyle::with_template(
+                "CLIP features [{elapsed_precise}] {bar:30} {pos}/{len} ticks ({per_sec}, eta {eta})",
+            )
+            .expect("static template"),
         );
         b
     });

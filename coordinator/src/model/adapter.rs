@@ -120,7 +120,11 @@ impl Adapter {
     pub fn forward(&self, view_features: &Tensor, proprio: &Tensor, instruction: &Tensor) -> Result<Tensor> {
         let (n, v, p) = view_features.dims3()?;
         if v != VIEWS.len() || p != self.cfg.clip_dim {
-            candle_core::bail!("adapter: view features are [{n}, {v}, {p}], expected [N, {}, {}]", VIEWS.len(), self.cfg.clip_dim);
+            candle_core::bail!(
+                "adapter: view features are [{n}, {v}, {p}], expected [N, {}, {}]",
+                VIEWS.len(),
+                self.cfg.clip_dim
+            );
         }
         let mut tokens = Vec::with_capacity(TOKENS);
         for (i, proj) in self.views.iter().enumerate() {

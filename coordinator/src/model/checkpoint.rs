@@ -127,7 +127,9 @@ impl CoordinatorMeta {
             self.clip.logit_scale.is_finite() && self.clip.logit_scale > 0.0,
             "`clip.logit_scale` must be positive"
         );
-        for (field, digest) in [("weights_sha256", &self.weights_sha256), ("clip.weights_sha256", &self.clip.weights_sha256)] {
+        for (field, digest) in
+            [("weights_sha256", &self.weights_sha256), ("clip.weights_sha256", &self.clip.weights_sha256)]
+        {
             ensure!(
                 digest.len() == 64 && digest.chars().all(|c| c.is_ascii_hexdigit()),
                 "`{field}` is not a SHA-256 hex digest"
@@ -215,7 +217,11 @@ pub fn init_adapter(cfg: &CoordinatorConfig, device: &Device) -> anyhow::Result<
 }
 
 /// Builds the adapter from `tensors`, refusing missing, extra or mis-shaped variables by name.
-fn build_checked(cfg: &CoordinatorConfig, tensors: HashMap<String, Tensor>, device: &Device) -> anyhow::Result<Adapter> {
+fn build_checked(
+    cfg: &CoordinatorConfig,
+    tensors: HashMap<String, Tensor>,
+    device: &Device,
+) -> anyhow::Result<Adapter> {
     let (expected, _) = init_adapter(cfg, device)?;
     let expected = expected.data().lock().map_err(|_| anyhow::anyhow!("VarMap lock poisoned"))?.clone();
     for (name, var) in &expected {

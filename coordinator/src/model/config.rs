@@ -12,7 +12,8 @@ pub const VIEWS: [&str; 3] = ["wrist", "body", "head"];
 
 /// Proprioception the adapter's MLP reads: the arm's end-effector pose and gripper (10) and the base state (8),
 /// in the policies' own spaces (`falcon_policy::dataset::spaces`), min-max normalised.
-pub const PROPRIO_DIM: usize = falcon_policy::dataset::spaces::ARM_PROPRIO_DIM + falcon_policy::dataset::spaces::BASE_PROPRIO_DIM;
+pub const PROPRIO_DIM: usize =
+    falcon_policy::dataset::spaces::ARM_PROPRIO_DIM + falcon_policy::dataset::spaces::BASE_PROPRIO_DIM;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -101,7 +102,12 @@ impl CoordinatorConfig {
         positive(a.heads, "adapter.heads")?;
         positive(a.ff_dim, "adapter.ff_dim")?;
         positive(a.proprio_hidden, "adapter.proprio_hidden")?;
-        ensure!(a.d_model % a.heads == 0, "`adapter.d_model` ({}) must divide by `adapter.heads` ({})", a.d_model, a.heads);
+        ensure!(
+            a.d_model % a.heads == 0,
+            "`adapter.d_model` ({}) must divide by `adapter.heads` ({})",
+            a.d_model,
+            a.heads
+        );
         ensure!(a.h_dim == H_DIM, "`adapter.h_dim` is {}, z_t carries h_t of {H_DIM}", a.h_dim);
         let p = &self.phase;
         ensure!(p.alpha.is_finite() && p.alpha > 0.0, "`phase.alpha` must be positive");

@@ -66,7 +66,13 @@ impl ProjectionHeads {
 
     /// `z_window [B, T_obs, Z]`, `arm_actions [B, H, A_arm]`, `quad_actions [B, H, A_quad]` (normalised),
     /// `perm` a derangement of `0..B` -> `L_coord`.
-    pub fn loss(&self, z_window: &Tensor, arm_actions: &Tensor, quad_actions: &Tensor, perm: &[usize]) -> Result<Tensor> {
+    pub fn loss(
+        &self,
+        z_window: &Tensor,
+        arm_actions: &Tensor,
+        quad_actions: &Tensor,
+        perm: &[usize],
+    ) -> Result<Tensor> {
         let v = unit_rows(&self.z_head.forward(&z_window.mean(1)?)?)?;
         let (u, u_arm, u_quad) = joint_actions(arm_actions, quad_actions, perm)?;
         let w = |u: &Tensor| unit_rows(&self.u_head.forward(u)?);

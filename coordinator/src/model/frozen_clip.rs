@@ -38,10 +38,8 @@ impl FrozenClip {
     /// Unit image embeddings of RGB8 frames `(bytes, width, height)` -> `[N, P]`.
     pub fn image_embeddings(&self, frames: &[(&[u8], usize, usize)]) -> anyhow::Result<Tensor> {
         ensure!(!frames.is_empty(), "no frames to embed");
-        let pixels = frames
-            .iter()
-            .map(|(rgb, w, h)| self.model.preprocess(rgb, *w, *h))
-            .collect::<anyhow::Result<Vec<_>>>()?;
+        let pixels =
+            frames.iter().map(|(rgb, w, h)| self.model.preprocess(rgb, *w, *h)).collect::<anyhow::Result<Vec<_>>>()?;
         let features = self.model.image_features(&Tensor::stack(&pixels, 0)?)?;
         Ok(unit_rows(&features)?)
     }

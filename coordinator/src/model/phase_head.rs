@@ -65,11 +65,12 @@ impl PhaseHead {
 
     /// `[rho_t, p_t]` of every row of `f [N, P]`, flattened `[N, K + 1]`.
     pub fn evaluate_rows(&self, f: &[f32], dim: usize) -> Vec<f32> {
-        f.chunks(dim).flat_map(|row| {
-            let (rho, p) = self.evaluate(row);
-            rho.into_iter().chain(std::iter::once(p))
-        })
-        .collect()
+        f.chunks(dim)
+            .flat_map(|row| {
+                let (rho, p) = self.evaluate(row);
+                rho.into_iter().chain(std::iter::once(p))
+            })
+            .collect()
     }
 }
 
