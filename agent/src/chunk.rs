@@ -4,9 +4,6 @@
 //! `n_execute` of them, one per control tick, then asks for a new chunk. When inference takes longer than a
 //! tick, the actions whose time already passed are skipped so the executed action always belongs to the
 //! current tick (latency-aware alignment), and the new chunk replaces the old one without a jump back in time.
-//! An agent on the wall clock asks for the next chunk while the current one still has actions left
-//! ([`ChunkQueue::needs_refill_ahead`]), so the old chunk covers the ticks inference takes: the new chunk's
-//! actions for those ticks are superseded (the robot already did something then), not skipped.
 
 use std::collections::VecDeque;
 
@@ -16,12 +13,7 @@ pub struct ChunkQueue<A> {
     actions: VecDeque<(u64, A)>,
     n_execute: usize,
     executed_since_refill: usize,
-    /// The last tick an action was executed for.
-    last_executed: Option<u64>,
-    /// Actions that arrived after their tick and had nothing executed in their place.
     pub skipped_late: u64,
-    /// Actions that arrived after their tick while the previous chunk covered it.
-    pub superseded: u64,
     pub underruns: u64,
 }
 
@@ -31,28 +23,21 @@ impl<A: Clone> ChunkQueue<A> {
             actions: VecDeque::new(),
             n_execute: n_execute.max(1),
             executed_since_refill: 0,
-            last_executed: None,
             skipped_late: 0,
-            superseded: 0,
             underruns: 0,
         }
     }
 
     /// Installs a chunk predicted from the observation at `observed_tick`, now that it is `now_tick`.
-    /// Actions meant for ticks before `now_tick` are dropped (superseded where an action of the previous chunk
-    /// ran in that tick, skipped where none did); up to `n_execute` of the rest are kept.
+    /// Actions meant for ticks before `now_tick` are dropped; at most `n_execute` from the observation are kept.
     pub fn install(&mut self, chunk: Vec<A>, observed_tick: u64, now_tick: u64) {
         self.actions.clear();
         let late = now_tick.saturating_sub(observed_tick) as usize;
-        let keep_until = (self.n_execute + late).min(chunk.len());
+        let keep_until = self.n_execute.max(late + 1).min(chunk.len());
         for (i, a) in chunk.into_iter().enumerate().take(keep_until) {
             let tick = observed_tick + i as u64;
             if tick < now_tick {
-                if self.last_executed.is_some_and(|done| tick <= done) {
-                    self.superseded += 1;
-                } else {
-                    self.skipped_late += 1;
-                }
+                self.skipped_late += 1;
                 continue;
             }
             self.actions.push_back((tick, a));
@@ -73,7 +58,6 @@ impl<A: Clone> ChunkQueue<A> {
         match self.actions.front() {
             Some((tick, _)) if *tick == now_tick => {
                 self.executed_since_refill += 1;
-                self.last_executed = Some(now_tick);
                 self.actions.pop_front().map(|(_, a)| a)
             }
             _ => {
@@ -88,15 +72,9 @@ impl<A: Clone> ChunkQueue<A> {
         self.actions.is_empty() || self.executed_since_refill >= self.n_execute
     }
 
-    /// [`Self::needs_refill`], or `lead` actions or fewer left: time to ask when inference takes `lead` ticks.
-    pub fn needs_refill_ahead(&self, lead: usize) -> bool {
-        self.needs_refill() || self.actions.len() <= lead
-    }
-
     pub fn clear(&mut self) {
         self.actions.clear();
         self.executed_since_refill = 0;
-        self.last_executed = None;
     }
 
     pub fn len(&self) -> usize {
@@ -120,23 +98,6 @@ mod tests {
         assert_eq!(got, (0..8).collect::<Vec<_>>());
         assert!(q.needs_refill());
         assert_eq!(q.pop(18), None);
-    }
-
-    #[test]
-    fn a_chunk_asked_for_ahead_supersedes_what_the_old_one_covered_and_skips_nothing() {
-        let mut q = ChunkQueue::new(8);
-        q.install((0..8).collect(), 10, 10);
-        let got: Vec<_> = (10..17).map(|t| q.pop(t).unwrap()).collect();
-        assert_eq!(got, (0..7).collect::<Vec<_>>());
-        assert!(!q.needs_refill() && q.needs_refill_ahead(1), "one action left: ask now");
-        // Asked at tick 16 (its window), landed at tick 17: its tick-16 action was covered by the old chunk.
-        q.install((100..108).collect(), 16, 17);
-        assert_eq!((q.skipped_late, q.superseded), (0, 1));
-        assert_eq!(q.pop(17), Some(101));
-        // A gap (nothing executed at 25..27) counts as skipped.
-        q.clear();
-        q.install((200..208).collect(), 25, 27);
-        assert_eq!((q.skipped_late, q.superseded), (2, 1));
     }
 
     #[test]

@@ -137,7 +137,6 @@ impl<S: Side> SideControl<S> {
             status["policy_inferences"] = runner.inferences.into();
             status["policy_failures"] = runner.failures.into();
             status["policy_skipped_late"] = runner.skipped_late().into();
-            status["policy_superseded"] = runner.superseded().into();
         }
         status
     }

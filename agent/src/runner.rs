@@ -66,8 +66,6 @@ pub struct PolicyRunner<O, A> {
     epoch: u64,
     needs_latent: bool,
     pub last_inference_ms: f64,
-    /// Ticks the last chunk took from request to arrival (at least 1): how early to ask for the next.
-    lead_ticks: usize,
     pub inferences: u64,
     pub failures: u64,
 }
@@ -103,7 +101,6 @@ impl<O: Clone + Send + 'static, A: Clone + Send + 'static> PolicyRunner<O, A> {
             epoch: 0,
             needs_latent,
             last_inference_ms: 0.0,
-            lead_ticks: 1,
             inferences: 0,
             failures: 0,
         }
@@ -134,10 +131,7 @@ impl<O: Clone + Send + 'static, A: Clone + Send + 'static> PolicyRunner<O, A> {
             }
         }
         let action = self.queue.pop(tick);
-        // Ask while the current chunk still covers the ticks the next one takes to compute (the last latency,
-        // at least one tick), so the robot never waits for a plan.
-        if self.inference == Inference::Background && self.queue.needs_refill_ahead(self.lead_ticks) && !self.in_flight
-        {
+        if self.inference == Inference::Background && self.queue.needs_refill() && !self.in_flight {
             self.request(tick);
         }
         action
@@ -152,7 +146,6 @@ impl<O: Clone + Send + 'static, A: Clone + Send + 'static> PolicyRunner<O, A> {
     fn receive(&mut self, resp: Response<A>, tick: u64) {
         self.in_flight = false;
         self.last_inference_ms = resp.millis;
-        self.lead_ticks = (tick.saturating_sub(resp.tick) as usize).max(1);
         if resp.epoch != self.epoch {
             return;
         }
@@ -198,11 +191,6 @@ impl<O: Clone + Send + 'static, A: Clone + Send + 'static> PolicyRunner<O, A> {
 
     pub fn skipped_late(&self) -> u64 {
         self.queue.skipped_late
-    }
-
-    /// Actions of a new chunk whose tick the previous chunk had already covered.
-    pub fn superseded(&self) -> u64 {
-        self.queue.superseded
     }
 }
 

@@ -248,20 +248,9 @@ fn wait_for_agents(node: &Node, procs: &mut Procs, roles: &[Role]) -> anyhow::Re
     }
 }
 
-/// Kernel threads for each of the three model programs (coordinator, two policies) sharing this machine:
-/// each splitting every op over every core would make all three wait on each other. A value the user set
-/// in the environment wins.
-fn kernel_threads_per_program() -> String {
-    std::env::var(falcon_kernels::THREADS_ENV).unwrap_or_else(|_| {
-        let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-        (cores / 3).max(1).to_string()
-    })
-}
-
 fn spawn(exe: &Path, name: &str, args: &[String]) -> anyhow::Result<(String, Child)> {
     let child = Command::new(exe)
         .args(args)
-        .env(falcon_kernels::THREADS_ENV, kernel_threads_per_program())
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(Stdio::inherit())

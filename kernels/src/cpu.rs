@@ -8,25 +8,11 @@ use candle_core::{self as candle, CpuStorage, Layout, Storage, Tensor};
 /// Below this many output values a single thread is faster than spawning.
 pub const PAR_MIN: usize = 1 << 15;
 
-/// Environment variable that caps the kernels' worker threads (e.g. 1 for each of several programs sharing
-/// a small machine, where every program splitting its work over every core makes them all wait on each other).
-pub const THREADS_ENV: &str = "FALCON_KERNEL_THREADS";
-
-/// Worker threads for the kernels: the CPUs this process may run on, or fewer if [`THREADS_ENV`] says so; read
-/// once (the query reads cgroup files, which showed in profiles when asked per op).
+/// Worker threads for the kernels: the CPUs this process may run on, read once (the query reads cgroup files,
+/// which showed in profiles when asked per op).
 pub fn threads() -> usize {
     static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
-    *THREADS.get_or_init(|| {
-        let available = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-        match std::env::var(THREADS_ENV).ok().map(|v| v.trim().parse::<usize>()) {
-            Some(Ok(n)) if n >= 1 => n.min(available),
-            Some(_) => {
-                eprintln!("{THREADS_ENV} must be a positive integer; using {available} threads");
-                available
-            }
-            None => available,
-        }
-    })
+    *THREADS.get_or_init(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1))
 }
 
 /// Run `f(part, offset)` over `out` split into one contiguous part per thread (a single call when small).

@@ -46,8 +46,8 @@ pub(crate) fn fusable(t: &candle_core::Tensor) -> bool {
     t.device().is_cpu() && t.dtype() == candle_core::DType::F32
 }
 
-/// Worker threads the kernels use (the CPUs this process may run on, capped by [`THREADS_ENV`]); comparisons
-/// run other libraries on as many.
+/// Worker threads the kernels use (the CPUs this process may run on); comparisons run other libraries on
+/// as many.
 pub fn threads() -> usize {
     cpu::threads()
 }
