@@ -52,10 +52,18 @@ pub struct TrainArgs {
     /// Stop after this many total steps (continue later with --resume).
     #[arg(long)]
     pub stop_after: Option<usize>,
+    /// Only re-draw OUT/loss.png from OUT/loss.csv.
+    #[arg(long)]
+    pub replot: bool,
 }
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let task = falcon_tasks::Task::load(&args.task)?;
+    if args.replot {
+        falcon_train::replot(&args.out, &task.id)?;
+        println!("{}", args.out.join("loss.png").display());
+        return Ok(());
+    }
     let mut coordinator = match &args.coordinator_config {
         Some(path) => serde_json::from_str::<CoordinatorConfig>(
             &std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?,

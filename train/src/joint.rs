@@ -674,6 +674,14 @@ fn read_csv(path: &Path, step: usize) -> Vec<LossRow> {
         .collect()
 }
 
+/// Re-draws `loss.png` of a joint training directory from its `loss.csv` (e.g. of a run stopped between its
+/// checkpoints, which writes the plot only at its end).
+pub fn replot(dir: &Path, task: &str) -> anyhow::Result<()> {
+    let rows = read_csv(&dir.join("loss.csv"), usize::MAX);
+    ensure!(!rows.is_empty(), "{} has no loss rows", dir.join("loss.csv").display());
+    plot_losses(&dir.join("loss.png"), task, &rows)
+}
+
 fn plot_losses(path: &Path, task: &str, rows: &[LossRow]) -> anyhow::Result<()> {
     let series = |f: fn(&LossRow) -> Option<f32>| -> Vec<(f64, f64)> {
         rows.iter().filter_map(|r| f(r).map(|v| (r.step as f64, v as f64))).collect()

@@ -3,4 +3,4 @@
 pub mod joint;
 pub mod joint_data;
 
-pub use joint::{train, JointJob, JointSummary};
+pub use joint::{replot, train, JointJob, JointSummary};
