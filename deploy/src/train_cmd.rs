@@ -16,7 +16,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub task: String,
     /// Episode files or directories of them (`falcon collect`, `falcon record`): both sides on one time base.
-    #[arg(long, required = true, num_args = 1..)]
+    #[arg(long, required_unless_present = "replot", num_args = 1..)]
     pub data: Vec<PathBuf>,
     /// Output directory: gets coordinator/, arm/, base/, loss.csv, loss.png, train_state/.
     #[arg(long)]
