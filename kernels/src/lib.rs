@@ -27,7 +27,6 @@ pub mod timing;
 pub use activation::{gelu, mish, quick_gelu, relu, silu};
 pub use attention::self_attention;
 pub use conv::{conv1d, conv2d};
-pub use cpu::THREADS_ENV;
 pub use film::film;
 pub use linear::{linear, linear_packed, linear_quick_gelu};
 pub use norm::{group_norm, layer_norm};
