@@ -40,8 +40,10 @@ pub struct DemoArgs {
     /// First seed (the demonstrations used seeds from 0).
     #[arg(long, default_value_t = 1000)]
     pub seed: u64,
-    /// Checkpoints: `<models>/<task>/arm` and `<models>/<task>/base`.
-    #[arg(long, default_value = "models")]
+    /// Checkpoints: `<models>/<task>/arm` and `<models>/<task>/base`, and `<models>/<task>/coordinator` for
+    /// FALCON (z_t required; what `falcon train` writes). The default is the shipped decoupled pair without a
+    /// coordinator: no FALCON checkpoints ship yet (see models/README.md).
+    #[arg(long, default_value = "models/no-zt")]
     pub models: PathBuf,
     /// Simulator mode: realtime (wall clock, inference competes with control) or lockstep.
     #[arg(long, default_value = "realtime")]
@@ -108,20 +110,27 @@ pub fn run(args: &DemoArgs, base_config: &FalconConfig) -> anyhow::Result<()> {
     for task_id in args.tasks.split(',').map(str::trim).filter(|t| !t.is_empty()) {
         let task = TaskDef::load(task_id)?;
         let models = args.models.join(&task.id);
-        for (side, file) in [
-            ("arm", falcon_policy::checkpoint::META_FILE),
-            ("base", falcon_policy::checkpoint::META_FILE),
-            ("coordinator", falcon_coordinator::model::checkpoint::META_FILE),
-        ] {
+        for side in ["arm", "base"] {
             ensure!(
-                models.join(side).join(file).is_file(),
-                "no {side} checkpoint for {} in {} (train the three with `falcon train --task {}`)",
+                models.join(side).join(falcon_policy::checkpoint::META_FILE).is_file(),
+                "no {side} checkpoint for {} in {} (train them with `falcon train --task {}`)",
                 task.id,
                 models.join(side).display(),
                 task.id
             );
         }
-        println!("== {}: {} ({} episodes from {})", task.id, task.instruction, args.episodes, args.region);
+        // The checkpoints say which system runs: a coordinator checkpoint beside the policies is FALCON (z_t
+        // required); policies alone are the decoupled pair without z_t.
+        let with_coordinator =
+            models.join("coordinator").join(falcon_coordinator::model::checkpoint::META_FILE).is_file();
+        println!(
+            "== {}: {} ({} episodes from {}; {})",
+            task.id,
+            task.instruction,
+            args.episodes,
+            args.region,
+            if with_coordinator { "coordinator and z_t" } else { "no coordinator checkpoint: the agents without z_t" }
+        );
         let table = run_task(args, &exe, &endpoint, &configs, &task, &models, base_config)?;
         print!("{table}");
     }
@@ -132,7 +141,10 @@ pub fn run(args: &DemoArgs, base_config: &FalconConfig) -> anyhow::Result<()> {
 /// Zenoh credentials through `{role}`).
 struct Configs {
     router: PathBuf,
+    /// For a task with a coordinator checkpoint: the agents act only on a fresh `z_t`.
     programs: PathBuf,
+    /// For a task without one (the decoupled no-z_t pair): no program waits for `z_t`.
+    programs_without_latent: PathBuf,
     /// The programs' `zenoh.config_file`, for the demo's own node.
     zenoh_file: PathBuf,
 }
@@ -144,21 +156,26 @@ impl Configs {
         // The agents act only on a fresh z_t, as deployed. In lockstep they run on the simulator's clock.
         let clock = if sim_mode == "lockstep" { "\n[clock]\nsource = \"sim\"\n" } else { "" };
         let toml_path = |p: &Path| toml_string(&p.to_string_lossy());
-        let programs = dir.join("falcon.toml");
-        std::fs::write(
-            &programs,
-            format!(
-                "robot = {}\n\n[zenoh]\nconfig_file = {}\n\n[safety]\nrequire_latent = true\n{clock}",
-                toml_string(&base.robot),
-                toml_path(&zenoh_file)
-            ),
-        )?;
+        let write = |name: &str, require_latent: bool| -> anyhow::Result<PathBuf> {
+            let path = dir.join(name);
+            std::fs::write(
+                &path,
+                format!(
+                    "robot = {}\n\n[zenoh]\nconfig_file = {}\n\n[safety]\nrequire_latent = {require_latent}\n{clock}",
+                    toml_string(&base.robot),
+                    toml_path(&zenoh_file)
+                ),
+            )?;
+            Ok(path)
+        };
+        let programs = write("falcon.toml", true)?;
+        let programs_without_latent = write("falcon-no-z_t.toml", false)?;
         let router = dir.join("router.toml");
         std::fs::write(
             &router,
             format!("robot = {}\n\n[zenoh]\nconfig_file = {}\n", toml_string(&base.robot), toml_path(&router_file)),
         )?;
-        Ok(Configs { router, programs, zenoh_file })
+        Ok(Configs { router, programs, programs_without_latent, zenoh_file })
     }
 }
 
@@ -268,7 +285,8 @@ fn run_task(
     models: &Path,
     base_config: &FalconConfig,
 ) -> anyhow::Result<StageTable> {
-    let cfg = configs.programs.display().to_string();
+    let with_coordinator = models.join("coordinator").join(falcon_coordinator::model::checkpoint::META_FILE).is_file();
+    let cfg = if with_coordinator { &configs.programs } else { &configs.programs_without_latent }.display().to_string();
     let client = |program: &str| -> Vec<String> {
         [program, "--config", &cfg, "--mode", "client", "--connect", endpoint, "--log", "warn"]
             .iter()
@@ -302,17 +320,24 @@ fn run_task(
     })?;
     let mut watch = crate::demo_watch::Watch::start(&recorder, node.clone())?;
 
-    let mut coordinator = client("coordinator");
-    coordinator.extend(["--model".to_string(), models.join("coordinator").display().to_string()]);
-    coordinator.extend(["--task".to_string(), task.id.clone()]);
-    procs.0.push(spawn(exe, "coordinator", &coordinator)?);
+    if with_coordinator {
+        let mut coordinator = client("coordinator");
+        coordinator.extend(["--model".to_string(), models.join("coordinator").display().to_string()]);
+        coordinator.extend(["--task".to_string(), task.id.clone()]);
+        procs.0.push(spawn(exe, "coordinator", &coordinator)?);
+    }
     for (side, program) in [("arm", "agent-arm"), ("base", "agent-base")] {
         let mut a = client(program);
         a.extend(["--policy".to_string(), models.join(side).display().to_string()]);
         procs.0.push(spawn(exe, program, &a)?);
     }
     // A program declares its liveliness token once its checkpoint is loaded.
-    wait_for_agents(&node, &mut procs, &[Role::Coordinator, Role::AgentArm, Role::AgentBase])?;
+    let roles: &[Role] = if with_coordinator {
+        &[Role::Coordinator, Role::AgentArm, Role::AgentBase]
+    } else {
+        &[Role::AgentArm, Role::AgentBase]
+    };
+    wait_for_agents(&node, &mut procs, roles)?;
     let image_size = args
         .image_size
         .or_else(|| crate::policy_cmds::checkpoint_image_side(&models.join("base").display().to_string()))
@@ -370,7 +395,12 @@ fn run_task(
 
     let stages = task.stages().iter().map(|s| s.name().to_string()).collect();
     let mut table = StageTable::new(
-        format!("{} from {} (simulator, coordinator and two agents over Zenoh)", task.id, args.region),
+        format!(
+            "{} from {} (simulator, {}two agents over Zenoh)",
+            task.id,
+            args.region,
+            if with_coordinator { "coordinator and " } else { "" }
+        ),
         stages,
     );
     let mut seed = args.seed;
