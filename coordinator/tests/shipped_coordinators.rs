@@ -36,13 +36,23 @@ fn frame(camera: Camera, side: u32) -> CameraFrame {
 }
 
 #[test]
+fn the_shipped_clip_embeds_frames_and_prompts() {
+    let clip = falcon_coordinator::model::frozen_clip::FrozenClip::load(&models_dir().join("clip"), &candle_core::Device::Cpu)
+        .expect("models/clip loads");
+    let f = frame(Camera::Body, 64);
+    let image = clip.image_embeddings(&[(f.rgb8.as_slice(), 64, 64)]).unwrap();
+    assert_eq!(image.dims(), [1, clip.dim()]);
+    let text = clip.text_embeddings(&["the robot is walking towards the cabinet"]).unwrap();
+    let norm: f32 = text[0].iter().map(|v| v * v).sum::<f32>().sqrt();
+    assert!((norm - 1.0).abs() < 1e-4, "unit text embedding: {norm}");
+    assert!(clip.logit_scale().unwrap() > 1.0);
+}
+
+#[test]
 fn every_shipped_coordinator_encodes_a_tick() {
     let dirs = coordinator_dirs(&models_dir());
-    if dirs.is_empty() {
-        // A build without shipped coordinators has nothing to check here; say so.
-        eprintln!("no coordinator checkpoint under {}", models_dir().display());
-        return;
-    }
+    // None ships yet (models/README.md); each one that does must load and encode.
+    eprintln!("{} coordinator checkpoint(s) under {}", dirs.len(), models_dir().display());
     for dir in dirs {
         let meta: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join(META_FILE)).unwrap()).unwrap();
         let task = Task::load(meta["task"]["id"].as_str().unwrap()).unwrap();
