@@ -37,8 +37,9 @@ fn frame(camera: Camera, side: u32) -> CameraFrame {
 
 #[test]
 fn the_shipped_clip_embeds_frames_and_prompts() {
-    let clip = falcon_coordinator::model::frozen_clip::FrozenClip::load(&models_dir().join("clip"), &candle_core::Device::Cpu)
-        .expect("models/clip loads");
+    let clip =
+        falcon_coordinator::model::frozen_clip::FrozenClip::load(&models_dir().join("clip"), &candle_core::Device::Cpu)
+            .expect("models/clip loads");
     let f = frame(Camera::Body, 64);
     let image = clip.image_embeddings(&[(f.rgb8.as_slice(), 64, 64)]).unwrap();
     assert_eq!(image.dims(), [1, clip.dim()]);
