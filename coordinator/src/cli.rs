@@ -78,7 +78,10 @@ fn start(
 /// CLIP it reads). There is no built-in fallback: without a checkpoint the coordinator refuses.
 pub fn load_encoder(path: Option<PathBuf>, task: &Task) -> anyhow::Result<Box<dyn LatentEncoder>> {
     let Some(path) = path else {
-        anyhow::bail!("no coordinator model: pass --model DIR or set coordinator.model (e.g. models/t1/coordinator)")
+        anyhow::bail!(
+            "no coordinator model: pass --model DIR or set coordinator.model (a checkpoint of `falcon train`, \
+             e.g. models/t1/coordinator)"
+        )
     };
     Ok(Box::new(crate::clip_encoder::ClipCoordinator::load(&path, task)?))
 }

@@ -22,12 +22,17 @@ fn print_config_applies_command_line_overrides() {
 }
 
 #[test]
-fn refuses_to_start_without_a_model_and_says_no_command_makes_one_yet() {
+fn refuses_to_start_without_a_model_and_says_where_one_comes_from() {
     let (code, _, stderr) = run(&[]);
     assert_eq!(code, 2);
-    assert!(stderr.contains("no coordinator model") && stderr.contains("no coordinator training command"), "{stderr}");
-    // Only commands that exist are named (`falcon train` does not; `falcon train-policy` trains the agents).
-    assert!(!stderr.contains("`falcon train`") && !stderr.contains("falcon train --"), "{stderr}");
+    assert!(stderr.contains("no coordinator model") && stderr.contains("--model"), "{stderr}");
+    // A folder that is not a coordinator checkpoint is refused by name.
+    let dir = std::env::temp_dir().join(format!("falcon-coord-empty-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (code, _, stderr) = run(&["--model", dir.to_str().unwrap()]);
+    assert_eq!(code, 2);
+    assert!(stderr.contains("coordinator.json") && stderr.contains("coordinator checkpoint"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
