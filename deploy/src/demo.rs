@@ -192,6 +192,7 @@ fn report_measurements(
     watch: &crate::demo_watch::Watch,
     events: &[(Instant, EpisodeControl)],
     reports: &[falcon_common::transport::Introspection],
+    with_coordinator: bool,
 ) -> anyhow::Result<()> {
     let starts: Vec<Instant> =
         events.iter().filter(|(_, m)| matches!(m, EpisodeControl::Start { .. })).map(|(t, _)| *t).collect();
@@ -201,8 +202,14 @@ fn report_measurements(
         println!("  (no episode ran: no rates measured)");
         return Ok(());
     };
-    crate::demo_watch::print_rates(&watch.rates(first, last));
+    let rates = watch.rates(first, last);
+    // Without a coordinator there is no z_t stream to count.
+    let rates: Vec<_> = rates.into_iter().filter(|(name, _, _)| with_coordinator || *name != "latent").collect();
+    crate::demo_watch::print_rates(&rates);
     crate::demo_watch::print_program_status(reports);
+    if !with_coordinator {
+        return Ok(());
+    }
     let first_end = ends.iter().copied().find(|t| *t > first).unwrap_or(last);
     let samples = watch.phases(first, first_end);
     if samples.is_empty() {
@@ -385,7 +392,7 @@ fn run_task(
         std::thread::sleep(Duration::from_millis(20));
     }
     let reports = watch.finish();
-    report_measurements(args, task, &watch, &results.lock().unwrap(), &reports)?;
+    report_measurements(args, task, &watch, &results.lock().unwrap(), &reports, with_coordinator)?;
     // Our own sessions first, while the router still runs to take their goodbye.
     drop(watch);
     drop(sub);
