@@ -174,7 +174,7 @@ impl ClipConfig {
             patch_size: v.usize("patch_size")?,
             num_channels: v.usize_or("num_channels", 3)?,
         };
-        if vision.image_size % vision.patch_size != 0 {
+        if !vision.image_size.is_multiple_of(vision.patch_size) {
             bail!(
                 "vision_config.image_size {} is not a multiple of vision_config.patch_size {}",
                 vision.image_size,
@@ -292,7 +292,7 @@ impl<'a> Section<'a> {
             hidden_act,
             layer_norm_eps,
         };
-        if e.hidden_size % e.num_attention_heads != 0 {
+        if !e.hidden_size.is_multiple_of(e.num_attention_heads) {
             bail!(
                 "config.json: {} {} is not a multiple of {} {}",
                 self.path("hidden_size"),

@@ -132,7 +132,9 @@ pub fn run(args: &CoordinatorBenchArgs) -> anyhow::Result<()> {
     let tmp = std::env::temp_dir().join(format!("falcon-bench-coordinator-{}", std::process::id()));
     let mut vit = if args.skip_vit_b32 { None } else { Some(vit_b32_coordinator(&tmp, &task)?) };
     let (obs_small, obs_224) = (observation(small_side), observation(224));
-    let mut rows: Vec<(f64, Option<f64>, Option<f64>)> = Vec::new();
+    // Per round: shipped ms/tick, ViT-B/32 ms/tick, PyTorch ms.
+    type Round = (f64, Option<f64>, Option<f64>);
+    let mut rows: Vec<Round> = Vec::new();
     for round in 0..args.rounds.max(1) {
         let ours_small = tick_ms(&mut shipped, &obs_small, args.ticks)?;
         let ours_vit = match vit.as_mut() {
@@ -159,7 +161,7 @@ pub fn run(args: &CoordinatorBenchArgs) -> anyhow::Result<()> {
         rows.push((ours_small, ours_vit, torch));
     }
     let _ = std::fs::remove_dir_all(&tmp);
-    let med = |f: &dyn Fn(&(f64, Option<f64>, Option<f64>)) -> Option<f64>| {
+    let med = |f: &dyn Fn(&Round) -> Option<f64>| {
         let v: Vec<f64> = rows.iter().filter_map(f).collect();
         (!v.is_empty()).then(|| median(&v))
     };

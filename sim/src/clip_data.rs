@@ -102,7 +102,7 @@ pub fn episode_samples(
     let mut samples = Vec::new();
     let mut observe = |tick: &Tick| -> anyhow::Result<()> {
         let world = tick.world;
-        if world.steps % every_steps != 0 {
+        if !world.steps.is_multiple_of(every_steps) {
             return Ok(());
         }
         let scene = scene.get_or_insert_with(|| WorldScene::new(world));

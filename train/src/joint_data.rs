@@ -204,8 +204,8 @@ fn coordinator_inputs(
         for start in (0..a.ticks()).step_by(CHUNK) {
             let end = (start + CHUNK).min(a.ticks());
             let mut frames: Vec<(&[u8], usize, usize)> = Vec::with_capacity((end - start) * 3);
-            for k in start..end {
-                let kb = base_tick[e][k].unwrap_or(last_base);
+            for (k, base_at) in base_tick[e].iter().enumerate().take(end).skip(start) {
+                let kb = base_at.unwrap_or(last_base);
                 last_base = kb;
                 frames.push((&a.images[0][k], side, side));
                 frames.push((&a.images[1][k], side, side));

@@ -103,7 +103,7 @@ impl CoordinatorConfig {
         positive(a.ff_dim, "adapter.ff_dim")?;
         positive(a.proprio_hidden, "adapter.proprio_hidden")?;
         ensure!(
-            a.d_model % a.heads == 0,
+            a.d_model.is_multiple_of(a.heads),
             "`adapter.d_model` ({}) must divide by `adapter.heads` ({})",
             a.d_model,
             a.heads
@@ -135,7 +135,8 @@ mod tests {
     #[test]
     fn defaults_validate_and_bad_fields_are_named() {
         CoordinatorConfig::default().validate().unwrap();
-        let cases: Vec<(&str, Box<dyn Fn(&mut CoordinatorConfig)>)> = vec![
+        type Breaker = Box<dyn Fn(&mut CoordinatorConfig)>;
+        let cases: Vec<(&str, Breaker)> = vec![
             ("adapter.heads", Box::new(|c| c.adapter.heads = 3)),
             ("adapter.h_dim", Box::new(|c| c.adapter.h_dim = 256)),
             ("adapter.layers", Box::new(|c| c.adapter.layers = 0)),
