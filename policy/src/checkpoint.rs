@@ -173,8 +173,15 @@ fn build_checked(
 ) -> anyhow::Result<DiffusionPolicy> {
     // Shapes the config implies, from a throwaway initialisation.
     let (expected, _) = DiffusionPolicy::init(cfg, device)?;
-    let expected = expected.data().lock().map_err(|_| anyhow::anyhow!("VarMap lock poisoned"))?.clone();
-    for (name, var) in &expected {
+    check_tensors(&expected, &tensors)?;
+    DiffusionPolicy::new(VarBuilder::from_tensors(tensors, DType::F32, device), cfg)
+}
+
+/// Refuses `tensors` unless they are exactly the variables of `expected` (a model initialised from its config),
+/// naming the first missing, mis-shaped or unexpected one.
+pub fn check_tensors(expected: &candle_nn::VarMap, tensors: &HashMap<String, Tensor>) -> anyhow::Result<()> {
+    let expected = expected.data().lock().map_err(|_| anyhow::anyhow!("VarMap lock poisoned"))?;
+    for (name, var) in expected.iter() {
         match tensors.get(name) {
             None => bail!("tensor `{name}` is missing"),
             Some(t) if t.dims() != var.dims() => {
@@ -186,7 +193,7 @@ fn build_checked(
     if let Some(extra) = tensors.keys().find(|k| !expected.contains_key(*k)) {
         bail!("unexpected tensor `{extra}` (trained with a different config?)");
     }
-    DiffusionPolicy::new(VarBuilder::from_tensors(tensors, DType::F32, device), cfg)
+    Ok(())
 }
 
 /// safetensors bytes of `tensors` in name order (so equal weights give equal bytes and hashes).

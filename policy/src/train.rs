@@ -290,18 +290,20 @@ pub fn train(job: &TrainJob) -> anyhow::Result<TrainSummary> {
 }
 
 fn progress_bar(job: &TrainJob, start: usize) -> Option<indicatif::ProgressBar> {
-    job.progress.then(|| {
-        let bar = indicatif::ProgressBar::new(job.train.steps as u64);
-        bar.set_style(
-            indicatif::ProgressStyle::with_template(&format!(
-                "train {} [{{elapsed_precise}}] {{bar:30}} {{pos}}/{{len}} steps ({{per_sec}}, eta {{eta}}) {{msg}}",
-                job.side.name()
-            ))
-            .expect("static template"),
-        );
-        bar.set_position(start as u64);
-        bar
-    })
+    job.progress.then(|| step_progress_bar(job.side.name(), job.train.steps, start))
+}
+
+/// The training bar every trainer shows: `train <label>`, steps done of `steps`, rate, eta and a message.
+pub fn step_progress_bar(label: &str, steps: usize, start: usize) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(steps as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(&format!(
+            "train {label} [{{elapsed_precise}}] {{bar:30}} {{pos}}/{{len}} steps ({{per_sec}}, eta {{eta}}) {{msg}}"
+        ))
+        .expect("static template"),
+    );
+    bar.set_position(start as u64);
+    bar
 }
 
 /// Validation loss of the EMA weights on fixed batches with fixed noise (comparable across evaluations).

@@ -28,7 +28,7 @@ use falcon_policy::dataset::{DatasetConfig, Side};
 use falcon_policy::model::{DiffusionPolicy, Ema, PolicyBatch, PolicyConfig};
 use falcon_policy::optim::{cosine_lr, AdamW, AdamWParams};
 use falcon_policy::plot::{loss_png, Series};
-use falcon_policy::train::{policy_config_for, seeded_init, to_policy_batch, TrainConfig};
+use falcon_policy::train::{policy_config_for, seeded_init, step_progress_bar, to_policy_batch, TrainConfig};
 use falcon_tasks::Task;
 use rand::{rngs::StdRng, Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -522,18 +522,7 @@ mod tests {
 }
 
 fn progress_bar(job: &JointJob, start: usize) -> Option<indicatif::ProgressBar> {
-    job.progress.then(|| {
-        let bar = indicatif::ProgressBar::new(job.train.steps as u64);
-        bar.set_style(
-            indicatif::ProgressStyle::with_template(&format!(
-                "train {} [{{elapsed_precise}}] {{bar:30}} {{pos}}/{{len}} steps ({{per_sec}}, eta {{eta}}) {{msg}}",
-                job.task.id
-            ))
-            .expect("static template"),
-        );
-        bar.set_position(start as u64);
-        bar
-    })
+    job.progress.then(|| step_progress_bar(&job.task.id, job.train.steps, start))
 }
 
 /// What a resumed run must share with the interrupted one.

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, ensure, Context};
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
-use falcon_policy::checkpoint::{serialize_tensors, sha256_hex, write_atomic, TrainingRecord};
+use falcon_policy::checkpoint::{check_tensors, serialize_tensors, sha256_hex, write_atomic, TrainingRecord};
 use falcon_policy::dataset::Normalizer;
 use falcon_tasks::Task;
 use serde::{Deserialize, Serialize};
@@ -223,18 +223,6 @@ fn build_checked(
     device: &Device,
 ) -> anyhow::Result<Adapter> {
     let (expected, _) = init_adapter(cfg, device)?;
-    let expected = expected.data().lock().map_err(|_| anyhow::anyhow!("VarMap lock poisoned"))?.clone();
-    for (name, var) in &expected {
-        match tensors.get(name) {
-            None => bail!("tensor `{name}` is missing"),
-            Some(t) if t.dims() != var.dims() => {
-                bail!("tensor `{name}` has shape {:?}, the config needs {:?}", t.dims(), var.dims())
-            }
-            Some(_) => {}
-        }
-    }
-    if let Some(extra) = tensors.keys().find(|k| !expected.contains_key(*k)) {
-        bail!("unexpected tensor `{extra}` (trained with a different config?)");
-    }
+    check_tensors(&expected, &tensors)?;
     Ok(Adapter::new(VarBuilder::from_tensors(tensors, DType::F32, device), &cfg.adapter)?)
 }
