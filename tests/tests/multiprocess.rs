@@ -54,10 +54,13 @@ fn latent_loss_puts_both_agents_in_safe_stop_in_time_and_they_resume() {
 
     let t0 = Instant::now();
     assert!(both_driving(&c, t0, Duration::from_secs(20)), "agents never drove from z_t");
-    // z_t reached both agents: each reports the latents it received.
+    // z_t reached both agents: each reports the latents it received (agents refresh their status every
+    // 200 ms, so the first report may predate the first z_t).
     for role in [Role::AgentArm, Role::AgentBase] {
-        let report = c.observer.report(role).expect("agent answers introspection");
-        assert!(report.status["latent_updates"].as_u64().unwrap_or(0) > 0, "{role}: {:?}", report.status);
+        let counted = wait_for(Duration::from_secs(3), || {
+            c.observer.report(role).filter(|r| r.status["latent_updates"].as_u64().unwrap_or(0) > 0)
+        });
+        assert!(counted.is_some(), "{role}: {:?}", c.observer.report(role).map(|r| r.status));
     }
 
     coord.kill();
