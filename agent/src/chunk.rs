@@ -4,6 +4,10 @@
 //! `n_execute` of them, one per control tick, then asks for a new chunk. When inference takes longer than a
 //! tick, the actions whose time already passed are skipped so the executed action always belongs to the
 //! current tick (latency-aware alignment), and the new chunk replaces the old one without a jump back in time.
+//!
+//! A new chunk is planned from the observation of the tick that used up the old one, so its first action is
+//! for a tick the old chunk already served: that action is *superseded*, not late. Only an action for a tick
+//! that went without one (inference slower than a tick, or a missed tick) counts as *skipped late*.
 
 use std::collections::VecDeque;
 
@@ -13,7 +17,12 @@ pub struct ChunkQueue<A> {
     actions: VecDeque<(u64, A)>,
     n_execute: usize,
     executed_since_refill: usize,
+    /// The last tick an action was executed for.
+    last_executed: Option<u64>,
+    /// Actions dropped because their tick passed without an action: the policy fell behind.
     pub skipped_late: u64,
+    /// Actions dropped because the previous chunk already served their tick (normal re-planning).
+    pub superseded: u64,
     pub underruns: u64,
 }
 
@@ -23,7 +32,9 @@ impl<A: Clone> ChunkQueue<A> {
             actions: VecDeque::new(),
             n_execute: n_execute.max(1),
             executed_since_refill: 0,
+            last_executed: None,
             skipped_late: 0,
+            superseded: 0,
             underruns: 0,
         }
     }
@@ -37,7 +48,11 @@ impl<A: Clone> ChunkQueue<A> {
         for (i, a) in chunk.into_iter().enumerate().take(keep_until) {
             let tick = observed_tick + i as u64;
             if tick < now_tick {
-                self.skipped_late += 1;
+                if self.last_executed.is_some_and(|served| tick <= served) {
+                    self.superseded += 1;
+                } else {
+                    self.skipped_late += 1;
+                }
                 continue;
             }
             self.actions.push_back((tick, a));
@@ -58,6 +73,7 @@ impl<A: Clone> ChunkQueue<A> {
         match self.actions.front() {
             Some((tick, _)) if *tick == now_tick => {
                 self.executed_since_refill += 1;
+                self.last_executed = Some(now_tick);
                 self.actions.pop_front().map(|(_, a)| a)
             }
             _ => {
@@ -75,6 +91,7 @@ impl<A: Clone> ChunkQueue<A> {
     pub fn clear(&mut self) {
         self.actions.clear();
         self.executed_since_refill = 0;
+        self.last_executed = None;
     }
 
     pub fn len(&self) -> usize {
@@ -108,5 +125,29 @@ mod tests {
         assert_eq!(q.skipped_late, 3);
         assert_eq!(q.pop(13), Some(3));
         assert_eq!(q.pop(15), Some(5), "a missed tick skips its action, it does not replay it");
+        assert_eq!(q.skipped_late, 4);
+        assert_eq!(q.superseded, 0);
+    }
+
+    #[test]
+    fn replanning_from_the_last_served_tick_supersedes_rather_than_skips() {
+        let mut q = ChunkQueue::new(8);
+        q.install((0..16).collect(), 0, 0);
+        for t in 0..8 {
+            assert_eq!(q.pop(t), Some(t as i32));
+        }
+        // Planned from tick 7's observation (tick 7 was served above), landing before tick 8.
+        assert!(q.needs_refill());
+        q.install((100..116).collect(), 7, 8);
+        assert_eq!(q.pop(8), Some(101), "no tick goes without an action");
+        assert_eq!((q.superseded, q.skipped_late, q.underruns), (1, 0, 0));
+        // Planned from tick 14 but landing at tick 16: tick 15 had no action, so its action is late.
+        for t in 9..15 {
+            assert!(q.pop(t).is_some());
+        }
+        assert_eq!(q.pop(15), None);
+        q.install((200..216).collect(), 14, 16);
+        assert_eq!((q.superseded, q.skipped_late, q.underruns), (2, 1, 1));
+        assert_eq!(q.pop(16), Some(202));
     }
 }

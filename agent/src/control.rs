@@ -137,6 +137,8 @@ impl<S: Side> SideControl<S> {
             status["policy_inferences"] = runner.inferences.into();
             status["policy_failures"] = runner.failures.into();
             status["policy_skipped_late"] = runner.skipped_late().into();
+            status["policy_superseded"] = runner.superseded().into();
+            status["policy_underruns"] = runner.underruns().into();
         }
         status
     }

@@ -189,8 +189,19 @@ impl<O: Clone + Send + 'static, A: Clone + Send + 'static> PolicyRunner<O, A> {
         self.epoch += 1;
     }
 
+    /// Actions dropped because their tick went without an action (the policy fell behind).
     pub fn skipped_late(&self) -> u64 {
         self.queue.skipped_late
+    }
+
+    /// Actions dropped because the previous chunk had served their tick (normal re-planning, not lateness).
+    pub fn superseded(&self) -> u64 {
+        self.queue.superseded
+    }
+
+    /// Policy ticks that found no action (the side held).
+    pub fn underruns(&self) -> u64 {
+        self.queue.underruns
     }
 }
 

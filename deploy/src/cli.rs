@@ -72,6 +72,8 @@ pub enum Command {
     Train(crate::train_cmd::TrainArgs),
     /// Run policies (or experts) on the simulator in-process and print the stage-wise success table.
     EvalPolicy(crate::policy_cmds::EvalPolicyArgs),
+    /// Re-store trained policy checkpoints' weights as f16 (for shipping) and print how far the actions move.
+    StoreF16(crate::store_f16::StoreF16Args),
     /// Pretrain the embedded CLIP (models/clip) on simulator scenes and their state captions.
     PretrainClip(crate::clip_cmds::PretrainClipArgs),
     /// Zero-shot phase accuracy of a CLIP folder on held-out simulator episodes, per task.
@@ -135,6 +137,7 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
         Command::TrainPolicy(a) => crate::policy_cmds::train_policy(&a),
         Command::Train(a) => crate::train_cmd::run(&a),
         Command::EvalPolicy(a) => crate::policy_cmds::eval_policy(&a, &config),
+        Command::StoreF16(a) => crate::store_f16::run(&a),
         Command::PretrainClip(a) => crate::clip_cmds::pretrain_clip(&a),
         Command::ClipPhaseAccuracy(a) => crate::clip_cmds::clip_phase_accuracy(&a),
         Command::Bench(Bench::Latency(a)) => crate::bench_latency::run(&a),

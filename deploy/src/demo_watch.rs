@@ -149,11 +149,14 @@ pub fn print_program_status(reports: &[Introspection]) {
         if let Some(r) = reports.iter().find(|r| r.role == role.name()) {
             let s = &r.status;
             println!(
-                "  {:<11} last inference {:.0} ms, {} chunks, {} actions skipped late, {} failures, safety {}",
+                "  {:<11} last inference {:.0} ms, {} chunks, {} actions skipped late (ticks left without one), \
+                 {} ticks held for want of an action, {} superseded by re-planning, {} failures, safety {}",
                 role.name(),
                 s["policy_inference_ms"].as_f64().unwrap_or(f64::NAN),
                 s["policy_inferences"],
                 s["policy_skipped_late"],
+                s["policy_underruns"],
+                s["policy_superseded"],
                 s["policy_failures"],
                 s["safety"]
             );

@@ -14,6 +14,7 @@ pub mod machine;
 pub mod policy_cmds;
 pub mod roles;
 pub mod security;
+pub mod store_f16;
 pub mod tools;
 pub mod train_cmd;
 pub mod up;

@@ -15,6 +15,7 @@ use falcon_eval::{run_episode, SideBy, StageTable};
 use falcon_policy::dataset::{DatasetConfig, Side};
 use falcon_policy::model::PolicyConfig;
 use falcon_policy::train::{train, TrainConfig, TrainJob};
+use falcon_sim::episode::EpisodeReport;
 use falcon_sim::sim::EpisodeSpec;
 use falcon_sim::task::TaskDef;
 
@@ -146,6 +147,9 @@ pub struct EvalPolicyArgs {
     /// With --coordinator: write a PNG of rho_t and p_t over the first episode, beside the true phase.
     #[arg(long)]
     pub phase_plot: Option<PathBuf>,
+    /// Episodes run in parallel (default: one per core); the table does not depend on it.
+    #[arg(long)]
+    pub jobs: Option<usize>,
 }
 
 pub fn eval_policy(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<()> {
@@ -184,7 +188,14 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
     let mut table = StageTable::new(title, task.stages().iter().map(|s| s.name().to_string()).collect());
     let bar = falcon_sim::collect::progress_bar(args.episodes, &format!("eval {} {}", task.id, args.region));
     let started = Instant::now();
-    for i in 0..args.episodes {
+    // Episodes are independent (each builds its own simulator, policies and coordinator from its seed), so
+    // workers take seeds in turn and the table is assembled in seed order: any `--jobs` gives the same table.
+    let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
+    let next = std::sync::atomic::AtomicU64::new(0);
+    let reports: std::sync::Mutex<Vec<Option<EpisodeReport>>> =
+        std::sync::Mutex::new(vec![None; args.episodes as usize]);
+    let successes = std::sync::atomic::AtomicU64::new(0);
+    let episode = |i: u64| -> anyhow::Result<EpisodeReport> {
         let spec = EpisodeSpec { task: task.clone(), region: args.region.clone(), seed: args.seed + i };
         let run =
             run_episode(&spec, config, image_size, side_by(&args.base)?, side_by(&args.arm)?, coordinator(&task)?)?;
@@ -196,12 +207,37 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
                 tracing::info!(path = %path.display(), "phase plot written");
             }
         }
-        let report = run.report;
-        tracing::debug!(seed = spec.seed, success = report.success, reason = %report.reason,
+        tracing::debug!(seed = spec.seed, success = run.report.success, reason = %run.report.reason,
             commands = %run.commands, "episode");
+        Ok(run.report)
+    };
+    std::thread::scope(|scope| -> anyhow::Result<()> {
+        let workers: Vec<_> = (0..jobs.min(args.episodes.max(1) as usize))
+            .map(|_| {
+                scope.spawn(|| -> anyhow::Result<()> {
+                    loop {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        if i >= args.episodes {
+                            return Ok(());
+                        }
+                        let report = episode(i).with_context(|| format!("episode seed {}", args.seed + i))?;
+                        if report.success {
+                            successes.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        }
+                        reports.lock().expect("reports lock")[i as usize] = Some(report);
+                        bar.set_message(format!("{} ok", successes.load(std::sync::atomic::Ordering::Relaxed)));
+                        bar.inc(1);
+                    }
+                })
+            })
+            .collect();
+        for w in workers {
+            w.join().map_err(|_| anyhow::anyhow!("an evaluation worker panicked"))??;
+        }
+        Ok(())
+    })?;
+    for report in reports.into_inner().expect("reports lock").into_iter().flatten() {
         table.push(report);
-        bar.set_message(format!("{} ok", table.successes()));
-        bar.inc(1);
     }
     bar.finish_and_clear();
     tracing::info!(wall_s = started.elapsed().as_secs_f64(), "evaluation done");

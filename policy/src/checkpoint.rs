@@ -206,10 +206,46 @@ pub fn serialize_tensors_with(
     tensors: &HashMap<String, Tensor>,
     metadata: Option<HashMap<String, String>>,
 ) -> anyhow::Result<Vec<u8>> {
+    serialize_tensors_as(tensors, WeightDtype::F32, metadata)
+}
+
+/// safetensors bytes of `tensors` in name order, stored as `dtype`.
+pub fn serialize_tensors_as(
+    tensors: &HashMap<String, Tensor>,
+    dtype: WeightDtype,
+    metadata: Option<HashMap<String, String>>,
+) -> anyhow::Result<Vec<u8>> {
     let mut names: Vec<&String> = tensors.keys().collect();
     names.sort();
-    safetensors::serialize(names.iter().map(|n| (n.as_str(), TensorView(&tensors[*n]))), metadata)
-        .context("serialising tensors")
+    let views: Vec<(&str, TensorView)> =
+        names.iter().map(|n| Ok((n.as_str(), TensorView::new(&tensors[*n], dtype)?))).collect::<anyhow::Result<_>>()?;
+    safetensors::serialize(views, metadata).context("serialising tensors")
+}
+
+/// How `model.safetensors` stores the weights. Training writes f32; shipped checkpoints may be re-stored as
+/// f16 (half the bytes in every clone's history). Loading converts either to f32, so inference is f32 always.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WeightDtype {
+    F32,
+    F16,
+}
+
+impl Checkpoint {
+    /// Re-store the weights of the checkpoint in `dir` as `dtype` (after verifying it loads), updating
+    /// `weights_sha256`. Returns the new checkpoint hash (the hash of the new `policy.json`).
+    pub fn restore_weights_as(dir: &Path, dtype: WeightDtype) -> anyhow::Result<String> {
+        let loaded = Checkpoint::load(dir, &Device::Cpu)?;
+        let weights = candle_core::safetensors::load(dir.join(WEIGHTS_FILE), &Device::Cpu)
+            .with_context(|| format!("reading {}", dir.join(WEIGHTS_FILE).display()))?;
+        let bytes = serialize_tensors_as(&weights, dtype, None)?;
+        let mut meta = loaded.meta;
+        meta.weights_sha256 = sha256_hex(&bytes);
+        meta.validate()?;
+        let json = serde_json::to_vec_pretty(&meta)?;
+        write_atomic(&dir.join(WEIGHTS_FILE), &bytes)?;
+        write_atomic(&dir.join(META_FILE), &json)?;
+        Ok(sha256_hex(&json))
+    }
 }
 
 pub fn sha256_hex(bytes: &[u8]) -> String {
@@ -223,22 +259,38 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// A candle tensor as a safetensors view (f32 only: checkpoints are f32).
-struct TensorView<'a>(&'a Tensor);
+/// A candle tensor's bytes as a safetensors view, in the stored dtype.
+struct TensorView {
+    dtype: WeightDtype,
+    shape: Vec<usize>,
+    bytes: Vec<u8>,
+}
 
-impl safetensors::View for TensorView<'_> {
+impl TensorView {
+    fn new(t: &Tensor, dtype: WeightDtype) -> anyhow::Result<Self> {
+        let values: Vec<f32> = t.flatten_all()?.to_dtype(DType::F32)?.to_vec1()?;
+        let bytes = match dtype {
+            WeightDtype::F32 => values.iter().flat_map(|x| x.to_le_bytes()).collect(),
+            WeightDtype::F16 => values.iter().flat_map(|x| half::f16::from_f32(*x).to_le_bytes()).collect(),
+        };
+        Ok(Self { dtype, shape: t.dims().to_vec(), bytes })
+    }
+}
+
+impl safetensors::View for TensorView {
     fn dtype(&self) -> safetensors::Dtype {
-        safetensors::Dtype::F32
+        match self.dtype {
+            WeightDtype::F32 => safetensors::Dtype::F32,
+            WeightDtype::F16 => safetensors::Dtype::F16,
+        }
     }
     fn shape(&self) -> &[usize] {
-        self.0.dims()
+        &self.shape
     }
     fn data(&self) -> std::borrow::Cow<'_, [u8]> {
-        let v: Vec<f32> =
-            self.0.flatten_all().and_then(|t| t.to_dtype(DType::F32)).and_then(|t| t.to_vec1()).unwrap_or_default();
-        std::borrow::Cow::Owned(v.iter().flat_map(|x| x.to_le_bytes()).collect())
+        std::borrow::Cow::Borrowed(&self.bytes)
     }
     fn data_len(&self) -> usize {
-        self.0.elem_count() * 4
+        self.bytes.len()
     }
 }

@@ -164,3 +164,44 @@ fn bad_checkpoints_are_refused_naming_the_problem() {
     let err = format!("{:#}", Checkpoint::load(&empty, &dev).err().unwrap());
     assert!(err.contains("policy.json"), "{err}");
 }
+
+#[test]
+fn weights_restored_as_f16_halve_the_file_and_keep_the_actions() {
+    use falcon_policy::checkpoint::WeightDtype;
+    let dir = temp_dir("f16");
+    train(&job(Side::Arm, &dir, 10)).unwrap();
+    let dev = candle_core::Device::Cpu;
+    let f32_bytes = std::fs::metadata(dir.join(WEIGHTS_FILE)).unwrap().len();
+    let before = Checkpoint::load(&dir, &dev).unwrap();
+    let hash = Checkpoint::restore_weights_as(&dir, WeightDtype::F16).unwrap();
+    let after = Checkpoint::load(&dir, &dev).expect("an f16 checkpoint loads");
+    assert_eq!(after.hash, hash);
+    assert_ne!(after.hash, before.hash, "the weights' digest is part of the hash");
+    let f16_bytes = std::fs::metadata(dir.join(WEIGHTS_FILE)).unwrap().len();
+    assert!(f16_bytes * 10 < f32_bytes * 6, "f16 file {f16_bytes} B vs f32 {f32_bytes} B");
+    let stored = candle_core::safetensors::load(dir.join(WEIGHTS_FILE), &dev).unwrap();
+    assert!(stored.values().all(|t| t.dtype() == candle_core::DType::F16));
+    // Same observations, same noise: the actions agree to within f16 rounding.
+    let side = 32;
+    let h = before.meta.policy.obs_horizon;
+    let images: Vec<candle_core::Tensor> = before
+        .meta
+        .policy
+        .cameras
+        .iter()
+        .map(|_| candle_core::Tensor::full(0.5f32, (2, h, 3, side, side), &dev).unwrap())
+        .collect();
+    let obs = falcon_policy::model::PolicyObs {
+        images,
+        proprio: candle_core::Tensor::zeros((2, h, before.meta.policy.proprio_dim), candle_core::DType::F32, &dev)
+            .unwrap(),
+        latent: None,
+    };
+    let a = before.model.sample_seeded(&obs, 3).unwrap();
+    let b = after.model.sample_seeded(&obs, 3).unwrap();
+    let drift = (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
+    assert!(drift < 1e-2, "f16 weights move the actions by {drift}");
+    // Back to f32 works too (and is what training writes).
+    Checkpoint::restore_weights_as(&dir, WeightDtype::F32).unwrap();
+    assert!(Checkpoint::load(&dir, &dev).is_ok());
+}
