@@ -258,7 +258,7 @@ impl Node {
                     Ok(msg) => on_message(msg),
                     Err(e) => {
                         let n = counters.count_drop(e.drop_reason());
-                        if n == 1 || n % 1000 == 0 {
+                        if n == 1 || n.is_multiple_of(1000) {
                             tracing::warn!(key = %label, dropped = n, "dropping message: {e}");
                         }
                     }

@@ -119,7 +119,7 @@ pub fn trajectories(
             let spec = EpisodeSpec { task: task.clone(), region: region.clone(), seed };
             let mut points = Vec::new();
             let mut observe = |tick: &Tick| {
-                if tick.world.steps % SAMPLE_EVERY == 0 {
+                if tick.world.steps.is_multiple_of(SAMPLE_EVERY) {
                     let p = tick.world.base_pose();
                     points.push([p.x, p.y]);
                 }

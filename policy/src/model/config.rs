@@ -260,14 +260,14 @@ impl PolicyConfig {
                 format!("{d} is not a positive multiple of unet.n_groups {}", u.n_groups),
             ));
         }
-        if u.kernel_size == 0 || u.kernel_size % 2 == 0 {
+        if u.kernel_size == 0 || u.kernel_size.is_multiple_of(2) {
             return Err(bad("unet.kernel_size", format!("{} must be odd", u.kernel_size)));
         }
-        if u.diffusion_step_embed_dim < 4 || u.diffusion_step_embed_dim % 2 != 0 {
+        if u.diffusion_step_embed_dim < 4 || !u.diffusion_step_embed_dim.is_multiple_of(2) {
             return Err(bad("unet.diffusion_step_embed_dim", "must be even and >= 4"));
         }
         let factor = 1usize << (u.down_dims.len() - 1);
-        if self.pred_horizon % factor != 0 {
+        if !self.pred_horizon.is_multiple_of(factor) {
             return Err(bad(
                 "pred_horizon",
                 format!("{} must be divisible by 2^(len(unet.down_dims) - 1) = {factor}", self.pred_horizon),
