@@ -70,6 +70,9 @@ pub enum Command {
     /// Joint training of both policies and the coordinator (L_diff_arm + L_diff_quad + delta L_coord):
     /// writes the coordinator, arm and base checkpoints of one task.
     Train(crate::train_cmd::TrainArgs),
+    /// Replay recorded episodes through a trained run's coordinator as training saw them and as the running
+    /// coordinator computes them, and print how far apart the two z_t are.
+    CheckLatents(crate::check_latents::CheckLatentsArgs),
     /// Run policies (or experts) on the simulator in-process and print the stage-wise success table.
     EvalPolicy(crate::policy_cmds::EvalPolicyArgs),
     /// Re-store trained policy checkpoints' weights as f16 (for shipping) and print how far the actions move.
@@ -136,6 +139,7 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
         Command::Demo(a) => crate::demo::run(&a, &config),
         Command::TrainPolicy(a) => crate::policy_cmds::train_policy(&a),
         Command::Train(a) => crate::train_cmd::run(&a),
+        Command::CheckLatents(a) => crate::check_latents::run(&a),
         Command::EvalPolicy(a) => crate::policy_cmds::eval_policy(&a, &config),
         Command::StoreF16(a) => crate::store_f16::run(&a),
         Command::PretrainClip(a) => crate::clip_cmds::pretrain_clip(&a),

@@ -5,6 +5,7 @@ pub mod bench_kernels;
 pub mod bench_latency;
 pub mod bench_policy;
 pub mod certs;
+pub mod check_latents;
 pub mod cli;
 pub mod clip_cmds;
 pub mod credentials;

@@ -137,8 +137,10 @@ impl SimWorld {
         self.base.reset(pose, &mut self.rng);
         self.update_links();
         if start.holding_toy {
-            self.gripper = 0.04;
-            self.gripper_target = 0.04;
+            // Held as after any grasp: the gripper commanded shut on the toy. (A hold commanded at the toy's
+            // width would sit 0.02 below the release threshold, where any slack in a commanded opening drops it.)
+            self.gripper = 0.0;
+            self.gripper_target = 0.0;
             // The toy sits between the fingers, slightly ahead of the tool centre point.
             let in_ee = Iso::translation(0.005, 0.0, 0.0);
             self.toy = Toy { position: Point3::origin(), yaw: 0.0, state: ToyState::Held { in_ee } };
@@ -547,6 +549,22 @@ mod tests {
 
     fn result(world: &SimWorld, stage: Stage) -> &StageResult {
         world.stage_results.iter().find(|r| r.stage == stage.name()).unwrap_or_else(|| panic!("{stage:?} missing"))
+    }
+
+    #[test]
+    fn task_two_starts_with_the_gripper_shut_on_the_toy_and_only_an_opening_command_releases_it() {
+        let mut w = world(TaskDef::load("t2").unwrap());
+        assert_eq!((w.gripper_opening(), w.gripper_target), (0.0, 0.0), "held as after a grasp");
+        let joints = w.arm_q;
+        // Slack in a commanded opening up to the release threshold keeps the toy.
+        w.command_arm(joints, OPEN_ABOVE - 0.005);
+        for _ in 0..50 {
+            w.step(STAND);
+        }
+        assert!(matches!(w.toy.state, ToyState::Held { .. }) && w.grasp == Grasp::Toy, "{:?}", w.toy.state);
+        w.command_arm(joints, 0.08);
+        w.step(STAND);
+        assert!(!matches!(w.toy.state, ToyState::Held { .. }) && w.grasp == Grasp::Free, "{:?}", w.toy.state);
     }
 
     #[test]

@@ -30,6 +30,15 @@ struct CoordinatorInputs {
     phase: Vec<Vec<f32>>,
 }
 
+/// The coordinator's inputs at one tick: unit CLIP embeddings `[3 * P]` of wrist, body, head, the raw
+/// proprioception `[18]` and the phase head's `[rho, p]` `[K + 1]`.
+#[derive(Debug, Clone, Copy)]
+pub struct CoordinatorTick<'a> {
+    pub views: &'a [f32],
+    pub proprio: &'a [f32],
+    pub phase: &'a [f32],
+}
+
 pub struct JointData {
     pub arm: Dataset,
     pub base: Dataset,
@@ -135,9 +144,10 @@ impl JointData {
             let episode = self.arm.samples()[s.arm].episode;
             let (obs, _) = self.arm.sample_ticks(s.arm);
             for k in obs {
-                views.extend_from_slice(&self.inputs.views[episode][k * 3 * p..(k + 1) * 3 * p]);
-                proprio.extend_from_slice(&self.inputs.proprio[episode][k * PROPRIO_DIM..(k + 1) * PROPRIO_DIM]);
-                phase.extend_from_slice(&self.inputs.phase[episode][k * k1..(k + 1) * k1]);
+                let tick = self.coordinator_tick(episode, k);
+                views.extend_from_slice(tick.views);
+                proprio.extend_from_slice(tick.proprio);
+                phase.extend_from_slice(tick.phase);
             }
         }
         let n = proprio.len() / PROPRIO_DIM;
@@ -147,6 +157,16 @@ impl JointData {
             Tensor::from_vec(proprio, (n, PROPRIO_DIM), device)?,
             Tensor::from_vec(phase, (n, k1), device)?,
         ))
+    }
+
+    /// What the coordinator saw at arm tick `k` of `episode`, as training computed it (proprioception raw).
+    pub fn coordinator_tick(&self, episode: usize, k: usize) -> CoordinatorTick<'_> {
+        let (p, k1) = (self.clip_dim, self.phases + 1);
+        CoordinatorTick {
+            views: &self.inputs.views[episode][k * 3 * p..(k + 1) * 3 * p],
+            proprio: &self.inputs.proprio[episode][k * PROPRIO_DIM..(k + 1) * PROPRIO_DIM],
+            phase: &self.inputs.phase[episode][k * k1..(k + 1) * k1],
+        }
     }
 
     /// The phase head's `k* = argmax rho` at every tick of the training episodes, for reporting how the

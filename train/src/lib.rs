@@ -2,5 +2,6 @@
 
 pub mod joint;
 pub mod joint_data;
+pub mod replay;
 
 pub use joint::{replot, train, JointJob, JointSummary};

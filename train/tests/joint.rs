@@ -108,6 +108,20 @@ fn three_checkpoints_each_for_its_own_program_tied_by_the_coordinator_hash() {
     assert!(err.contains("policy checkpoint"), "{err}");
     // The running coordinator loads it for its task.
     ClipCoordinator::load(&out.join("coordinator"), &f.task).unwrap();
+    // And it computes, from the recorded frames and states, the z_t the policies were trained on.
+    let dataset = f.job("out", 4).arm_dataset;
+    let replay = falcon_train::replay::replay_latents(
+        &out.join("coordinator"),
+        &f.task,
+        &[f.dir.join("episodes")],
+        &dataset,
+        &dataset,
+    )
+    .unwrap();
+    assert_eq!(replay.episodes.len(), 2);
+    assert!(replay.episodes.iter().all(|e| e.ticks > 10 && e.h_rms > 0.01), "{replay}");
+    assert!(replay.h_max() < 1e-4 && replay.rho_max() < 1e-4 && replay.progress_max() < 1e-4, "{replay}");
+    assert_eq!(replay.proprio_stats_max_diff, 0.0, "{replay}");
 }
 
 #[test]
