@@ -162,3 +162,28 @@ fn record(config: FalconConfig, out: &Path) -> anyhow::Result<()> {
     print!("{stats}");
     Ok(())
 }
+
+/// The command line as a checkpoint records it: the program by its name (`falcon`), not by where this
+/// machine keeps the binary, so committed checkpoints carry no path of the machine that trained them.
+pub fn recorded_command(args: impl IntoIterator<Item = String>) -> String {
+    let mut args: Vec<String> = args.into_iter().collect();
+    if let Some(program) = args.first_mut() {
+        if let Some(name) = Path::new(program.as_str()).file_name().and_then(|n| n.to_str()) {
+            *program = name.to_string();
+        }
+    }
+    args.join(" ")
+}
+
+#[cfg(test)]
+mod recorded_command_tests {
+    use super::recorded_command;
+
+    #[test]
+    fn the_program_is_recorded_by_name_and_the_arguments_unchanged() {
+        let argv = ["/opt/build/release/falcon", "train", "--out", "models/t2"].map(String::from);
+        assert_eq!(recorded_command(argv), "falcon train --out models/t2");
+        assert_eq!(recorded_command(["falcon".to_string()]), "falcon");
+        assert_eq!(recorded_command(Vec::<String>::new()), "");
+    }
+}

@@ -41,9 +41,9 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 1000)]
     pub seed: u64,
     /// Checkpoints: `<models>/<task>/arm` and `<models>/<task>/base`, and `<models>/<task>/coordinator` for
-    /// FALCON (z_t required; what `falcon train` writes). The default is the shipped decoupled pair without a
-    /// coordinator: no FALCON checkpoints ship yet (see models/README.md).
-    #[arg(long, default_value = "models/no-zt")]
+    /// FALCON (z_t required; what `falcon train` writes). The default is the shipped FALCON checkpoints;
+    /// `models/no-zt` is the decoupled pair without a coordinator (see models/README.md).
+    #[arg(long, default_value = "models")]
     pub models: PathBuf,
     /// Simulator mode: realtime (wall clock, inference competes with control) or lockstep.
     #[arg(long, default_value = "realtime")]

@@ -163,7 +163,8 @@ pub fn print_program_status(reports: &[Introspection]) {
         }
     }
     if let Some(r) = reports.iter().find(|r| r.role == Role::Coordinator.name()) {
-        println!("  coordinator  {} z_t published, encode {} ms", r.status["published"], r.status["encode_ms"]);
+        let encode_ms = r.status["encode_ms"].as_f64().map_or_else(|| "?".to_string(), |ms| format!("{ms:.1}"));
+        println!("  coordinator  {} z_t published, encode {encode_ms} ms", r.status["published"]);
     }
     if let Some(r) = reports.iter().find(|r| r.role == Role::Simulator.name()) {
         println!("  simulator    {} realtime overruns", r.status["realtime_overruns"]);

@@ -98,7 +98,7 @@ pub fn train_policy(args: &TrainPolicyArgs) -> anyhow::Result<()> {
         resume: args.resume,
         stop_after: args.stop_after,
         progress: true,
-        command: std::env::args().collect::<Vec<_>>().join(" "),
+        command: crate::cli::recorded_command(std::env::args()),
     };
     let s = train(&job)?;
     print!("{}", s.load);

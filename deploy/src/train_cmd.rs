@@ -102,7 +102,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         resume: args.resume,
         stop_after: args.stop_after,
         progress: true,
-        command: std::env::args().collect::<Vec<_>>().join(" "),
+        command: crate::cli::recorded_command(std::env::args()),
     };
     let s = falcon_train::train(&job)?;
     println!(

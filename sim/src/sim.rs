@@ -80,6 +80,8 @@ pub struct SimWorld {
     /// World poses of the robot's links after the last step, indexed like `robot.link_visuals()`.
     link_poses: Vec<Iso>,
     last_base_command: [f32; 5],
+    /// When the toy was let go over the floor: (time, gripper target, base speed), for the failure message.
+    toy_dropped: Option<(f32, f32, f32)>,
 }
 
 /// The arm's starting joint configuration: tucked above the trunk, tool forward.
@@ -113,6 +115,7 @@ impl SimWorld {
             outcome: None,
             link_poses: Vec::new(),
             last_base_command: [0.0, 0.0, 0.0, 0.0, 0.30],
+            toy_dropped: None,
         };
         world.reset()?;
         Ok(world)
@@ -137,10 +140,11 @@ impl SimWorld {
         self.base.reset(pose, &mut self.rng);
         self.update_links();
         if start.holding_toy {
-            // Held as after any grasp: the gripper commanded shut on the toy. (A hold commanded at the toy's
-            // width would sit 0.02 below the release threshold, where any slack in a commanded opening drops it.)
-            self.gripper = 0.0;
-            self.gripper_target = 0.0;
+            // Held at the toy's width. (Starting shut, 0.0, was tried: the gripper then reads the same while
+            // carrying as while closing the drawer, and arm policies trained on those demonstrations pushed at
+            // the drawer with the toy still in hand, 0 of 50 against 20 of 50: models/README.md.)
+            self.gripper = 0.04;
+            self.gripper_target = 0.04;
             // The toy sits between the fingers, slightly ahead of the tool centre point.
             let in_ee = Iso::translation(0.005, 0.0, 0.0);
             self.toy = Toy { position: Point3::origin(), yaw: 0.0, state: ToyState::Held { in_ee } };
@@ -395,6 +399,8 @@ impl SimWorld {
         } else {
             self.toy.state = ToyState::OnFloor;
             self.toy.position.z = toy::HALF_SIZE;
+            let t = self.base.twist();
+            self.toy_dropped = Some((self.time_s, self.gripper_target, t.vx.hypot(t.vy)));
         }
     }
 
@@ -481,7 +487,11 @@ impl SimWorld {
             return;
         }
         if self.toy.state == ToyState::OnFloor {
-            self.fail("the toy fell to the floor".into());
+            // When and how it was let go: a policy that opens early and a collision read differently.
+            let when = self.toy_dropped.map_or(String::new(), |(t, g, v)| {
+                format!(" (let go at {t:.1} s, gripper target {g:.3} m, base moving at {v:.2} m/s)")
+            });
+            self.fail(format!("the toy fell to the floor{when}"));
             return;
         }
         let facts = self.facts();
@@ -552,9 +562,12 @@ mod tests {
     }
 
     #[test]
-    fn task_two_starts_with_the_gripper_shut_on_the_toy_and_only_an_opening_command_releases_it() {
+    fn task_two_starts_holding_the_toy_and_only_an_opening_command_past_the_threshold_releases_it() {
         let mut w = world(TaskDef::load("t2").unwrap());
-        assert_eq!((w.gripper_opening(), w.gripper_target), (0.0, 0.0), "held as after a grasp");
+        assert_eq!((w.gripper_opening(), w.gripper_target), (0.04, 0.04), "held at the toy's width");
+        w.command_arm(w.arm_q, 0.0);
+        w.step(STAND);
+        assert!(matches!(w.toy.state, ToyState::Held { .. }), "closing on a held toy keeps it");
         let joints = w.arm_q;
         // Slack in a commanded opening up to the release threshold keeps the toy.
         w.command_arm(joints, OPEN_ABOVE - 0.005);
@@ -565,6 +578,13 @@ mod tests {
         w.command_arm(joints, 0.08);
         w.step(STAND);
         assert!(!matches!(w.toy.state, ToyState::Held { .. }) && w.grasp == Grasp::Free, "{:?}", w.toy.state);
+        // Let go over the floor: the failure says when and with which command, so a policy's early opening
+        // reads differently from a collision.
+        w.step(STAND);
+        let outcome = w.outcome.clone().expect("a dropped toy ends the episode");
+        assert!(!outcome.success, "{outcome:?}");
+        let when = format!("let go at {:.1} s, gripper target 0.080 m, base moving at 0.00 m/s", 0.5);
+        assert!(outcome.reason.contains(&when), "{}", outcome.reason);
     }
 
     #[test]

@@ -7,8 +7,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use candle_core::{Device, Tensor};
-use falcon_common::msg::{ArmState, BaseState, Camera, CameraFrame};
 use falcon_common::codec::WireMessage;
+use falcon_common::msg::{ArmState, BaseState, Camera, CameraFrame};
 use falcon_coordinator::clip_encoder::ClipCoordinator;
 use falcon_coordinator::model::config::PROPRIO_DIM;
 use falcon_coordinator::model::frozen_clip::FrozenClip;
@@ -184,7 +184,8 @@ pub fn replay_latents(
             meta.proprio_stats.normalize(&mut proprio);
             let views = Tensor::from_slice(tick.views, (1, 3, p), &device)?;
             let proprio = Tensor::from_vec(proprio, (1, PROPRIO_DIM), &device)?;
-            let h_train: Vec<f32> = checkpoint.adapter.forward(&views, &proprio, &instruction)?.flatten_all()?.to_vec1()?;
+            let h_train: Vec<f32> =
+                checkpoint.adapter.forward(&views, &proprio, &instruction)?.flatten_all()?.to_vec1()?;
             // Deployed road: the recorded messages the coordinator would hold at this tick.
             let obs = streams
                 .observation_at(t)
