@@ -8,6 +8,9 @@
 //! A new chunk is planned from the observation of the tick that used up the old one, so its first action is
 //! for a tick the old chunk already served: that action is *superseded*, not late. Only an action for a tick
 //! that went without one (inference slower than a tick, or a missed tick) counts as *skipped late*.
+//!
+//! Before the first action of a run (or after [`ChunkQueue::clear`], when the side held), no chunk covers the
+//! ticks the first inference takes: those ticks count as *warm-up*, apart from the policy falling behind.
 
 use std::collections::VecDeque;
 
@@ -23,7 +26,10 @@ pub struct ChunkQueue<A> {
     pub skipped_late: u64,
     /// Actions dropped because the previous chunk already served their tick (normal re-planning).
     pub superseded: u64,
+    /// Ticks without an action once the side had started acting (the chunk ran out).
     pub underruns: u64,
+    /// Ticks without an action before the first one since the start (or a clear): the first inference.
+    pub warmup: u64,
 }
 
 impl<A: Clone> ChunkQueue<A> {
@@ -36,6 +42,7 @@ impl<A: Clone> ChunkQueue<A> {
             skipped_late: 0,
             superseded: 0,
             underruns: 0,
+            warmup: 0,
         }
     }
 
@@ -48,10 +55,11 @@ impl<A: Clone> ChunkQueue<A> {
         for (i, a) in chunk.into_iter().enumerate().take(keep_until) {
             let tick = observed_tick + i as u64;
             if tick < now_tick {
-                if self.last_executed.is_some_and(|served| tick <= served) {
-                    self.superseded += 1;
-                } else {
-                    self.skipped_late += 1;
+                match self.last_executed {
+                    Some(served) if tick <= served => self.superseded += 1,
+                    Some(_) => self.skipped_late += 1,
+                    // A warm-up tick: counted by `pop`, which found no action for it.
+                    None => {}
                 }
                 continue;
             }
@@ -65,7 +73,9 @@ impl<A: Clone> ChunkQueue<A> {
         while let Some((tick, _)) = self.actions.front() {
             if *tick < now_tick {
                 self.actions.pop_front();
-                self.skipped_late += 1;
+                if self.last_executed.is_some() {
+                    self.skipped_late += 1;
+                }
             } else {
                 break;
             }
@@ -77,7 +87,11 @@ impl<A: Clone> ChunkQueue<A> {
                 self.actions.pop_front().map(|(_, a)| a)
             }
             _ => {
-                self.underruns += 1;
+                if self.last_executed.is_some() {
+                    self.underruns += 1;
+                } else {
+                    self.warmup += 1;
+                }
                 None
             }
         }
@@ -120,13 +134,36 @@ mod tests {
     #[test]
     fn late_chunk_skips_the_past_and_stays_aligned() {
         let mut q = ChunkQueue::new(8);
-        // Inference took 3 ticks: actions 0..3 belong to the past.
+        q.install(vec![-1], 9, 9);
+        assert_eq!(q.pop(9), Some(-1));
+        // Inference took 3 ticks: actions 0..3 belong to the past, and ticks 10..13 had none.
         q.install((0..16).collect(), 10, 13);
         assert_eq!(q.skipped_late, 3);
         assert_eq!(q.pop(13), Some(3));
         assert_eq!(q.pop(15), Some(5), "a missed tick skips its action, it does not replay it");
         assert_eq!(q.skipped_late, 4);
-        assert_eq!(q.superseded, 0);
+        assert_eq!((q.superseded, q.warmup), (0, 0));
+    }
+
+    #[test]
+    fn the_ticks_before_the_first_action_are_warm_up_not_late() {
+        let mut q = ChunkQueue::new(8);
+        // The first inference, observed at tick 10, is back at tick 12: ticks 10 and 11 went without an action.
+        assert_eq!((q.pop(10), q.pop(11)), (None, None));
+        q.install((0..16).collect(), 10, 12);
+        assert_eq!(q.pop(12), Some(2));
+        assert_eq!((q.warmup, q.skipped_late, q.underruns, q.superseded), (2, 0, 0, 0));
+        // Once acting, a tick without an action is an underrun and a late chunk's past actions are late.
+        for t in 13..18 {
+            assert!(q.pop(t).is_some());
+        }
+        assert_eq!(q.pop(18), None);
+        q.install((0..16).collect(), 17, 19);
+        assert_eq!((q.warmup, q.skipped_late, q.underruns, q.superseded), (2, 1, 1, 1));
+        // After a hold (clear) the side starts again: warm-up once more.
+        q.clear();
+        assert_eq!(q.pop(30), None);
+        assert_eq!((q.warmup, q.underruns), (3, 1));
     }
 
     #[test]

@@ -139,6 +139,7 @@ impl<S: Side> SideControl<S> {
             status["policy_skipped_late"] = runner.skipped_late().into();
             status["policy_superseded"] = runner.superseded().into();
             status["policy_underruns"] = runner.underruns().into();
+            status["policy_warmup_ticks"] = runner.warmup_ticks().into();
         }
         status
     }

@@ -199,9 +199,14 @@ impl<O: Clone + Send + 'static, A: Clone + Send + 'static> PolicyRunner<O, A> {
         self.queue.superseded
     }
 
-    /// Policy ticks that found no action (the side held).
+    /// Policy ticks that found no action once the side was acting (the side held).
     pub fn underruns(&self) -> u64 {
         self.queue.underruns
+    }
+
+    /// Policy ticks before the first action after a start or reset (the first inference of each).
+    pub fn warmup_ticks(&self) -> u64 {
+        self.queue.warmup
     }
 }
 

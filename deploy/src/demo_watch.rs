@@ -150,12 +150,14 @@ pub fn print_program_status(reports: &[Introspection]) {
             let s = &r.status;
             println!(
                 "  {:<11} last inference {:.0} ms, {} chunks, {} actions skipped late (ticks left without one), \
-                 {} ticks held for want of an action, {} superseded by re-planning, {} failures, safety {}",
+                 {} ticks held for want of an action, {} warm-up ticks before a first action, {} superseded by \
+                 re-planning, {} failures, safety {}",
                 role.name(),
                 s["policy_inference_ms"].as_f64().unwrap_or(f64::NAN),
                 s["policy_inferences"],
                 s["policy_skipped_late"],
                 s["policy_underruns"],
+                s["policy_warmup_ticks"],
                 s["policy_superseded"],
                 s["policy_failures"],
                 s["safety"]
