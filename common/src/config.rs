@@ -128,17 +128,11 @@ impl Default for SafetyConfig {
     }
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Limits {
     pub base: BaseLimits,
     pub arm: ArmLimits,
-}
-
-impl Default for Limits {
-    fn default() -> Self {
-        Self { base: BaseLimits::default(), arm: ArmLimits::default() }
-    }
 }
 
 /// Command limits for `a_quad`, each `[min, max]`.
@@ -522,8 +516,7 @@ mod tests {
 
     #[test]
     fn printed_config_parses_back_to_the_same_value() {
-        let mut c = FalconConfig::default();
-        c.robot = "go2".into();
+        let mut c = FalconConfig { robot: "go2".into(), ..FalconConfig::default() };
         c.zenoh.connect = vec!["tcp/10.0.0.2:7447".into()];
         let back = FalconConfig::parse(&c.to_toml(), Path::new("printed")).unwrap();
         assert_eq!(back, c);

@@ -49,8 +49,8 @@ impl Perturber {
         }
         let scale = if navigating { 1.0 } else { self.cfg.after_navigation };
         let mut out = a_quad;
-        for i in 0..3 {
-            out[i] += scale * self.state[i];
+        for (o, s) in out.iter_mut().zip(&self.state) {
+            *o += scale * s;
         }
         out
     }
