@@ -583,8 +583,8 @@ mod tests {
         w.step(STAND);
         let outcome = w.outcome.clone().expect("a dropped toy ends the episode");
         assert!(!outcome.success, "{outcome:?}");
-        let when = format!("let go at {:.1} s, gripper target 0.080 m, base moving at 0.00 m/s", 0.5);
-        assert!(outcome.reason.contains(&when), "{}", outcome.reason);
+        let when = "let go at 0.5 s, gripper target 0.080 m, base moving at 0.00 m/s";
+        assert!(outcome.reason.contains(when), "{}", outcome.reason);
     }
 
     #[test]
