@@ -46,6 +46,11 @@ impl SideDriver<ArmSide> for ArmSideDriver {
         self.setpoints.has_goal()
     }
 
+    fn reset(&mut self) {
+        self.setpoints.reset();
+        self.joints.reset();
+    }
+
     fn step(&mut self, safety: SafetyState, dt: f32, now_ns: u64) -> Option<(ArmTarget, ArmJointCommand)> {
         let target = self.setpoints.step(safety, dt, now_ns)?;
         let joints = self.joints.step(&target);

@@ -16,6 +16,8 @@ pub struct BaseDriver {
     goal: Option<(BaseAction, CommandSource)>,
     /// Pitch and height held in safe-stop: the last commanded ones, else the measured ones, else nominal.
     hold: (f32, f32),
+    /// Whether the next measured state should seed `hold` (at start and after an episode reset).
+    seed_hold: bool,
     seq: u64,
     pub clamped: u64,
     pub rejected: u64,
@@ -24,7 +26,7 @@ pub struct BaseDriver {
 impl BaseDriver {
     pub fn new(limits: BaseLimits) -> Self {
         let hold = (0.0, limits.nominal_height);
-        Self { limits, goal: None, hold, seq: 0, clamped: 0, rejected: 0 }
+        Self { limits, goal: None, hold, seed_hold: true, seq: 0, clamped: 0, rejected: 0 }
     }
 
     /// Sets what the side wants; non-finite actions are rejected and the previous goal kept.
@@ -45,11 +47,19 @@ impl BaseDriver {
         self.goal = None;
     }
 
-    /// Seeds the held pitch/height from a measurement before anything was commanded.
+    /// Seeds the held pitch/height from the first measurement (of the run or of an episode) before anything
+    /// was commanded.
     pub fn observe(&mut self, state: &BaseState) {
-        if self.goal.is_none() && self.seq == 0 {
+        if self.seed_hold && self.goal.is_none() {
             self.hold = (state.pitch, state.height);
+            self.seed_hold = false;
         }
+    }
+
+    /// Forgets the goal and the held pose: the next measured state seeds the hold again.
+    pub fn reset(&mut self) {
+        self.goal = None;
+        self.seed_hold = true;
     }
 
     /// The command to send this tick.
@@ -105,6 +115,10 @@ impl SideDriver<BaseSide> for BaseDriver {
         BaseDriver::has_goal(self)
     }
 
+    fn reset(&mut self) {
+        BaseDriver::reset(self);
+    }
+
     fn step(&mut self, safety: SafetyState, _dt: f32, now_ns: u64) -> Option<BaseCommand> {
         Some(self.command(safety, now_ns))
     }
@@ -128,6 +142,35 @@ mod tests {
         assert_eq!(hold.source, CommandSource::SafetyHold);
         assert_eq!(hold.as_array(), [0.0, 0.0, 0.0, 0.1, 0.25]);
         assert!(d.command(SafetyState::Running, 3).vx > 0.0, "resumes");
+    }
+
+    fn state(pitch: f32, height: f32) -> BaseState {
+        BaseState {
+            seq: 0,
+            stamp_ns: 0,
+            velocity: [0.0; 3],
+            pitch,
+            height,
+            projected_gravity: [0.0, 0.0, -1.0],
+            angular_velocity: [0.0; 3],
+            joint_positions: [0.0; 12],
+            joint_velocities: [0.0; 12],
+        }
+    }
+
+    #[test]
+    fn a_reset_drops_the_goal_and_holds_the_next_measured_pose() {
+        let mut d = BaseDriver::new(BaseLimits::default());
+        d.observe(&state(0.0, 0.30));
+        d.set_goal([0.4, 0.0, 0.0, 0.1, 0.25], CommandSource::Policy);
+        d.command(SafetyState::Running, 1);
+        d.reset();
+        assert!(!d.has_goal());
+        d.observe(&state(-0.05, 0.28));
+        let hold = d.command(SafetyState::SafeStop, 2);
+        assert_eq!(hold.as_array(), [0.0, 0.0, 0.0, -0.05, 0.28], "the new episode's pose, not the old goal's");
+        d.observe(&state(0.2, 0.35));
+        assert_eq!(d.command(SafetyState::SafeStop, 3).as_array(), [0.0, 0.0, 0.0, -0.05, 0.28], "seeded once");
     }
 
     #[test]

@@ -41,6 +41,8 @@ pub struct SideControl<S: Side> {
     controller: Controller<S>,
     monitor: SafetyMonitor,
     safety: falcon_common::config::SafetyConfig,
+    /// What a reset rebuilds the operator's mapping from.
+    config: FalconConfig,
     dt: f32,
 }
 
@@ -67,6 +69,7 @@ impl<S: Side> SideControl<S> {
             controller,
             monitor: SafetyMonitor::new(role),
             safety: config.safety.clone(),
+            config: config.clone(),
             dt: (1.0 / S::driver_hz(config)) as f32,
         })
     }
@@ -118,6 +121,20 @@ impl<S: Side> SideControl<S> {
         }
         let safety = self.monitor.update(reasons);
         TickOutcome { safety, command: self.driver.step(safety, self.dt, now_ns) }
+    }
+
+    /// A new episode: the robot was put back to a new start. Forgets the plan and the observation history,
+    /// the driver's set-points and goal, and the operator's jog position, so nothing from the last episode
+    /// drives this one; the side commands nothing until its next measured state seeds the driver again.
+    pub fn reset(&mut self) {
+        self.driver.reset();
+        match &mut self.controller {
+            Controller::Policy { runner, ticker } => {
+                runner.new_episode();
+                ticker.restart();
+            }
+            Controller::Teleop(mapping) => *mapping = S::teleop(&self.config),
+        }
     }
 
     /// The command that holds the side (sent before a program exits).

@@ -77,4 +77,8 @@ impl<S: Side> Policy<Observation<S::State>, S::Action> for DiffusionPolicy<S> {
         let rows = self.runtime.infer(&steps)?;
         Ok(rows.iter().map(|r| S::action_from_row(r)).collect())
     }
+
+    fn new_episode(&mut self) {
+        self.runtime.restart_noise();
+    }
 }

@@ -1,23 +1,28 @@
-//! An agent's Zenoh inputs: `z_t`, its own cameras, its own state and estop — nothing else — and the snapshot
-//! of them the control loop works from.
+//! An agent's Zenoh inputs: `z_t`, its own cameras, its own state, estop and episode control — nothing
+//! else — and the snapshot of them the control loop works from.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 
 use falcon_common::config::CameraSources;
-use falcon_common::msg::{Camera, CameraFrame, EStop, Latent};
+use falcon_common::msg::{Camera, CameraFrame, EStop, EpisodeControl, Latent};
 use falcon_common::transport::{Latest, Node, Subscription};
 use falcon_common::WireMessage;
 
 use crate::perception::{Perception, Received};
 
-/// What an agent subscribes to: `z_t`, its own cameras, its own state, and estop. Nothing else.
+/// What an agent subscribes to: `z_t`, its own cameras, its own state, estop, and the episode key (where a
+/// simulator or an evaluator says the robot was put back to a new start). Nothing else.
 pub struct AgentInputs<S> {
     pub latent: Latest<Latent>,
     pub cameras: Vec<(Camera, Latest<CameraFrame>)>,
     pub state: Latest<S>,
     pub estop: Latest<EStop>,
+    resets: Arc<AtomicU64>,
     _subscriptions: Vec<Subscription>,
 }
 
-impl<S: WireMessage + Clone> AgentInputs<S> {
+impl<S: WireMessage + Clone + Send + 'static> AgentInputs<S> {
     /// Subscribes `cameras` from where `sources` says each comes from (native keys unless configured).
     pub fn subscribe(
         node: &Node,
@@ -36,7 +41,19 @@ impl<S: WireMessage + Clone> AgentInputs<S> {
             slots.push((camera, slot));
             subscriptions.push(sub);
         }
-        Ok(Self { latent, cameras: slots, state, estop, _subscriptions: subscriptions })
+        let resets = Arc::new(AtomicU64::new(0));
+        let forget = EpisodeInputs { latent: latent.clone(), cameras: slots.clone(), state: state.clone() };
+        let counter = Arc::clone(&resets);
+        subscriptions.push(node.subscribe::<EpisodeControl, _>(keys.episode(), move |msg| {
+            if let EpisodeControl::Reset { episode_id, .. } = msg {
+                // Emptied here, in the callback, so whatever the slots hold afterwards arrived after the
+                // reset: the side never seeds its new episode from the last one's state or frames.
+                forget.clear();
+                counter.fetch_add(1, Ordering::SeqCst);
+                tracing::info!(episode_id, "episode reset: inputs forgotten");
+            }
+        })?);
+        Ok(Self { latent, cameras: slots, state, estop, resets, _subscriptions: subscriptions })
     }
 
     /// What the side perceives now: the latest of each input with its receipt time on the local clock.
@@ -52,6 +69,28 @@ impl<S: WireMessage + Clone> AgentInputs<S> {
     /// The newest `z_t`'s sequence number and how many arrived (for status).
     pub fn latent_progress(&self) -> (Option<u64>, u64) {
         (self.latent.get().map(|(z, _)| z.seq), self.latent.updates())
+    }
+
+    /// Episode resets received so far; the loop resets the side when this moves.
+    pub fn resets(&self) -> u64 {
+        self.resets.load(Ordering::SeqCst)
+    }
+}
+
+/// The inputs that belong to one episode: the state, the cameras and `z_t` (estop outlives episodes).
+struct EpisodeInputs<S> {
+    latent: Latest<Latent>,
+    cameras: Vec<(Camera, Latest<CameraFrame>)>,
+    state: Latest<S>,
+}
+
+impl<S: Clone> EpisodeInputs<S> {
+    fn clear(&self) {
+        self.state.clear();
+        self.latent.clear();
+        for (_, slot) in &self.cameras {
+            slot.clear();
+        }
     }
 }
 

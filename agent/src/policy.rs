@@ -17,4 +17,7 @@ pub trait Policy<O, A>: Send {
     }
     /// Predicts a chunk whose first action belongs to the tick of the newest observation in `window`.
     fn infer(&mut self, window: &[O]) -> anyhow::Result<Vec<A>>;
+    /// A new episode: restart whatever the policy carries from one inference to the next (a sampler's noise
+    /// stream), so the episode plays as it would in a freshly started agent.
+    fn new_episode(&mut self) {}
 }

@@ -31,8 +31,14 @@ pub fn run<S: Side>(rt: Runtime, driver: Driver<S>) -> anyhow::Result<()> {
     let mut side = SideControl::<S>::new(&rt.config, control, Inference::for_clock(rt.config.clock.source))?;
     let mut pacer = Pacer::new(&clock, S::driver_hz(&rt.config));
     let mut last_status = Instant::now() - Duration::from_secs(1);
+    let mut resets_seen = inputs.resets();
 
     while let Some(now) = pacer.wait(&clock, &rt.shutdown) {
+        if inputs.resets() != resets_seen {
+            resets_seen = inputs.resets();
+            side.reset();
+            tracing::info!(side = S::NAME, "new episode: plan, history and set-points forgotten");
+        }
         let events = match session.as_mut() {
             Some(session) => session.poll(now, &rt.shutdown)?,
             None => Vec::new(),
@@ -47,6 +53,7 @@ pub fn run<S: Side>(rt: Runtime, driver: Driver<S>) -> anyhow::Result<()> {
             let (latent_seq, latent_updates) = inputs.latent_progress();
             status["latent_seq"] = latent_seq.into();
             status["latent_updates"] = latent_updates.into();
+            status["episode_resets"] = resets_seen.into();
             status["last_command"] = format!("{:?}", outcome.command).into();
             status["loop"] = pacer.summary().into();
             node.set_status(status);

@@ -8,6 +8,13 @@ use std::time::Instant;
 use crate::chunk::ChunkQueue;
 use crate::policy::Policy;
 
+/// What the policy thread is asked to do, in order.
+enum Job<O> {
+    Infer(Request<O>),
+    /// A new episode begins: [`Policy::new_episode`].
+    NewEpisode,
+}
+
 struct Request<O> {
     window: Vec<O>,
     tick: u64,
@@ -55,7 +62,7 @@ impl Inference {
 
 /// Runs a policy on a worker thread and hands out one action per policy tick.
 pub struct PolicyRunner<O, A> {
-    requests: mpsc::Sender<Request<O>>,
+    requests: mpsc::Sender<Job<O>>,
     responses: mpsc::Receiver<Response<A>>,
     queue: ChunkQueue<A>,
     window: VecDeque<O>,
@@ -72,7 +79,7 @@ pub struct PolicyRunner<O, A> {
 
 impl<O: Clone + Send + 'static, A: Clone + Send + 'static> PolicyRunner<O, A> {
     pub fn spawn(mut policy: Box<dyn Policy<O, A>>, inference: Inference) -> Self {
-        let (req_tx, req_rx) = mpsc::channel::<Request<O>>();
+        let (req_tx, req_rx) = mpsc::channel::<Job<O>>();
         let (resp_tx, resp_rx) = mpsc::channel::<Response<A>>();
         let obs_horizon = policy.obs_horizon().max(1);
         let n_execute = policy.n_execute();
@@ -80,7 +87,14 @@ impl<O: Clone + Send + 'static, A: Clone + Send + 'static> PolicyRunner<O, A> {
         std::thread::Builder::new()
             .name("policy".into())
             .spawn(move || {
-                while let Ok(req) = req_rx.recv() {
+                while let Ok(job) = req_rx.recv() {
+                    let req = match job {
+                        Job::Infer(req) => req,
+                        Job::NewEpisode => {
+                            policy.new_episode();
+                            continue;
+                        }
+                    };
                     let t0 = Instant::now();
                     let result = policy.infer(&req.window);
                     let millis = t0.elapsed().as_secs_f64() * 1e3;
@@ -139,7 +153,7 @@ impl<O: Clone + Send + 'static, A: Clone + Send + 'static> PolicyRunner<O, A> {
 
     fn request(&mut self, tick: u64) -> bool {
         let window: Vec<O> = self.window.iter().cloned().collect();
-        self.in_flight = self.requests.send(Request { window, tick, epoch: self.epoch }).is_ok();
+        self.in_flight = self.requests.send(Job::Infer(Request { window, tick, epoch: self.epoch })).is_ok();
         self.in_flight
     }
 
@@ -189,6 +203,14 @@ impl<O: Clone + Send + 'static, A: Clone + Send + 'static> PolicyRunner<O, A> {
         self.epoch += 1;
     }
 
+    /// A new episode: [`reset`](Self::reset), and the policy restarts its own state before its next inference,
+    /// so the episode plays as in a freshly spawned runner.
+    pub fn new_episode(&mut self) {
+        self.reset();
+        // A send fails only when the policy thread is gone; the next inference request reports that.
+        let _ = self.requests.send(Job::NewEpisode);
+    }
+
     /// Actions dropped because their tick went without an action (the policy fell behind).
     pub fn skipped_late(&self) -> u64 {
         self.queue.skipped_late
@@ -220,6 +242,11 @@ pub struct PolicyTicker {
 impl PolicyTicker {
     pub fn new(hz: f64) -> Self {
         Self { period_ns: (1e9 / hz) as u64, last: None }
+    }
+
+    /// Forgets the last tick, as a new ticker: the first call after it is due.
+    pub fn restart(&mut self) {
+        self.last = None;
     }
 
     /// The new tick number when a policy tick boundary was crossed since the last call.
@@ -259,6 +286,10 @@ mod tests {
             self.windows.lock().unwrap().push(window.to_vec());
             let last = *window.last().unwrap();
             Ok((0..16).map(|i| last * 100 + i).collect())
+        }
+        /// Marked in the log of windows as an empty window.
+        fn new_episode(&mut self) {
+            self.windows.lock().unwrap().push(Vec::new());
         }
     }
 
@@ -303,5 +334,14 @@ mod tests {
         r.reset();
         assert_eq!(r.tick(5, 5), Some(500), "replanned from the new window");
         assert_eq!(windows.lock().unwrap().last().unwrap(), &vec![5, 5]);
+    }
+
+    #[test]
+    fn a_new_episode_restarts_the_policy_before_its_next_inference() {
+        let (mut r, windows) = runner(Inference::InTick);
+        r.tick(0, 0);
+        r.new_episode();
+        assert_eq!(r.tick(3, 3), Some(300), "replanned from the new episode's window");
+        assert_eq!(windows.lock().unwrap()[..], [vec![0, 0], vec![], vec![3, 3]]);
     }
 }

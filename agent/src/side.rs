@@ -62,6 +62,9 @@ pub trait SideDriver<S: Side>: Send {
     fn set_goal(&mut self, action: S::Action, source: CommandSource);
     fn clear_goal(&mut self);
     fn has_goal(&self) -> bool;
+    /// Forgets where the robot was and what it was asked (an episode reset put it somewhere new): no command
+    /// until the next measured state seeds the driver again. Counters are kept.
+    fn reset(&mut self);
     /// One driver tick: the command to send (None before the driver knows where the robot is).
     fn step(&mut self, safety: SafetyState, dt: f32, now_ns: u64) -> Option<S::Command>;
     /// Counters for `falcon status` (clamped, rejected, IK failures, ...).

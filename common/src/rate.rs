@@ -72,6 +72,11 @@ impl RateLoop {
         self.period
     }
 
+    /// Schedules the next tick one period from now, after a deliberate pause (not an overrun).
+    pub fn restart(&mut self) {
+        self.next = Instant::now() + self.period;
+    }
+
     /// Sleeps until the next tick and records the lateness.
     pub fn wait(&mut self) {
         let now = Instant::now();

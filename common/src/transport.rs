@@ -432,6 +432,11 @@ impl<T: Clone> Latest<T> {
         self.updates.fetch_add(1, Ordering::Relaxed);
     }
 
+    /// Forgets the message held (what arrives next is newer than this call); the update count stays.
+    pub fn clear(&self) {
+        *self.inner.lock().unwrap() = None;
+    }
+
     /// The newest message and its receipt time.
     pub fn get(&self) -> Option<(T, u64)> {
         self.inner.lock().unwrap().clone()

@@ -100,10 +100,12 @@ pub fn grants(role: Role, scope: &AclScope) -> Grants {
     let cam = |c: Camera| k(&move |keys: &Keys| keys.camera(c));
     let arm_commands = vec![k(&|x| x.arm_target()), k(&|x| x.arm_joint_cmd())];
     let base_commands = vec![k(&|x| x.base_cmd()), k(&|x| x.base_joint_cmd())];
-    let arm_inputs =
-        vec![k(&|x| x.latent()), k(&|x| x.arm_state()), k(&|x| x.estop()), cam(Camera::Wrist), cam(Camera::Body)];
-    let base_inputs =
-        vec![k(&|x| x.latent()), k(&|x| x.base_state()), k(&|x| x.estop()), cam(Camera::Head), cam(Camera::Body)];
+    // Each agent: z_t, its own state and cameras, estop, and the episode key (a reset re-seeds its driver).
+    let side_inputs = |state: String, own: Camera| {
+        vec![k(&|x| x.latent()), state, k(&|x| x.estop()), k(&|x| x.episode()), cam(own), cam(Camera::Body)]
+    };
+    let arm_inputs = side_inputs(k(&|x| x.arm_state()), Camera::Wrist);
+    let base_inputs = side_inputs(k(&|x| x.base_state()), Camera::Head);
     let (publishes, mut subscribes) = match role {
         Role::Coordinator => (
             vec![k(&|x| x.latent())],

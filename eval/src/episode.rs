@@ -8,7 +8,9 @@ use falcon_agent::{Control, Inference, Perception, Received, Side, SideControl, 
 use falcon_agent_arm::ArmSide;
 use falcon_agent_base::BaseSide;
 use falcon_common::config::FalconConfig;
-use falcon_common::msg::{ArmState, BaseState, Camera, CameraFrame, CommandSource, Latent};
+use falcon_common::msg::{
+    ArmJointCommand, ArmState, ArmTarget, BaseCommand, BaseState, Camera, CameraFrame, CommandSource, Latent,
+};
 use falcon_common::safety::SafetyState;
 use falcon_common::WireMessage;
 use falcon_coordinator::{CoordinatorObservation, LatentEncoder};
@@ -68,7 +70,25 @@ impl std::fmt::Display for CommandDigests {
     }
 }
 
-/// SHA-256 over the wire encoding of every message of one stream, in order, and their count.
+/// A command whose `seq` is its sender's own message counter: an agent that runs many episodes numbers on
+/// where a fresh one starts at 1, so digests leave it out and compare what was commanded.
+pub trait NumberedCommand: WireMessage + Clone {
+    fn without_seq(&self) -> Self;
+}
+
+macro_rules! numbered {
+    ($($t:ty),*) => {$(
+        impl NumberedCommand for $t {
+            fn without_seq(&self) -> Self {
+                Self { seq: 0, ..self.clone() }
+            }
+        }
+    )*};
+}
+numbered!(BaseCommand, ArmTarget, ArmJointCommand);
+
+/// SHA-256 over the wire encoding of every message of one stream (its `seq` left out), in order, and their
+/// count.
 #[derive(Clone, Default)]
 pub struct StreamDigest {
     hasher: Sha256,
@@ -76,8 +96,8 @@ pub struct StreamDigest {
 }
 
 impl StreamDigest {
-    pub fn add<M: WireMessage>(&mut self, message: &M) -> anyhow::Result<()> {
-        self.hasher.update(falcon_common::encode(message)?);
+    pub fn add<M: NumberedCommand>(&mut self, message: &M) -> anyhow::Result<()> {
+        self.hasher.update(falcon_common::encode(&message.without_seq())?);
         self.count += 1;
         Ok(())
     }
@@ -132,10 +152,12 @@ struct Inbox {
 }
 
 impl Inbox {
-    fn deliver(&mut self, world: &SimWorld, rig: &mut RigRenderer, g: u64, now: u64, received: u64) {
-        if due(g, STATE_HZ) {
-            self.arm = Some(Received { value: world.arm_state(g, now), received_ns: received });
-            self.base = Some(Received { value: world.base_state(g, now), received_ns: received });
+    /// Sensor streams on the episode's own steps, as `falcon-sim run` publishes them.
+    fn deliver(&mut self, world: &SimWorld, rig: &mut RigRenderer, now: u64, received: u64) {
+        if due(world.steps, STATE_HZ) {
+            let seq = world.steps;
+            self.arm = Some(Received { value: world.arm_state(seq, now), received_ns: received });
+            self.base = Some(Received { value: world.base_state(seq, now), received_ns: received });
         }
         for f in rig.render_due(world, now) {
             self.frames.retain(|(c, _)| *c != f.camera);
@@ -226,6 +248,21 @@ pub fn run_episode(
     arm: SideBy<ArmSide>,
     coordinator: Option<Box<dyn LatentEncoder>>,
 ) -> anyhow::Result<EpisodeRun> {
+    run_episode_from(spec, config, image_size, base, arm, coordinator, 0)
+}
+
+/// [`run_episode`] as the episode that begins at global step `first_step` of a multi-episode `falcon-sim run`
+/// (whose clock counts steps over all episodes): the same stamps, camera schedule and policy ticks as the
+/// agents see there after the episode's reset.
+pub fn run_episode_from(
+    spec: &EpisodeSpec,
+    config: &FalconConfig,
+    image_size: u32,
+    base: SideBy<BaseSide>,
+    arm: SideBy<ArmSide>,
+    coordinator: Option<Box<dyn LatentEncoder>>,
+    first_step: u64,
+) -> anyhow::Result<EpisodeRun> {
     let mut config = config.clone();
     if coordinator.is_none() {
         config.safety.require_latent = false;
@@ -251,12 +288,13 @@ pub fn run_episode(
     let mut arm = Pilot::new(config, arm)?;
     let mut digests = CommandDigests::default();
     let mut a_quad = [0.0, 0.0, 0.0, 0.0, config.limits.base.nominal_height];
-    // The sides' clock before the first tick reads 0, as a lockstep controller's does.
-    let mut previous_tick_ns = 0;
+    // The sides' clock before the first tick reads 0, as a lockstep controller's does (later episodes: the
+    // last step of the one before).
+    let mut previous_tick_ns = first_step.checked_sub(1).map_or(0, |g| CLOCK_START_NS + g * DT_NS);
     while !world.done() {
-        let g = world.steps;
+        let g = first_step + world.steps;
         let now = CLOCK_START_NS + g * DT_NS;
-        inbox.deliver(&world, &mut rig, g, now, previous_tick_ns);
+        inbox.deliver(&world, &mut rig, now, previous_tick_ns);
         if let Some(c) = coordinator.as_mut().filter(|c| g % c.every == 0) {
             if let Some(z) = c.tick(&inbox, now)? {
                 rho_trace.push(PhaseSample {

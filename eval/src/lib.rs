@@ -6,5 +6,7 @@ pub mod episode;
 pub mod phase_plot;
 pub mod table;
 
-pub use episode::{run_episode, CommandDigests, EpisodeRun, PhaseSample, SideBy, StreamDigest};
+pub use episode::{
+    run_episode, run_episode_from, CommandDigests, EpisodeRun, NumberedCommand, PhaseSample, SideBy, StreamDigest,
+};
 pub use table::StageTable;

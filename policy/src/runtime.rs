@@ -38,6 +38,9 @@ impl<'a> Image<'a> {
     }
 }
 
+/// Seed of the DDIM sampler's noise: fixed, so a seeded episode replays exactly.
+const NOISE_SEED: u64 = 0;
+
 pub struct PolicyRuntime {
     pub checkpoint: Checkpoint,
     device: Device,
@@ -55,7 +58,12 @@ impl PolicyRuntime {
             checkpoint.meta.side.name(),
             side.name()
         );
-        Ok(Self { checkpoint, device: Device::Cpu, rng: StdRng::seed_from_u64(0) })
+        Ok(Self { checkpoint, device: Device::Cpu, rng: StdRng::seed_from_u64(NOISE_SEED) })
+    }
+
+    /// Restarts the sampler's noise stream (a new episode plays as it would in a freshly loaded policy).
+    pub fn restart_noise(&mut self) {
+        self.rng = StdRng::seed_from_u64(NOISE_SEED);
     }
 
     pub fn hash(&self) -> &str {

@@ -60,6 +60,12 @@ impl ArmDriver {
         self.goal = None;
     }
 
+    /// Forgets the set-point and the goal: the next measured state seeds the interpolator again.
+    pub fn reset(&mut self) {
+        self.setpoint = None;
+        self.goal = None;
+    }
+
     /// Advances the interpolator by `dt` seconds and returns this tick's set-point (None before any state).
     pub fn step(&mut self, safety: SafetyState, dt: f32, stamp_ns: u64) -> Option<ArmTarget> {
         let current = self.setpoint?;
@@ -120,6 +126,22 @@ mod tests {
             d.step(SafetyState::Running, 0.01, 3);
         }
         assert!(d.setpoint().unwrap().pose.distance(&goal) < 1e-5, "reaches the goal after resuming");
+    }
+
+    #[test]
+    fn a_reset_reseeds_the_set_point_from_the_next_state() {
+        let mut d = ArmDriver::new(ArmLimits::default());
+        d.observe(&state(0.3));
+        let goal = Pose { position: [0.5, 0.0, 0.2], orientation: [0.0, 0.0, 0.0, 1.0] };
+        d.set_goal(ArmAction { pose: goal, gripper: 0.07 }, CommandSource::Policy);
+        d.step(SafetyState::Running, 0.01, 1);
+        d.reset();
+        assert!(!d.has_goal() && d.setpoint().is_none());
+        assert!(d.step(SafetyState::Running, 0.01, 2).is_none(), "nothing to command before a new state");
+        d.observe(&state(0.1));
+        let held = d.step(SafetyState::Running, 0.01, 3).unwrap();
+        assert_eq!((held.pose.position[0], held.gripper), (0.1, 0.04), "held where the new episode starts");
+        assert_eq!(held.source, CommandSource::SafetyHold);
     }
 
     #[test]

@@ -46,6 +46,13 @@ impl JointDriver {
         }
     }
 
+    /// Forgets the last solution as a seed: the next measured state seeds IK again.
+    pub fn reset(&mut self) {
+        self.seeded = false;
+        self.failing = false;
+        self.last_error = None;
+    }
+
     /// The joint target held now.
     pub fn last_solution(&self) -> [f32; ARM_JOINTS] {
         self.last

@@ -22,7 +22,9 @@
 //! - [`SimMode::Lockstep`]: simulated time advances only when every expected controller has answered. Stamps are
 //!   sim time: step `g` (counted over all episodes of the run) is at `CLOCK_START_NS + g * DT_NS`. The sim clock
 //!   starts at 1 s so that commands a controller stamped before its first tick (its sim clock reads 0) never
-//!   count as answers. Controllers run with `[clock] source = "sim"` and stamp their commands from it.
+//!   count as answers. Sensor streams run on the episode's own step count
+//!   (every episode starts with all of them due), so `falcon_eval::run_episode_from` replays any episode of a
+//!   run exactly. Controllers run with `[clock] source = "sim"` and stamp their commands from it.
 //!
 //! ## What "answered" means (lockstep)
 //!
@@ -76,10 +78,12 @@ pub fn camera_hz(camera: Camera) -> u64 {
         Camera::Wrist | Camera::Head => 15,
     }
 }
+/// Real time between an episode's reset and its first step (see `forget_commands`).
+const RESET_GRACE: Duration = Duration::from_millis(200);
 /// How often the tick is re-published while the sim waits for answers.
 const TICK_RESEND: Duration = Duration::from_millis(50);
 
-/// Whether a stream of `hz` has a message at global step `g` (exactly `hz` messages per 100 steps).
+/// Whether a stream of `hz` has a message at step `g` of an episode (exactly `hz` messages per 100 steps).
 pub fn due(g: u64, hz: u64) -> bool {
     g == 0 || (g * hz) / STEPS_PER_S != ((g - 1) * hz) / STEPS_PER_S
 }
@@ -431,6 +435,9 @@ impl<'n> Bridge<'n> {
                 seed: spec.seed,
                 region: spec.region.clone(),
             })?;
+            if i > 0 {
+                self.forget_commands(&mut rate);
+            }
             self.put_episode(EpisodeControl::Start { episode_id })?;
             while !world.done() {
                 if shutdown.requested() {
@@ -445,7 +452,7 @@ impl<'n> Bridge<'n> {
                     sim.advance_to(t);
                 }
                 let tick = ClockTick { sim_time_ns: t, step: g };
-                self.publish_streams(&world, scene.as_mut(), g, t)?;
+                self.publish_streams(&world, scene.as_mut(), world.steps, t)?;
                 if let Some(tap) = tap.as_mut() {
                     tap(&world, &tick);
                 }
@@ -486,14 +493,15 @@ impl<'n> Bridge<'n> {
         Ok(self.summary)
     }
 
+    /// The sensors due on `step` of the episode (each stream on the episode's own steps), stamped `t`.
     fn publish_streams(
         &mut self,
         world: &SimWorld,
         scene: Option<&mut WorldScene>,
-        g: u64,
+        step: u64,
         t: u64,
     ) -> anyhow::Result<()> {
-        if due(g, STATE_HZ) {
+        if due(step, STATE_HZ) {
             let seq = self.next_seq("arm/state");
             self.streams.arm_state.put(&world.arm_state(seq, t))?;
             let seq = self.next_seq("base/state");
@@ -504,7 +512,7 @@ impl<'n> Bridge<'n> {
         }
         let Some(scene) = scene else { return Ok(()) };
         let due_cameras: Vec<usize> =
-            (0..self.streams.cameras.len()).filter(|&i| due(g, camera_hz(self.streams.cameras[i].0))).collect();
+            (0..self.streams.cameras.len()).filter(|&i| due(step, camera_hz(self.streams.cameras[i].0))).collect();
         if due_cameras.is_empty() {
             return Ok(());
         }
@@ -590,6 +598,19 @@ impl<'n> Bridge<'n> {
 
     /// The `a_quad` for this step (newest fresh command, else zero velocity), after giving the arm its newest
     /// joint command.
+    /// Between episodes: the last episode's commands must not drive the new world. In real time the agents get
+    /// [`RESET_GRACE`] to take the reset in (commands they sent before it land meanwhile, and are dropped with
+    /// the rest); in lockstep nothing is in flight once every answer of the last step arrived.
+    fn forget_commands(&mut self, rate: &mut RateLoop) {
+        if self.options.mode == SimMode::Realtime {
+            std::thread::sleep(RESET_GRACE);
+            rate.restart();
+        }
+        let mut inbox = self.shared.inbox.lock().unwrap();
+        inbox.base = None;
+        inbox.arm = None;
+    }
+
     fn apply_commands(&mut self, world: &mut SimWorld, t: u64) -> [f32; 5] {
         let inbox = self.shared.inbox.lock().unwrap();
         if let Some(cmd) = inbox.arm {

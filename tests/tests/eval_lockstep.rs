@@ -1,7 +1,8 @@
-//! Evaluation runs the deployed runtime: for the shipped Task 2 checkpoint pair and two seeds, the in-process
-//! evaluation (`falcon eval-policy`'s loop) and the same seeds over Zenoh in lockstep — `falcon-sim run`,
-//! `falcon-agent-arm` and `falcon-agent-base` as separate processes — give identical stage results and
-//! identical command streams (a SHA-256 over every command of each stream).
+//! Evaluation runs the deployed runtime: for the shipped Task 2 no-z_t pair and two seeds, the in-process
+//! evaluation (`falcon eval-policy`'s loop) and the same seeds over Zenoh in lockstep — one `falcon-sim run` of
+//! two episodes, `falcon-agent-arm` and `falcon-agent-base` as separate processes running both — give
+//! identical stage results and identical command streams per episode (a SHA-256 over every command of each
+//! stream, its sender's `seq` left out).
 //!
 //! The task's time limit is cut to a few seconds so the test stays short in a debug build: every step of both
 //! paths is compared, and nothing in either path depends on how long the episode runs.
@@ -14,9 +15,12 @@ use falcon_agent::diffusion::DiffusionPolicy;
 use falcon_agent_arm::ArmSide;
 use falcon_agent_base::BaseSide;
 use falcon_common::config::FalconConfig;
-use falcon_common::msg::{ArmJointCommand, ArmTarget, BaseCommand, CommandSource, EpisodeControl, StageResult};
+use falcon_common::msg::{
+    ArmJointCommand, ArmTarget, BaseCommand, ClockTick, CommandSource, EpisodeControl, StageResult,
+};
 use falcon_common::Role;
-use falcon_eval::{run_episode, CommandDigests, SideBy};
+use falcon_eval::{run_episode_from, CommandDigests, NumberedCommand, SideBy, StreamDigest};
+use falcon_sim::bridge::{CLOCK_START_NS, DT_NS};
 use falcon_sim::sim::EpisodeSpec;
 use falcon_sim::task::TaskDef;
 use falcon_tests::harness::{wait_for, Cluster};
@@ -34,33 +38,59 @@ fn task() -> TaskDef {
     task
 }
 
-fn in_process(seed: u64) -> (Vec<StageResult>, CommandDigests) {
+fn in_process(seed: u64, first_step: u64) -> (Vec<StageResult>, CommandDigests) {
     let spec = EpisodeSpec { task: task(), region: "center".into(), seed };
     let base = DiffusionPolicy::<BaseSide>::load(&models().join("base")).unwrap();
     let arm = DiffusionPolicy::<ArmSide>::load(&models().join("arm")).unwrap();
     let config = FalconConfig::default();
-    let run = run_episode(
+    let run = run_episode_from(
         &spec,
         &config,
         IMAGE_SIZE.parse().unwrap(),
         SideBy::Policy(Box::new(base)),
         SideBy::Policy(Box::new(arm)),
         None,
+        first_step,
     )
     .unwrap();
     (run.report.stages, run.commands)
 }
 
-/// Digests of what the agents put on the command keys, in arrival order per key, and the episode's result.
-#[derive(Default)]
-struct Heard {
+/// One episode of the distributed run as the observer heard it.
+struct HeardEpisode {
+    /// Global simulator step of its first clock tick.
+    first_step: u64,
+    stages: Vec<StageResult>,
     commands: CommandDigests,
-    /// Base commands that came from the policy (not a safety hold): the policies really drove.
-    policy_base_commands: u64,
-    result: Option<Vec<StageResult>>,
 }
 
-fn distributed(seed: u64) -> (Vec<StageResult>, CommandDigests) {
+/// What the agents put on the command keys, in arrival order per key with their stamps, and the episodes'
+/// boundaries and results.
+#[derive(Default)]
+struct Heard {
+    base: Vec<BaseCommand>,
+    arm_target: Vec<ArmTarget>,
+    arm_joints: Vec<ArmJointCommand>,
+    /// Base commands that came from the policy (not a safety hold): the policies really drove.
+    policy_base_commands: u64,
+    /// Set by a reset, taken by the next clock tick: the first step of the episode.
+    reset_pending: bool,
+    first_steps: Vec<u64>,
+    results: Vec<Vec<StageResult>>,
+}
+
+/// Splits a stream by episode: a command belongs to the episode whose first step's stamp it reached.
+fn split<M: NumberedCommand>(messages: &[M], stamp: impl Fn(&M) -> u64, starts_ns: &[u64]) -> Vec<StreamDigest> {
+    let mut digests = vec![StreamDigest::default(); starts_ns.len()];
+    for m in messages {
+        let episode = starts_ns.iter().rposition(|&start| stamp(m) >= start).expect("a command before the first tick");
+        digests[episode].add(m).unwrap();
+    }
+    digests
+}
+
+/// `episodes` episodes from `seed` in one `falcon-sim run` in lockstep, the agents running all of them.
+fn distributed(seed: u64, episodes: usize) -> Vec<HeardEpisode> {
     let mut c = Cluster::new(&format!("evalls{seed}"));
     let heard = Arc::new(Mutex::new(Heard::default()));
     let keys = c.observer.node.keys().clone();
@@ -69,22 +99,30 @@ fn distributed(seed: u64) -> (Vec<StageResult>, CommandDigests) {
     let s1 = node.subscribe(keys.base_cmd(), move |m: BaseCommand| {
         let mut heard = h.lock().unwrap();
         heard.policy_base_commands += u64::from(m.source == CommandSource::Policy);
-        heard.commands.base.add(&m).unwrap();
+        heard.base.push(m);
     });
     let h = heard.clone();
-    let s2 =
-        node.subscribe(keys.arm_target(), move |m: ArmTarget| h.lock().unwrap().commands.arm_target.add(&m).unwrap());
+    let s2 = node.subscribe(keys.arm_target(), move |m: ArmTarget| h.lock().unwrap().arm_target.push(m));
     let h = heard.clone();
-    let s3 = node.subscribe(keys.arm_joint_cmd(), move |m: ArmJointCommand| {
-        h.lock().unwrap().commands.arm_joints.add(&m).unwrap()
-    });
+    let s3 = node.subscribe(keys.arm_joint_cmd(), move |m: ArmJointCommand| h.lock().unwrap().arm_joints.push(m));
+    // Episode control and the clock both come from the simulator, in the order it sent them.
     let h = heard.clone();
     let s4 = node.subscribe(keys.episode(), move |m: EpisodeControl| {
-        if let EpisodeControl::Result { stages, .. } = m {
-            h.lock().unwrap().result = Some(stages);
+        let mut heard = h.lock().unwrap();
+        match m {
+            EpisodeControl::Reset { .. } => heard.reset_pending = true,
+            EpisodeControl::Result { stages, .. } => heard.results.push(stages),
+            _ => {}
         }
     });
-    let _subs = [s1.unwrap(), s2.unwrap(), s3.unwrap(), s4.unwrap()];
+    let h = heard.clone();
+    let s5 = node.subscribe(keys.clock(), move |t: ClockTick| {
+        let mut heard = h.lock().unwrap();
+        if std::mem::take(&mut heard.reset_pending) {
+            heard.first_steps.push(t.step);
+        }
+    });
+    let _subs = [s1.unwrap(), s2.unwrap(), s3.unwrap(), s4.unwrap(), s5.unwrap()];
 
     // Simulated time, and no z_t required: no coordinator runs here, as in the in-process loop.
     let sim_clock = c.write_file("sim-clock.toml", "[clock]\nsource = \"sim\"\n[safety]\nrequire_latent = false\n");
@@ -100,7 +138,7 @@ fn distributed(seed: u64) -> (Vec<StageResult>, CommandDigests) {
     std::thread::sleep(Duration::from_millis(500));
 
     let task_file = c.write_file("t2-short.toml", &toml::to_string(&*task()).unwrap());
-    let seed_arg = seed.to_string();
+    let (seed_arg, episodes_arg) = (seed.to_string(), episodes.to_string());
     let mut sim = c.spawn(
         "falcon-sim",
         &[
@@ -111,6 +149,8 @@ fn distributed(seed: u64) -> (Vec<StageResult>, CommandDigests) {
             task_file.to_str().unwrap(),
             "--seed",
             &seed_arg,
+            "--episodes",
+            &episodes_arg,
             "--image-size",
             IMAGE_SIZE,
             // Never step without an agent: a missed answer would make the runs differ.
@@ -118,13 +158,14 @@ fn distributed(seed: u64) -> (Vec<StageResult>, CommandDigests) {
             "600000",
         ],
     );
-    let result = wait_for(Duration::from_secs(600), || heard.lock().unwrap().result.clone());
-    let stages = result.unwrap_or_else(|| panic!("no episode result; sim log:\n{}", sim.log_tail()));
+    let done = wait_for(Duration::from_secs(900), || (heard.lock().unwrap().results.len() >= episodes).then_some(()));
+    assert!(done.is_some(), "not every episode reported; sim log:\n{}", sim.log_tail());
     // Commands for the last tick may still be on their way to the observer: wait until the counts settle.
     let mut last = 0;
     for _ in 0..50 {
         std::thread::sleep(Duration::from_millis(100));
-        let n = heard.lock().unwrap().commands.count();
+        let heard = heard.lock().unwrap();
+        let n = heard.base.len() + heard.arm_target.len() + heard.arm_joints.len();
         if n == last {
             break;
         }
@@ -133,27 +174,50 @@ fn distributed(seed: u64) -> (Vec<StageResult>, CommandDigests) {
     sim.terminate(Duration::from_secs(10));
     let heard = heard.lock().unwrap();
     assert!(
-        heard.policy_base_commands > 50,
+        heard.policy_base_commands > 50 * episodes as u64,
         "the base policy hardly drove: {} policy commands",
         heard.policy_base_commands
     );
-    (stages, heard.commands.clone())
+    assert_eq!(heard.first_steps.len(), episodes, "episode starts heard: {:?}", heard.first_steps);
+    let starts_ns: Vec<u64> = heard.first_steps.iter().map(|g| CLOCK_START_NS + g * DT_NS).collect();
+    let base = split(&heard.base, |m| m.stamp_ns, &starts_ns);
+    let arm_target = split(&heard.arm_target, |m| m.stamp_ns, &starts_ns);
+    let arm_joints = split(&heard.arm_joints, |m| m.stamp_ns, &starts_ns);
+    (0..episodes)
+        .map(|i| HeardEpisode {
+            first_step: heard.first_steps[i],
+            stages: heard.results[i].clone(),
+            commands: CommandDigests {
+                base: base[i].clone(),
+                arm_target: arm_target[i].clone(),
+                arm_joints: arm_joints[i].clone(),
+            },
+        })
+        .collect()
 }
 
 fn outcome(stages: &[StageResult]) -> Vec<(String, bool)> {
     stages.iter().map(|s| (s.stage.clone(), s.success)).collect()
 }
 
+/// Two episodes in one simulator run: the second checks that the agents follow the episode reset (their
+/// plans, histories, set-points and the policies' noise start over), as a fresh in-process episode does.
 #[test]
 fn in_process_evaluation_commands_the_robot_exactly_as_the_agent_programs_do_in_lockstep() {
-    for seed in [1000, 1001] {
-        let (local_stages, local) = in_process(seed);
-        let (remote_stages, remote) = distributed(seed);
-        eprintln!("seed {seed}: in-process {local}\nseed {seed}: lockstep   {remote}");
+    let seed = 1000;
+    let remote = distributed(seed, 2);
+    assert_eq!(remote[0].first_step, 0);
+    for (i, episode) in remote.iter().enumerate() {
+        let seed = seed + i as u64;
+        let (local_stages, local) = in_process(seed, episode.first_step);
+        eprintln!(
+            "seed {seed} from step {}: in-process {local}\nseed {seed}: lockstep   {}",
+            episode.first_step, episode.commands
+        );
         assert!(local.base.count > 0 && local.arm_joints.count > 0, "nothing commanded: {local}");
-        assert_eq!(outcome(&local_stages), outcome(&remote_stages), "seed {seed}: stage results differ");
-        assert_eq!(local.base, remote.base, "seed {seed}: base/cmd streams differ");
-        assert_eq!(local.arm_target, remote.arm_target, "seed {seed}: arm/target streams differ");
-        assert_eq!(local.arm_joints, remote.arm_joints, "seed {seed}: arm/joint_cmd streams differ");
+        assert_eq!(outcome(&local_stages), outcome(&episode.stages), "seed {seed}: stage results differ");
+        assert_eq!(local.base, episode.commands.base, "seed {seed}: base/cmd streams differ");
+        assert_eq!(local.arm_target, episode.commands.arm_target, "seed {seed}: arm/target streams differ");
+        assert_eq!(local.arm_joints, episode.commands.arm_joints, "seed {seed}: arm/joint_cmd streams differ");
     }
 }

@@ -146,10 +146,11 @@ fn agents_share_only_the_latent() {
     assert!(arm_reads_from_base.is_empty(), "agent-arm subscribes to agent-base output: {arm_reads_from_base:?}");
     assert!(base_reads_from_arm.is_empty(), "agent-base subscribes to agent-arm output: {base_reads_from_arm:?}");
 
-    // What they do share is exactly z_t (and estop, which belongs to neither agent).
+    // What they do share is exactly z_t (and estop and episode control, which belong to neither agent).
     let shared: BTreeSet<_> = set(&arm.subscriptions).intersection(&set(&base.subscriptions)).cloned().collect();
     let allowed: BTreeSet<_> =
-        [keys.latent(), keys.estop(), keys.camera(falcon_common::msg::Camera::Body), keys.clock()].into();
+        [keys.latent(), keys.estop(), keys.episode(), keys.camera(falcon_common::msg::Camera::Body), keys.clock()]
+            .into();
     assert!(shared.is_subset(&allowed), "agents share {shared:?}");
     assert!(shared.contains(&keys.latent()));
     // Neither agent reads the other side's state or commands.
