@@ -70,12 +70,14 @@ pub struct ContrastiveConfig {
     /// Temperature `tau`.
     pub temperature: f32,
     /// Weight `delta` in `L_tot = L_arm + L_quad + delta * L_coord`; 0 is the `--no-contrastive` ablation.
+    /// 0.01 by default: measured on Task 2 (models/README.md), 0.1 let `L_coord` (about 1, against diffusion
+    /// losses of about 0.04) steer the adapter and cost success (18/50 against 32/50 at 0.01).
     pub weight: f32,
 }
 
 impl Default for ContrastiveConfig {
     fn default() -> Self {
-        Self { embed_dim: 64, hidden: 128, temperature: 0.1, weight: 0.1 }
+        Self { embed_dim: 64, hidden: 128, temperature: 0.1, weight: 0.01 }
     }
 }
 
