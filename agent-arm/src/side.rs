@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use falcon_agent::Side;
 use falcon_common::config::FalconConfig;
-use falcon_common::msg::{ArmJointCommand, ArmState, ArmTarget, Camera};
+use falcon_common::msg::{ArmJointCommand, ArmState, ArmTarget, Camera, CommandSource};
 use falcon_common::transport::{Node, Publisher};
 use falcon_common::{Keys, Role};
 use falcon_policy::dataset::spaces::{arm_proprio, pose_from_vector};
@@ -32,6 +32,8 @@ impl Side for ArmSide {
     const POLICY_ROLE: Role = Role::AgentArm;
     const TELEOP_ROLE: Role = Role::TeleopArm;
     const POLICY_SIDE: falcon_policy::Side = falcon_policy::Side::Arm;
+    const KEY_MAP: &'static [&'static str] =
+        &["w/s x +/-, a/d y +/-, r/f z +/- (1 cm per press)", "q/e yaw +/- (0.05 rad), space toggles the gripper"];
 
     fn state_key(keys: &Keys) -> String {
         keys.arm_state()
@@ -65,6 +67,34 @@ impl Side for ArmSide {
         outputs.0.put(target)?;
         outputs.1.put(joints)?;
         Ok(())
+    }
+
+    fn operator_key(keys: &Keys) -> String {
+        keys.arm_operator()
+    }
+
+    fn episode_key(keys: &Keys) -> String {
+        keys.arm_episode()
+    }
+
+    fn status_key(keys: &Keys) -> String {
+        keys.arm_status()
+    }
+
+    fn command_values((target, _): &Self::Command) -> (Vec<f32>, CommandSource) {
+        let mut values = target.pose.position.to_vec();
+        values.extend(target.pose.orientation);
+        values.push(target.gripper);
+        (values, target.source)
+    }
+
+    fn command_limits(config: &FalconConfig) -> Vec<(String, Option<[f32; 2]>)> {
+        let arm = &config.limits.arm;
+        let axis = |i: usize| Some([arm.workspace_min[i], arm.workspace_max[i]]);
+        let mut limits = vec![("x".into(), axis(0)), ("y".into(), axis(1)), ("z".into(), axis(2))];
+        limits.extend(["qx", "qy", "qz", "qw"].map(|q| (q.to_string(), None)));
+        limits.push(("gripper".into(), Some(arm.gripper)));
+        limits
     }
 
     fn proprio(state: &ArmState) -> Vec<f32> {

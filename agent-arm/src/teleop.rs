@@ -74,7 +74,7 @@ impl ArmTeleop {
                 "gripper" => self.gripper = *v,
                 _ => return false,
             },
-            TeleopEvent::EStop(_) | TeleopEvent::Quit => {}
+            TeleopEvent::EStop(_) | TeleopEvent::Engage(_) | TeleopEvent::ToggleEngage | TeleopEvent::Quit => {}
         }
         true
     }

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use falcon_agent::Side;
 use falcon_common::config::FalconConfig;
-use falcon_common::msg::{BaseCommand, BaseState, Camera};
+use falcon_common::msg::{BaseCommand, BaseState, Camera, CommandSource};
 use falcon_common::transport::{Node, Publisher};
 use falcon_common::{Keys, Role};
 use falcon_policy::dataset::spaces::base_proprio;
@@ -31,6 +31,10 @@ impl Side for BaseSide {
     const POLICY_ROLE: Role = Role::AgentBase;
     const TELEOP_ROLE: Role = Role::TeleopBase;
     const POLICY_SIDE: falcon_policy::Side = falcon_policy::Side::Base;
+    const KEY_MAP: &'static [&'static str] = &[
+        "w/s vx +/-, a/d vy +/-, q/e wz +/- (0.1 m/s, 0.2 rad/s per press)",
+        "r/f pitch +/-, t/g height +/-, space zeroes the velocities",
+    ];
 
     fn state_key(keys: &Keys) -> String {
         keys.base_state()
@@ -58,6 +62,29 @@ impl Side for BaseSide {
 
     fn publish(outputs: &Publisher<BaseCommand>, command: &BaseCommand) -> anyhow::Result<()> {
         outputs.put(command)
+    }
+
+    fn operator_key(keys: &Keys) -> String {
+        keys.base_operator()
+    }
+
+    fn episode_key(keys: &Keys) -> String {
+        keys.base_episode()
+    }
+
+    fn status_key(keys: &Keys) -> String {
+        keys.base_status()
+    }
+
+    fn command_values(command: &BaseCommand) -> (Vec<f32>, CommandSource) {
+        (command.as_array().to_vec(), command.source)
+    }
+
+    fn command_limits(config: &FalconConfig) -> Vec<(String, Option<[f32; 2]>)> {
+        let b = &config.limits.base;
+        [("vx", b.vx), ("vy", b.vy), ("wz", b.wz), ("pitch", b.pitch), ("height", b.height)]
+            .map(|(name, range)| (name.to_string(), Some(range)))
+            .to_vec()
     }
 
     fn proprio(state: &BaseState) -> Vec<f32> {

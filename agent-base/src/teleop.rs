@@ -61,7 +61,7 @@ impl BaseTeleop {
                 Some(i) => s[i] = *v,
                 None => return false,
             },
-            TeleopEvent::EStop(_) | TeleopEvent::Quit => {}
+            TeleopEvent::EStop(_) | TeleopEvent::Engage(_) | TeleopEvent::ToggleEngage | TeleopEvent::Quit => {}
         }
         self.clamp();
         true

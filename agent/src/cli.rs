@@ -65,7 +65,12 @@ where
         Ok(args) => args,
         Err(e) => e.exit(),
     };
-    init_logging(&args.common.log);
+    // An operator replacing the agent gets the terminal view, which log lines would break: they go to a file.
+    if args.control == ControlMode::Teleop && crate::teleop::operator::wants_view() {
+        falcon_common::cli::init_logging_to_file(&args.common.log, &crate::teleop::operator::default_log_file(S::NAME));
+    } else {
+        init_logging(&args.common.log);
+    }
     exit_status(S::PROGRAM, start::<S>(args, make_policy))
 }
 

@@ -16,6 +16,7 @@ pub mod policy;
 pub mod run;
 pub mod runner;
 pub mod side;
+pub mod takeover;
 pub mod teleop;
 
 pub use control::{Control, SideControl, TickOutcome};

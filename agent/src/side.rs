@@ -44,6 +44,18 @@ pub trait Side: Sized + 'static {
     fn driver(config: &FalconConfig) -> anyhow::Result<Self::Driver>;
     fn teleop(config: &FalconConfig) -> Self::Teleop;
     fn outputs(node: &Node) -> anyhow::Result<Self::Outputs>;
+    /// Where this side's operator sends [`falcon_common::msg::OperatorInput`], and where the side reports its
+    /// [`falcon_common::msg::SideStatus`].
+    fn operator_key(keys: &Keys) -> String;
+    fn status_key(keys: &Keys) -> String;
+    /// The side's own episode key, where it says when it changed hands.
+    fn episode_key(keys: &Keys) -> String;
+    /// A command's values and source, for the side's status (`a_quad`; or the arm's pose and gripper).
+    fn command_values(command: &Self::Command) -> (Vec<f32>, CommandSource);
+    /// Names and configured [min, max] of [`command_values`](Self::command_values), for the operator's view.
+    fn command_limits(config: &FalconConfig) -> Vec<(String, Option<[f32; 2]>)>;
+    /// The operator's key map on this side, one line per group of keys.
+    const KEY_MAP: &'static [&'static str];
     fn publish(outputs: &Self::Outputs, command: &Self::Command) -> anyhow::Result<()>;
 
     /// The diffusion policy's side and its vectors: proprioception from the state, an action from an output row.

@@ -75,6 +75,27 @@ pub fn init_logging(filter: &str) {
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_target(false).try_init();
 }
 
+/// Logging into `path` (appended, no colours) instead of stderr: for programs that draw a terminal view, which
+/// log lines would break.
+pub fn init_logging_to_file(filter: &str, path: &std::path::Path) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(filter));
+    match std::fs::OpenOptions::new().create(true).append(true).open(path) {
+        Ok(file) => {
+            let _ = tracing_subscriber::fmt()
+                .with_env_filter(filter)
+                .with_target(false)
+                .with_ansi(false)
+                .with_writer(std::sync::Mutex::new(file))
+                .try_init();
+        }
+        Err(e) => {
+            eprintln!("cannot open the log file {}: {e}; logging to stderr", path.display());
+            init_logging(&filter.to_string());
+        }
+    }
+}
+
 /// Set on SIGINT/SIGTERM; loops poll it and bring their drivers to a hold before returning.
 #[derive(Debug, Clone, Default)]
 pub struct Shutdown(Arc<AtomicBool>);

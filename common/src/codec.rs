@@ -11,7 +11,7 @@ use serde::{de::DeserializeOwned, Serialize};
 
 use crate::msg::{
     ArmJointCommand, ArmState, ArmTarget, BaseCommand, BaseState, CameraFrame, ClockTick, EStop, EpisodeControl,
-    Latent, LegJointCommand, MAX_IMAGE_BYTES,
+    Latent, LegJointCommand, OperatorInput, SideStatus, MAX_IMAGE_BYTES,
 };
 
 /// Bumped whenever any wire type changes shape; peers on another version are refused, never misread.
@@ -46,6 +46,8 @@ pub enum MessageKind {
     EStop = 9,
     Episode = 10,
     Clock = 11,
+    OperatorInput = 12,
+    SideStatus = 13,
 }
 
 /// A type that may cross the wire.
@@ -235,6 +237,8 @@ wire!(ArmJointCommand, ArmJointCommand, SMALL);
 wire!(LegJointCommand, LegJointCommand, SMALL);
 wire!(EStop, EStop, SMALL);
 wire!(EpisodeControl, Episode, 16 << 10);
+wire!(OperatorInput, OperatorInput, SMALL);
+wire!(SideStatus, SideStatus, SMALL);
 
 impl WireMessage for ClockTick {
     const KIND: MessageKind = MessageKind::Clock;

@@ -120,11 +120,22 @@ pub struct SafetyConfig {
     pub state_timeout_ms: u64,
     /// Whether agents require `z_t` at all (false for the no-coordinator baselines and ablations).
     pub require_latent: bool,
+    /// An operator who took a side over and has been silent this long (or lost its liveliness token) loses it.
+    pub operator_timeout_ms: u64,
+    /// After an operator lets go, the side holds its pose this long before its policy drives again.
+    pub handback_hold_ms: u64,
 }
 
 impl Default for SafetyConfig {
     fn default() -> Self {
-        Self { latent_timeout_ms: 300, camera_timeout_ms: 300, state_timeout_ms: 300, require_latent: true }
+        Self {
+            latent_timeout_ms: 300,
+            camera_timeout_ms: 300,
+            state_timeout_ms: 300,
+            require_latent: true,
+            operator_timeout_ms: 500,
+            handback_hold_ms: 500,
+        }
     }
 }
 
@@ -389,6 +400,8 @@ impl FalconConfig {
             ("safety.latent_timeout_ms", s.latent_timeout_ms),
             ("safety.camera_timeout_ms", s.camera_timeout_ms),
             ("safety.state_timeout_ms", s.state_timeout_ms),
+            ("safety.operator_timeout_ms", s.operator_timeout_ms),
+            ("safety.handback_hold_ms", s.handback_hold_ms),
         ] {
             if ms == 0 || ms > 60_000 {
                 return Err(invalid(field, format!("{ms} outside 1..=60000")));

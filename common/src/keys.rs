@@ -101,6 +101,28 @@ impl Keys {
     pub fn episode(&self) -> String {
         self.key("episode")
     }
+    /// What an operator sends the arm side while watching or driving it (`falcon teleop --side arm`).
+    pub fn arm_operator(&self) -> String {
+        self.key("arm/operator")
+    }
+    pub fn base_operator(&self) -> String {
+        self.key("base/operator")
+    }
+    /// The arm side's own episode events (an operator taking it over or handing it back), beside the shared
+    /// `episode` key, which only the simulator or an evaluator writes: no agent hears the other's.
+    pub fn arm_episode(&self) -> String {
+        self.key("episode/arm")
+    }
+    pub fn base_episode(&self) -> String {
+        self.key("episode/base")
+    }
+    /// Who drives the arm side, its safety state and last command (the operator's view reads it).
+    pub fn arm_status(&self) -> String {
+        self.key("arm/status")
+    }
+    pub fn base_status(&self) -> String {
+        self.key("base/status")
+    }
     pub fn alive(&self, role: Role) -> String {
         self.key(&format!("alive/{}", role.name()))
     }
@@ -132,6 +154,12 @@ impl Keys {
             self.clock(),
             self.estop(),
             self.episode(),
+            self.arm_episode(),
+            self.base_episode(),
+            self.arm_operator(),
+            self.base_operator(),
+            self.arm_status(),
+            self.base_status(),
         ];
         keys.extend(Camera::ALL.iter().map(|&c| self.camera(c)));
         keys
@@ -150,7 +178,9 @@ impl Keys {
             "base/joint_cmd" => MessageKind::LegJointCommand,
             "clock" => MessageKind::Clock,
             "estop" => MessageKind::EStop,
-            "episode" => MessageKind::Episode,
+            "episode" | "episode/arm" | "episode/base" => MessageKind::Episode,
+            "arm/operator" | "base/operator" => MessageKind::OperatorInput,
+            "arm/status" | "base/status" => MessageKind::SideStatus,
             _ if Camera::ALL.iter().any(|&c| self.camera(c) == key) => MessageKind::CameraFrame,
             _ => return None,
         })

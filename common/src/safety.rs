@@ -53,6 +53,8 @@ pub enum StopReason {
     StateStale,
     /// The policy (or teleop source) has produced nothing yet or failed.
     NoCommand,
+    /// The operator let go (or was lost): the side holds its pose before its policy drives again.
+    HandingBack,
 }
 
 /// [`Camera`] with an ordering, so reasons can live in a sorted set.
@@ -81,6 +83,7 @@ impl fmt::Display for StopReason {
             StopReason::CameraStale(c) => write!(f, "{c:?} camera stale"),
             StopReason::StateStale => write!(f, "own state stale"),
             StopReason::NoCommand => write!(f, "no command from the policy"),
+            StopReason::HandingBack => write!(f, "handing back to the policy"),
         }
     }
 }

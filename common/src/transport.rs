@@ -323,6 +323,27 @@ impl Node {
         Ok((slot, sub))
     }
 
+    /// Watches another program's liveliness token: the returned flag is true while `role` holds it (its
+    /// process runs and reaches the router), and turns false when the token goes (exit, crash, lost link).
+    pub fn watch_liveliness(&self, role: Role) -> anyhow::Result<(Alive, Subscription)> {
+        let alive = Alive::default();
+        let flag = alive.0.clone();
+        let key = self.keys.alive(role);
+        let inner = self
+            .session
+            .liveliness()
+            .declare_subscriber(key.clone())
+            .history(true)
+            .callback(move |sample| {
+                let up = sample.kind() == zenoh::sample::SampleKind::Put;
+                flag.store(up, Ordering::Relaxed);
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("watching liveliness of {key}: {e}"))?;
+        self.registry.subscriptions.lock().unwrap().push(key);
+        Ok((alive, Subscription { _inner: inner }))
+    }
+
     /// Queries every program's introspection report on this robot (used by tests and status tools).
     pub fn query_introspection(&self, timeout: std::time::Duration) -> anyhow::Result<Vec<Introspection>> {
         let replies = self
@@ -407,6 +428,16 @@ impl<T: WireMessage> Publisher<T> {
 /// Keeps a subscription declared; dropping it undeclares.
 pub struct Subscription {
     _inner: zenoh::pubsub::Subscriber<()>,
+}
+
+/// Whether a watched program holds its liveliness token ([`Node::watch_liveliness`]).
+#[derive(Debug, Clone, Default)]
+pub struct Alive(Arc<std::sync::atomic::AtomicBool>);
+
+impl Alive {
+    pub fn get(&self) -> bool {
+        self.0.load(Ordering::Relaxed)
+    }
 }
 
 /// The newest message on a key and when it arrived (local clock), shared between a callback and a loop.

@@ -13,7 +13,8 @@ use falcon_common::Role;
     name = "falcon",
     version,
     about = "FALCON operator and deployment tools",
-    after_help = "Also runs each program: `falcon sim|agent-arm|agent-base|coordinator ARGS` (see `falcon sim --help`)."
+    after_help = "Also runs each program: `falcon sim|agent-arm|agent-base|coordinator ARGS` (see `falcon sim --help`), \
+                  and `falcon teleop --side arm|base` to take a side over from its running policy."
 )]
 pub struct Args {
     #[command(flatten)]
@@ -64,6 +65,11 @@ pub enum Command {
         /// labels (DART): demonstrations that include recoveries from off-nominal poses.
         #[arg(long)]
         perturb_base: bool,
+        /// The base expert parks at a pose drawn per episode around its parking pose: lateral offset within
+        /// +-SPREAD m, forward +-SPREAD/2 m, yaw +-SPREAD rad (at most 0.1, inside the Navigation box), so the
+        /// arm's demonstrations reach from the spread of stops a base policy makes. 0: always the same pose.
+        #[arg(long, default_value_t = 0.0)]
+        park_spread: f32,
     },
     /// Train one side's diffusion policy on recorded episodes (progress bar, loss CSV and PNG, resumable).
     TrainPolicy(crate::policy_cmds::TrainPolicyArgs),
@@ -124,10 +130,12 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
         Command::Status => crate::tools::status(config),
         Command::Estop { release, reason } => crate::tools::estop(config, release, &reason),
         Command::Record { out } => record(config, &out),
-        Command::Collect { task, episodes, out, region, seed, image_size, perturb_base } => {
+        Command::Collect { task, episodes, out, region, seed, image_size, perturb_base, park_spread } => {
             let task = falcon_sim::task::TaskDef::load(&task)?;
+            falcon_sim::experts::base::park_for(seed, park_spread)?;
             let operators = falcon_sim::episode::Operators {
                 base_perturbation: perturb_base.then(Default::default),
+                park_spread,
                 ..Default::default()
             };
             let summary = falcon_sim::collect::collect_with(

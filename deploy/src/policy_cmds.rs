@@ -147,6 +147,10 @@ pub struct EvalPolicyArgs {
     /// With --coordinator: write a PNG of rho_t and p_t over the first episode, beside the true phase.
     #[arg(long)]
     pub phase_plot: Option<PathBuf>,
+    /// Write every episode's trajectory (trunk, tool centre point, gripper, drawer at 10 Hz) to this CSV, with
+    /// each episode's seed and how it ended.
+    #[arg(long)]
+    pub trace: Option<PathBuf>,
     /// Episodes run in parallel (default: one per core); the table does not depend on it.
     #[arg(long)]
     pub jobs: Option<usize>,
@@ -195,6 +199,7 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
     let reports: std::sync::Mutex<Vec<Option<EpisodeReport>>> =
         std::sync::Mutex::new(vec![None; args.episodes as usize]);
     let successes = std::sync::atomic::AtomicU64::new(0);
+    let traces: std::sync::Mutex<Vec<Vec<String>>> = std::sync::Mutex::new(vec![Vec::new(); args.episodes as usize]);
     let episode = |i: u64| -> anyhow::Result<EpisodeReport> {
         let spec = EpisodeSpec { task: task.clone(), region: args.region.clone(), seed: args.seed + i };
         let run =
@@ -209,6 +214,11 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
         }
         tracing::debug!(seed = spec.seed, success = run.report.success, reason = %run.report.reason,
             commands = %run.commands, "episode");
+        if args.trace.is_some() {
+            let ended = run.report.reason.replace(',', ";");
+            let rows = run.trajectory.iter().map(|s| format!("{},{},{ended}", spec.seed, s.csv_row())).collect();
+            traces.lock().expect("traces lock")[i as usize] = rows;
+        }
         Ok(run.report)
     };
     std::thread::scope(|scope| -> anyhow::Result<()> {
@@ -240,6 +250,15 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
         table.push(report);
     }
     bar.finish_and_clear();
+    if let Some(path) = &args.trace {
+        let mut csv = format!("seed,{},ended\n", falcon_eval::TrajectorySample::CSV_HEADER);
+        for row in traces.into_inner().expect("traces lock").into_iter().flatten() {
+            csv.push_str(&row);
+            csv.push('\n');
+        }
+        std::fs::write(path, csv).with_context(|| format!("writing the trajectory trace {}", path.display()))?;
+        tracing::info!(path = %path.display(), "trajectories written");
+    }
     tracing::info!(wall_s = started.elapsed().as_secs_f64(), "evaluation done");
     Ok(table)
 }

@@ -6,7 +6,7 @@ use std::ffi::OsString;
 use std::process::ExitCode;
 
 /// Program names `falcon` accepts as its first argument.
-pub const PROGRAMS: [&str; 4] = ["sim", "agent-arm", "agent-base", "coordinator"];
+pub const PROGRAMS: [&str; 5] = ["sim", "agent-arm", "agent-base", "coordinator", "teleop"];
 
 pub fn main() -> ExitCode {
     // Every role may run tensor work (policies, CLIP, training): keep freed tensor memory in the heap.
@@ -20,6 +20,19 @@ pub fn main() -> ExitCode {
         "agent-arm" => falcon_agent::cli::main_from::<falcon_agent_arm::ArmSide, _, _>(rest()),
         "agent-base" => falcon_agent::cli::main_from::<falcon_agent_base::BaseSide, _, _>(rest()),
         "coordinator" => falcon_coordinator::cli::main_from(rest()),
+        // The operator beside a running policy; `--side` picks which side's mapping and keys it uses.
+        "teleop" => {
+            use falcon_agent::teleop::operator::main_from;
+            let side = argv.windows(2).find(|w| w[0] == "--side").and_then(|w| w[1].to_str().map(str::to_string));
+            match side.as_deref() {
+                Some("base") => main_from::<falcon_agent_base::BaseSide, _, _>(rest()),
+                Some("arm") => main_from::<falcon_agent_arm::ArmSide, _, _>(rest()),
+                _ => {
+                    eprintln!("falcon teleop: pass --side arm or --side base (see `falcon teleop --side arm --help`)");
+                    ExitCode::from(2)
+                }
+            }
+        }
         _ => crate::cli::main(),
     }
 }

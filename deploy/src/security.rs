@@ -98,24 +98,41 @@ pub struct Grants {
 pub fn grants(role: Role, scope: &AclScope) -> Grants {
     let k = |f: &dyn Fn(&Keys) -> String| scope.key(f);
     let cam = |c: Camera| k(&move |keys: &Keys| keys.camera(c));
-    let arm_commands = vec![k(&|x| x.arm_target()), k(&|x| x.arm_joint_cmd())];
-    let base_commands = vec![k(&|x| x.base_cmd()), k(&|x| x.base_joint_cmd())];
+    // A side's program (agent, or teleop replacing it) also reports its status and, when an operator takes it
+    // over or hands it back, says so on its own episode key.
+    let arm_commands =
+        vec![k(&|x| x.arm_target()), k(&|x| x.arm_joint_cmd()), k(&|x| x.arm_status()), k(&|x| x.arm_episode())];
+    let base_commands =
+        vec![k(&|x| x.base_cmd()), k(&|x| x.base_joint_cmd()), k(&|x| x.base_status()), k(&|x| x.base_episode())];
     // Each agent: z_t, its own state and cameras, estop, and the episode key (a reset re-seeds its driver).
     let side_inputs = |state: String, own: Camera| {
         vec![k(&|x| x.latent()), state, k(&|x| x.estop()), k(&|x| x.episode()), cam(own), cam(Camera::Body)]
     };
-    let arm_inputs = side_inputs(k(&|x| x.arm_state()), Camera::Wrist);
-    let base_inputs = side_inputs(k(&|x| x.base_state()), Camera::Head);
+    let with = |mut keys: Vec<String>, more: String| {
+        keys.push(more);
+        keys
+    };
+    // ... and hears the side's operator (`falcon teleop`), who may take the side over.
+    let arm_inputs = with(side_inputs(k(&|x| x.arm_state()), Camera::Wrist), k(&|x| x.arm_operator()));
+    let base_inputs = with(side_inputs(k(&|x| x.base_state()), Camera::Head), k(&|x| x.base_operator()));
     let (publishes, mut subscribes) = match role {
         Role::Coordinator => (
             vec![k(&|x| x.latent())],
             Camera::ALL.iter().map(|&c| cam(c)).chain([k(&|x| x.arm_state()), k(&|x| x.base_state())]).collect(),
         ),
         Role::AgentArm => (arm_commands, arm_inputs),
-        // Teleop drives the same side through the same driver, and its operator may engage estop.
-        Role::TeleopArm => (arm_commands.into_iter().chain([k(&|x| x.estop())]).collect(), arm_inputs),
+        // Teleop drives the same side through the same driver (replacing its agent), or sends its operator's
+        // input to the side's agent and watches the side's status (`falcon teleop`); its operator may engage
+        // estop.
+        Role::TeleopArm => (
+            arm_commands.into_iter().chain([k(&|x| x.estop()), k(&|x| x.arm_operator())]).collect(),
+            with(arm_inputs, k(&|x| x.arm_status())),
+        ),
         Role::AgentBase => (base_commands, base_inputs),
-        Role::TeleopBase => (base_commands.into_iter().chain([k(&|x| x.estop())]).collect(), base_inputs),
+        Role::TeleopBase => (
+            base_commands.into_iter().chain([k(&|x| x.estop()), k(&|x| x.base_operator())]).collect(),
+            with(base_inputs, k(&|x| x.base_status())),
+        ),
         // The simulator stands in for the robot's drivers: it writes sensors and executes the commands.
         Role::Simulator => (
             [k(&|x| x.arm_state()), k(&|x| x.base_state()), k(&|x| x.episode()), k(&|x| x.clock())]

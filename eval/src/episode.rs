@@ -38,6 +38,48 @@ pub struct EpisodeRun {
     pub commands: CommandDigests,
     /// The coordinator's phase belief and progress at each `z_t` (empty without a coordinator).
     pub phases: Vec<PhaseSample>,
+    /// Where the robot was, at the policy rate (10 Hz of simulated time).
+    pub trajectory: Vec<TrajectorySample>,
+}
+
+/// The robot in the world frame at simulated time `time_s`: what a top-down trajectory plot and a failure
+/// analysis need.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrajectorySample {
+    pub time_s: f32,
+    /// Trunk centre x, y (m) and yaw (rad).
+    pub base: [f32; 3],
+    /// Tool centre point x, y, z (m).
+    pub tcp: [f32; 3],
+    /// Gripper opening (m).
+    pub gripper: f32,
+    /// How far the top drawer is open (m).
+    pub drawer: f32,
+}
+
+impl TrajectorySample {
+    pub const CSV_HEADER: &'static str = "time_s,base_x,base_y,base_yaw,tcp_x,tcp_y,tcp_z,gripper,drawer";
+
+    fn of(world: &SimWorld) -> Self {
+        let b = world.base_pose();
+        let tcp = world.ee_to_world().translation.vector;
+        Self {
+            time_s: world.time_s,
+            base: [b.x, b.y, b.yaw],
+            tcp: [tcp.x, tcp.y, tcp.z],
+            gripper: world.gripper_opening(),
+            drawer: world.cabinet.top().opening,
+        }
+    }
+
+    pub fn csv_row(&self) -> String {
+        let [bx, by, yaw] = self.base;
+        let [x, y, z] = self.tcp;
+        format!(
+            "{:.2},{bx:.4},{by:.4},{yaw:.4},{x:.4},{y:.4},{z:.4},{:.4},{:.4}",
+            self.time_s, self.gripper, self.drawer
+        )
+    }
 }
 
 /// `rho_t` and `p_t` of one `z_t`, at simulated time `time_s`.
@@ -277,6 +319,7 @@ pub fn run_episode_from(
         None => None,
     };
     let mut rho_trace = Vec::new();
+    let mut trajectory = Vec::new();
     let base_every = steps_per_tick(BaseSide::driver_hz(config), "rates.base_cmd_hz")?;
     let arm_every = steps_per_tick(ArmSide::driver_hz(config), "rates.arm_driver_hz")?;
     let expert_arm_every = steps_per_tick(config.rates.policy_hz, "rates.policy_hz")?;
@@ -308,6 +351,9 @@ pub fn run_episode_from(
             }
         }
         previous_tick_ns = now;
+        if g % expert_arm_every == 0 {
+            trajectory.push(TrajectorySample::of(&world));
+        }
         if g % base_every == 0 {
             let command = match &mut base {
                 Pilot::Expert(driver) => {
@@ -351,5 +397,6 @@ pub fn run_episode_from(
         Pilot::Expert(driver) => driver.ik_failures(),
         Pilot::Policy(side) => side.driver().ik_failures(),
     };
-    Ok(EpisodeRun { report: report(&world, ik_failures), commands: digests, phases: rho_trace })
+    trajectory.push(TrajectorySample::of(&world));
+    Ok(EpisodeRun { report: report(&world, ik_failures), commands: digests, phases: rho_trace, trajectory })
 }

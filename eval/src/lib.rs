@@ -8,5 +8,6 @@ pub mod table;
 
 pub use episode::{
     run_episode, run_episode_from, CommandDigests, EpisodeRun, NumberedCommand, PhaseSample, SideBy, StreamDigest,
+    TrajectorySample,
 };
 pub use table::StageTable;

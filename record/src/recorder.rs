@@ -13,7 +13,7 @@ use std::time::Duration;
 use falcon_common::codec::{self, DecodeError, MessageKind};
 use falcon_common::msg::{
     ArmJointCommand, ArmState, ArmTarget, BaseCommand, BaseState, CameraFrame, ClockTick, EStop, EpisodeControl,
-    Latent, LegJointCommand,
+    Latent, LegJointCommand, OperatorInput, SideStatus,
 };
 use falcon_common::transport::Node;
 
@@ -117,6 +117,8 @@ fn check(kind: MessageKind, bytes: &[u8]) -> Result<Option<EpisodeControl>, Deco
         MessageKind::EStop => decode::<EStop>(bytes).map(|_| None),
         MessageKind::Clock => decode::<ClockTick>(bytes).map(|_| None),
         MessageKind::Episode => decode::<EpisodeControl>(bytes).map(Some),
+        MessageKind::OperatorInput => decode::<OperatorInput>(bytes).map(|_| None),
+        MessageKind::SideStatus => decode::<SideStatus>(bytes).map(|_| None),
     }
 }
 

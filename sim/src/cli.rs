@@ -154,7 +154,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                     })
                     .transpose()
             };
-            let operators = Operators { base: profile(&tele_base)?, arm: profile(&tele_arm)?, base_perturbation: None };
+            let operators = Operators { base: profile(&tele_base)?, arm: profile(&tele_arm)?, ..Operators::default() };
             let mut successes = 0;
             let mut succeeded = vec![0u64; def.stages().len()];
             for seed in 0..episodes {

@@ -116,6 +116,8 @@ pub struct Operators {
     pub arm: Option<OperatorProfile>,
     /// Perturbed execution of the base side (DART); observers still see the expert's clean command.
     pub base_perturbation: Option<BasePerturbation>,
+    /// The base expert parks at a pose drawn per episode within this spread (m; 0: always at `PARK`).
+    pub park_spread: f32,
 }
 
 /// [`run_experts_observed`] with simulated operators on the chosen sides.
@@ -130,7 +132,7 @@ pub fn run_with_operators(
     let mut arm_operator = operators.arm.map(|p| Operator::<8>::new(p, spec.seed ^ 0xA2A));
     let mut perturber = operators.base_perturbation.map(|p| Perturber::new(p, spec.seed));
     let mut executed = [0.0, 0.0, 0.0, 0.0, 0.30];
-    let mut base = BaseExpert::new();
+    let mut base = BaseExpert::parking_at(crate::experts::base::park_for(spec.seed, operators.park_spread)?);
     let mut arm = ArmExpert::new();
     let mut arm_side = ArmSide::new(config, &world)?;
     while !world.done() {

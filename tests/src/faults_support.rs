@@ -325,6 +325,33 @@ fn valid_and_invalid(kind: MessageKind) -> (Vec<u8>, Option<Vec<u8>>) {
             (enc(&e), Some(control_char_for_marker(&e)))
         }
         MessageKind::Clock => (enc(&ClockTick { sim_time_ns: 1, step: 1 }), None),
+        MessageKind::OperatorInput => {
+            let o = OperatorInput {
+                session: 1,
+                seq: 1,
+                stamp_ns: 1,
+                engaged: false,
+                events: vec![OperatorEvent::Set(MARKER_TEXT.into(), 0.0)],
+            };
+            (enc(&o), Some(control_char_for_marker(&o)))
+        }
+        MessageKind::SideStatus => {
+            let s = SideStatus {
+                seq: 1,
+                stamp_ns: 1,
+                control: ControlHolder::Policy,
+                holding: false,
+                reasons: vec![],
+                command: vec![MARKER],
+                command_source: None,
+                latent_age_ms: None,
+                phase: None,
+                progress: None,
+                switches: 0,
+                operator_alive: false,
+            };
+            (enc(&s), Some(nan_for_marker(&s)))
+        }
     }
 }
 
@@ -343,6 +370,8 @@ fn max_bytes(kind: MessageKind) -> usize {
         MessageKind::EStop => EStop::MAX_BYTES,
         MessageKind::Episode => EpisodeControl::MAX_BYTES,
         MessageKind::Clock => ClockTick::MAX_BYTES,
+        MessageKind::OperatorInput => OperatorInput::MAX_BYTES,
+        MessageKind::SideStatus => SideStatus::MAX_BYTES,
     }
 }
 
@@ -362,6 +391,8 @@ fn drop_reason(kind: MessageKind, bytes: &[u8]) -> Option<DropReason> {
         MessageKind::EStop => decode::<EStop>(bytes).map(drop),
         MessageKind::Episode => decode::<EpisodeControl>(bytes).map(drop),
         MessageKind::Clock => decode::<ClockTick>(bytes).map(drop),
+        MessageKind::OperatorInput => decode::<OperatorInput>(bytes).map(drop),
+        MessageKind::SideStatus => decode::<SideStatus>(bytes).map(drop),
     };
     result.err().map(|e| e.drop_reason())
 }

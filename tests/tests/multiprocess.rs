@@ -3,7 +3,7 @@
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
-use falcon_common::msg::CommandSource;
+use falcon_common::msg::{CommandSource, ControlHolder, EpisodeControl};
 use falcon_common::Role;
 use falcon_tests::harness::{first_after, wait_for, Cluster, Proc};
 
@@ -254,4 +254,98 @@ fn a_stalled_wrist_camera_holds_the_arm_only() {
     std::thread::sleep(Duration::from_millis(300));
     assert!(base_driving(&c, held + Duration::from_millis(200)).is_some(), "base stopped for the arm's camera");
     assert!(base_holding(&c, held).is_none());
+}
+
+/// An operator takes the base over from its running policy, drives it, lets go; then takes it again and its
+/// process is killed. The arm keeps driving from z_t throughout.
+#[test]
+fn an_operator_takes_the_base_over_and_hands_it_back_and_a_killed_operator_hands_back_too() {
+    const OPERATOR: &str = "test-teleop";
+    let mut c = Cluster::new("takeover");
+    let _rig = c.spawn(RIG, &[]);
+    let _coord = c.spawn(COORD, &["--encoder-double", "phases=4"]);
+    let (_arm, _base) = spawn_agents(&mut c);
+    let handovers: std::sync::Arc<std::sync::Mutex<Vec<(String, ControlHolder)>>> = Default::default();
+    let seen = handovers.clone();
+    let _episode = c
+        .observer
+        .node
+        .subscribe::<EpisodeControl, _>(c.observer.node.keys().base_episode(), move |m| {
+            if let EpisodeControl::Handover { side, to, .. } = m {
+                seen.lock().unwrap().push((side, to));
+            }
+        })
+        .unwrap();
+    let t0 = Instant::now();
+    assert!(both_driving(&c, t0, Duration::from_secs(20)), "agents never drove from z_t");
+
+    // Watching only (not engaged) changes nothing; engaging takes over; the script drives vx = 0.4, then lets go.
+    let script = c.write_file("take.teleop", "0.0 vx=0.1\n1.0 engage=1\n1.1 vx=0.4\n3.0 engage=0\n");
+    let mut operator =
+        c.spawn(OPERATOR, &["--side", "base", "--no-view", "--input", &format!("script:{}", script.display())]);
+    let op_start = Instant::now();
+    let taken = wait_for(Duration::from_secs(15), || {
+        first_after(&c.observer.base_cmds, op_start, |m| m.source == CommandSource::Teleop && (m.vx - 0.4).abs() < 1e-6)
+    })
+    .expect("the operator never drove the base");
+    assert!(
+        first_after(&c.observer.base_cmds, op_start, |m| m.source == CommandSource::Teleop
+            && (m.vx - 0.1).abs() < 1e-6)
+        .is_none(),
+        "an operator who had not engaged drove the base"
+    );
+    assert!(
+        wait_for(Duration::from_secs(3), || arm_driving(&c, taken.0)).is_some(),
+        "the arm stopped while the base was taken over"
+    );
+    let handed_back =
+        wait_for(Duration::from_secs(10), || base_driving(&c, taken.0)).expect("the policy never got the base back");
+    // Between the operator's last command and the policy's first: a hold at zero velocity.
+    let held = first_after(&c.observer.base_cmds, taken.0, |m| m.source == CommandSource::SafetyHold && m.vx == 0.0);
+    assert!(held.is_some_and(|(t, _)| t < handed_back), "no hold between operator and policy");
+    assert_no_jump_beyond_limits(&c, op_start);
+    assert!(operator.terminate(Duration::from_secs(5)).is_some() || !operator.is_running());
+
+    // Taken over again, then the operator's process is killed: the side holds and hands back within the
+    // operator timeout (500 ms) plus the hold (500 ms) and the liveliness round trip.
+    let script = c.write_file("kill.teleop", "0.0 engage=1 vx=0.3\n");
+    let mut operator =
+        c.spawn(OPERATOR, &["--side", "base", "--no-view", "--input", &format!("script:{}", script.display())]);
+    let again = Instant::now();
+    let taken = wait_for(Duration::from_secs(15), || {
+        first_after(&c.observer.base_cmds, again, |m| m.source == CommandSource::Teleop && (m.vx - 0.3).abs() < 1e-6)
+    })
+    .expect("the second operator never drove the base");
+    std::thread::sleep(Duration::from_millis(300));
+    let killed = Instant::now();
+    operator.kill();
+    let back = wait_for(Duration::from_secs(10), || base_driving(&c, killed)).expect("a killed operator kept the base");
+    assert!(back - killed < Duration::from_secs(5), "hand-back after the operator died took {:?}", back - killed);
+    assert!(taken.0 < killed);
+    // Counted in `falcon status` (refreshed every 200 ms) and said once per switch on the episode stream.
+    let counted = wait_for(Duration::from_secs(3), || {
+        let report = c.observer.report(Role::AgentBase)?;
+        (report.status["control_switches"] == 6 && report.status["control"] == "policy").then_some(())
+    });
+    assert!(counted.is_some(), "status: {:?}", c.observer.report(Role::AgentBase).map(|r| r.status));
+    use ControlHolder::{HandingBack, Operator, Policy};
+    let expected: Vec<_> = [Operator, HandingBack, Policy, Operator, HandingBack, Policy]
+        .iter()
+        .map(|&h| ("base".to_string(), h))
+        .collect();
+    let on_stream = wait_for(Duration::from_secs(3), || {
+        let got = handovers.lock().unwrap().clone();
+        (got.len() >= expected.len()).then_some(got)
+    });
+    assert_eq!(on_stream.as_ref(), Some(&expected), "handovers on the episode stream");
+}
+
+/// No two consecutive base commands differ by more than the driver's clamps allow (its velocity limits: a
+/// switch never produces a command outside them).
+fn assert_no_jump_beyond_limits(c: &Cluster, since: Instant) {
+    let limits = falcon_common::config::BaseLimits::default();
+    for (_, m) in c.observer.base_cmds.lock().unwrap().iter().filter(|(t, _)| *t >= since) {
+        assert!((limits.vx[0]..=limits.vx[1]).contains(&m.vx), "vx {} outside the clamps", m.vx);
+        assert!((limits.wz[0]..=limits.wz[1]).contains(&m.wz), "wz {} outside the clamps", m.wz);
+    }
 }

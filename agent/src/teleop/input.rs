@@ -16,17 +16,35 @@ pub enum TeleopEvent {
     /// Sets a named channel to an absolute value (scripts), e.g. `vx = 0.3`.
     Set(String, f32),
     EStop(bool),
+    /// Take the side over from its policy (true) or hand it back (false): `falcon teleop` only.
+    Engage(bool),
+    /// Tab on the keyboard, North (Y) on a gamepad: take over if not holding the side, else hand back.
+    ToggleEngage,
     Quit,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Axis {
-    LeftX,
-    LeftY,
-    RightX,
-    RightY,
-    DPadX,
-    DPadY,
+pub use falcon_common::msg::Axis;
+use falcon_common::msg::OperatorEvent;
+
+impl TeleopEvent {
+    /// The event as it crosses the wire to the side's agent; None for the ones the operator's program handles
+    /// itself (estop, engagement, quit).
+    pub fn to_wire(&self) -> Option<OperatorEvent> {
+        match self {
+            TeleopEvent::Key(c) => Some(OperatorEvent::Key(*c)),
+            TeleopEvent::Axis(a, v) => Some(OperatorEvent::Axis(*a, *v)),
+            TeleopEvent::Set(name, v) => Some(OperatorEvent::Set(name.clone(), *v)),
+            _ => None,
+        }
+    }
+
+    pub fn from_wire(event: OperatorEvent) -> Self {
+        match event {
+            OperatorEvent::Key(c) => TeleopEvent::Key(c),
+            OperatorEvent::Axis(a, v) => TeleopEvent::Axis(a, v),
+            OperatorEvent::Set(name, v) => TeleopEvent::Set(name, v),
+        }
+    }
 }
 
 /// A source of operator events, polled once per driver tick.
@@ -37,7 +55,8 @@ pub trait TeleopInput: Send {
 }
 
 /// A timed script: one `SECONDS name=value [name=value ...]` per line, `#` comments; names are the side's
-/// channels, plus `estop=1|0` and `quit=1`. Lines must be in time order.
+/// channels, plus `estop=1|0`, `engage=1|0` (take over from the policy / hand back, `falcon teleop`) and
+/// `quit=1`. Lines must be in time order.
 #[derive(Debug, Clone)]
 pub struct ScriptInput {
     steps: Vec<(Duration, Vec<TeleopEvent>)>,
@@ -76,6 +95,7 @@ impl ScriptInput {
                 }
                 events.push(match key {
                     "estop" => TeleopEvent::EStop(v != 0.0),
+                    "engage" => TeleopEvent::Engage(v != 0.0),
                     "quit" => TeleopEvent::Quit,
                     _ => TeleopEvent::Set(key.to_string(), v),
                 });
@@ -124,7 +144,7 @@ impl TeleopInput for ScriptInput {
 }
 
 /// Keys from the controlling terminal in raw mode (restored on drop). Esc or Ctrl-C quits, `x` engages estop,
-/// `c` releases it; every other key goes to the side's key map.
+/// `c` releases it, Tab takes the side over or hands it back; every other key goes to the side's key map.
 pub struct KeyboardInput {
     _raw: RawModeGuard,
 }
@@ -162,6 +182,7 @@ impl TeleopInput for KeyboardInput {
                 KeyCode::Char('c') if key.modifiers.contains(KeyModifiers::CONTROL) => out.push(TeleopEvent::Quit),
                 KeyCode::Char('x') => out.push(TeleopEvent::EStop(true)),
                 KeyCode::Char('c') => out.push(TeleopEvent::EStop(false)),
+                KeyCode::Tab => out.push(TeleopEvent::ToggleEngage),
                 KeyCode::Char(ch) => out.push(TeleopEvent::Key(ch.to_ascii_lowercase())),
                 _ => {}
             }
@@ -219,6 +240,7 @@ impl TeleopInput for GamepadInput {
                 EventType::ButtonPressed(Button::East, _) => out.push(TeleopEvent::EStop(true)),
                 EventType::ButtonPressed(Button::Start, _) => out.push(TeleopEvent::EStop(false)),
                 EventType::ButtonPressed(Button::Select, _) => out.push(TeleopEvent::Quit),
+                EventType::ButtonPressed(Button::North, _) => out.push(TeleopEvent::ToggleEngage),
                 EventType::ButtonPressed(Button::DPadUp, _) => out.push(TeleopEvent::Axis(Axis::DPadY, 1.0)),
                 EventType::ButtonPressed(Button::DPadDown, _) => out.push(TeleopEvent::Axis(Axis::DPadY, -1.0)),
                 EventType::ButtonPressed(Button::DPadRight, _) => out.push(TeleopEvent::Axis(Axis::DPadX, 1.0)),

@@ -15,13 +15,23 @@ pub struct TeleopSession {
     started: Instant,
     estop: Publisher<EStop>,
     role: Role,
+    estop_engaged: bool,
 }
 
 impl TeleopSession {
     pub fn new(node: &Node, input: Box<dyn TeleopInput>) -> anyhow::Result<Self> {
         tracing::info!(role = %node.role(), input = %input.describe(), "side under teleoperation");
         let estop = node.publisher::<EStop>(node.keys().estop())?;
-        Ok(Self { input, started: Instant::now(), estop, role: node.role() })
+        Ok(Self { input, started: Instant::now(), estop, role: node.role(), estop_engaged: false })
+    }
+
+    /// Whether this operator's last estop event engaged it.
+    pub fn estop_engaged(&self) -> bool {
+        self.estop_engaged
+    }
+
+    pub fn describe(&self) -> String {
+        self.input.describe()
     }
 
     /// Polls the input: `quit` requests shutdown, estop events are published; the side's own events (keys,
@@ -36,6 +46,7 @@ impl TeleopSession {
                     let msg =
                         EStop { stamp_ns: now_ns, engaged, source: self.role.name().into(), reason: reason.into() };
                     self.estop.put(&msg)?;
+                    self.estop_engaged = engaged;
                 }
                 other => side_events.push(other),
             }

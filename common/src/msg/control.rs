@@ -1,5 +1,6 @@
 use serde::{Deserialize, Serialize};
 
+use super::ControlHolder;
 use crate::codec::{check_text, ValidationError};
 
 /// Emergency stop: `engaged = true` stops every driver at once; `false` releases it.
@@ -30,10 +31,34 @@ pub struct StageResult {
 /// Episode control between the evaluator/simulator and every program.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum EpisodeControl {
-    Reset { episode_id: u64, task_id: String, seed: u64, region: String },
-    Start { episode_id: u64 },
-    Stop { episode_id: u64, reason: String },
-    Result { episode_id: u64, success: bool, reason: String, stages: Vec<StageResult>, duration_s: f32 },
+    Reset {
+        episode_id: u64,
+        task_id: String,
+        seed: u64,
+        region: String,
+    },
+    Start {
+        episode_id: u64,
+    },
+    Stop {
+        episode_id: u64,
+        reason: String,
+    },
+    Result {
+        episode_id: u64,
+        success: bool,
+        reason: String,
+        stages: Vec<StageResult>,
+        duration_s: f32,
+    },
+    /// A side changed hands between its policy and an operator (added after the others, so recordings made
+    /// before it still decode).
+    Handover {
+        side: String,
+        to: ControlHolder,
+        reason: String,
+        stamp_ns: u64,
+    },
 }
 
 impl EpisodeControl {
@@ -44,6 +69,10 @@ impl EpisodeControl {
                 check_text("region", region)
             }
             EpisodeControl::Start { .. } => Ok(()),
+            EpisodeControl::Handover { side, reason, .. } => {
+                check_text("side", side)?;
+                check_text("reason", reason)
+            }
             EpisodeControl::Stop { reason, .. } => check_text("reason", reason),
             EpisodeControl::Result { reason, stages, duration_s, .. } => {
                 check_text("reason", reason)?;

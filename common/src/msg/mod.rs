@@ -8,6 +8,7 @@ mod camera;
 mod command;
 mod control;
 mod latent;
+mod operator;
 mod pose;
 mod ros_image;
 mod state;
@@ -16,6 +17,9 @@ pub use camera::{Camera, CameraFrame, MAX_IMAGE_BYTES, MAX_IMAGE_SIDE};
 pub use command::{ArmJointCommand, ArmTarget, BaseCommand, CommandSource, LegJointCommand, ARM_JOINTS, LEG_JOINTS};
 pub use control::{ClockTick, EStop, EpisodeControl, StageResult};
 pub use latent::{Latent, LATENT_DIM, MAX_PHASES};
+pub use operator::{
+    Axis, ControlHolder, OperatorEvent, OperatorInput, SideStatus, MAX_OPERATOR_EVENTS, MAX_STATUS_REASONS,
+};
 pub use pose::Pose;
 pub use ros_image::{
     decode_ros_image, encode_ros_image, parse_ros_image, rmw_zenoh_image_key, ros2dds_key, CdrEndian, RosEncoding,

@@ -1,6 +1,9 @@
 //! The base expert: drives to the manipulation-capable pose in front of the cabinet, then stands still with
 //! the body height and pitch each manipulation phase wants.
 
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
 use crate::base::wrap_angle;
 use crate::sim::SimWorld;
 use crate::stages::Stage;
@@ -8,14 +11,46 @@ use crate::stages::Stage;
 /// Where the expert parks the trunk centre (inside the Navigation box of `stages.rs`).
 pub const PARK: [f32; 3] = [1.44, 0.0, 0.0];
 
-#[derive(Debug, Clone, Default)]
+/// The largest parking spread [`park_for`] accepts: every pose it draws stays inside the Navigation box.
+pub const MAX_PARK_SPREAD: f32 = 0.1;
+
+/// Where the expert parks in the episode of `seed`: [`PARK`], or with `spread > 0` a pose drawn uniformly
+/// around it (lateral offset within +-spread m, forward within +-spread/2 m, yaw within +-spread rad). A base
+/// policy stops anywhere in the Navigation box, not on one point; demonstrations parked on one point never
+/// show the arm reaching from anywhere else, so its policy cannot compensate.
+pub fn park_for(seed: u64, spread: f32) -> anyhow::Result<[f32; 3]> {
+    if !(0.0..=MAX_PARK_SPREAD).contains(&spread) {
+        anyhow::bail!("park spread {spread} m is outside [0, {MAX_PARK_SPREAD}] (the Navigation box bounds it)");
+    }
+    if spread == 0.0 {
+        return Ok(PARK);
+    }
+    let mut rng = StdRng::seed_from_u64(seed ^ 0x9A2C);
+    let mut within = |half: f32| rng.random_range(-half..=half);
+    let (dy, dx, yaw) = (within(spread), within(spread / 2.0), within(spread));
+    Ok([PARK[0] + dx, PARK[1] + dy, PARK[2] + yaw])
+}
+
+#[derive(Debug, Clone)]
 pub struct BaseExpert {
     arrived: bool,
+    park: [f32; 3],
+}
+
+impl Default for BaseExpert {
+    fn default() -> Self {
+        Self::new()
+    }
 }
 
 impl BaseExpert {
     pub fn new() -> Self {
-        Self::default()
+        Self::parking_at(PARK)
+    }
+
+    /// An expert that parks the trunk centre at `park` (x, y, yaw) instead of [`PARK`].
+    pub fn parking_at(park: [f32; 3]) -> Self {
+        Self { arrived: false, park }
     }
 
     /// `a_quad = [vx, vy, wz, pitch, height]` for this tick.
@@ -30,13 +65,14 @@ impl BaseExpert {
         if stage != Some(Stage::Navigation) {
             // Pose-assisted manipulation: step in to reach the toy on the cabinet top (the open drawer is
             // above the trunk, so the body fits under it).
+            let park = self.park;
             let target_x = match stage {
-                Some(Stage::PickToy) => PARK[0] + 0.07,
-                _ => PARK[0],
+                Some(Stage::PickToy) => park[0] + 0.07,
+                _ => park[0],
             };
-            return station_keep(p, [target_x, PARK[1], PARK[2]], pitch, height, 0.15);
+            return station_keep(p, [target_x, park[1], park[2]], pitch, height, 0.15);
         }
-        let (dx, dy) = (PARK[0] - p.x, PARK[1] - p.y);
+        let (dx, dy) = (self.park[0] - p.x, self.park[1] - p.y);
         let dist = (dx * dx + dy * dy).sqrt();
         let (s, c) = p.yaw.sin_cos();
         let (bx, by) = (c * dx + s * dy, -s * dx + c * dy);
@@ -50,7 +86,7 @@ impl BaseExpert {
             // Near: square up to the cabinet and null the residual offset.
             self.arrived = dist < 0.5;
             let _ = (bx, by);
-            station_keep(p, PARK, pitch, height, 0.3)
+            station_keep(p, self.park, pitch, height, 0.3)
         }
     }
 }
@@ -65,4 +101,26 @@ fn station_keep(p: crate::base::BasePose, target: [f32; 3], pitch: f32, height: 
     let vx = (1.5 * bx).clamp(-max_v, max_v);
     let vy = (1.5 * by).clamp(-max_v.min(0.25), max_v.min(0.25));
     [deadband(vx, 0.015), deadband(vy, 0.015), deadband(wz, 0.02), pitch, height]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::stages::NAV_X;
+
+    #[test]
+    fn parking_spread_stays_inside_the_navigation_box_and_is_seeded() {
+        assert_eq!(park_for(7, 0.0).unwrap(), PARK);
+        let spread = MAX_PARK_SPREAD;
+        let parks: Vec<_> = (0..200).map(|seed| park_for(seed, spread).unwrap()).collect();
+        for [x, y, yaw] in &parks {
+            assert!((NAV_X[0]..=NAV_X[1]).contains(x), "x {x}");
+            assert!(y.abs() <= 0.12 && yaw.abs() <= 0.15, "y {y} yaw {yaw}");
+        }
+        assert_eq!(park_for(3, spread).unwrap(), parks[3]);
+        // The draws spread out: not all on one side of the centre line.
+        assert!(parks.iter().any(|p| p[1] > 0.05) && parks.iter().any(|p| p[1] < -0.05));
+        let err = park_for(0, 0.2).unwrap_err().to_string();
+        assert!(err.contains("park spread"), "{err}");
+    }
 }
