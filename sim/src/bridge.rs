@@ -598,12 +598,14 @@ impl<'n> Bridge<'n> {
 
     /// The `a_quad` for this step (newest fresh command, else zero velocity), after giving the arm its newest
     /// joint command.
-    /// Between episodes: the last episode's commands must not drive the new world. In real time the agents get
-    /// [`RESET_GRACE`] to take the reset in (commands they sent before it land meanwhile, and are dropped with
-    /// the rest); in lockstep nothing is in flight once every answer of the last step arrived.
+    /// Between episodes: the last episode's commands must not drive the new world. The agents get
+    /// [`RESET_GRACE`] of real time to take the reset in before the new episode's first state, frame or `z_t`
+    /// can reach them: Zenoh orders nothing across keys, and a reset handled after the new episode's first
+    /// state would forget that state too (in lockstep the wait costs no simulated time). Commands they sent
+    /// before it land meanwhile, and are dropped with the rest.
     fn forget_commands(&mut self, rate: &mut RateLoop) {
+        std::thread::sleep(RESET_GRACE);
         if self.options.mode == SimMode::Realtime {
-            std::thread::sleep(RESET_GRACE);
             rate.restart();
         }
         let mut inbox = self.shared.inbox.lock().unwrap();
