@@ -340,7 +340,7 @@ impl Node {
             })
             .wait()
             .map_err(|e| anyhow::anyhow!("watching liveliness of {key}: {e}"))?;
-        self.registry.subscriptions.lock().unwrap().push(key);
+        // Not listed with the data subscriptions: a liveliness key carries no messages.
         Ok((alive, Subscription { _inner: inner }))
     }
 
