@@ -338,7 +338,7 @@ pub fn run_episode_from(
         let g = first_step + world.steps;
         let now = CLOCK_START_NS + g * DT_NS;
         inbox.deliver(&world, &mut rig, now, previous_tick_ns);
-        if let Some(c) = coordinator.as_mut().filter(|c| g % c.every == 0) {
+        if let Some(c) = coordinator.as_mut().filter(|c| g.is_multiple_of(c.every)) {
             if let Some(z) = c.tick(&inbox, now)? {
                 rho_trace.push(PhaseSample {
                     time_s: world.time_s,
@@ -351,10 +351,10 @@ pub fn run_episode_from(
             }
         }
         previous_tick_ns = now;
-        if g % expert_arm_every == 0 {
+        if g.is_multiple_of(expert_arm_every) {
             trajectory.push(TrajectorySample::of(&world));
         }
-        if g % base_every == 0 {
+        if g.is_multiple_of(base_every) {
             let command = match &mut base {
                 Pilot::Expert(driver) => {
                     if let Some(state) = &inbox.base {
@@ -370,13 +370,13 @@ pub fn run_episode_from(
                 a_quad = cmd.as_array();
             }
         }
-        if g % arm_every == 0 {
+        if g.is_multiple_of(arm_every) {
             let command = match &mut arm {
                 Pilot::Expert(driver) => {
                     if let Some(state) = &inbox.arm {
                         driver.observe(&state.value);
                     }
-                    if g % expert_arm_every == 0 {
+                    if g.is_multiple_of(expert_arm_every) {
                         if let Some(t) = arm_expert.act(&world) {
                             driver.set_goal(ArmAction { pose: t.pose, gripper: t.gripper }, CommandSource::Policy);
                         }
