@@ -2,7 +2,9 @@
 //!
 //! Keyboard: `w`/`s` x +/-, `a`/`d` y +/-, `r`/`f` z +/- (1 cm per press), `q`/`e` yaw +/- (0.05 rad),
 //! space toggles the gripper. Gamepad: left stick x/y, right stick y z, right stick x yaw (velocity), A toggles
-//! the gripper. Script channels: `x y z yaw gripper` (absolute; yaw relative to the starting orientation).
+//! the gripper. Script channels: `x y z yaw gripper` (absolute; yaw relative to the starting orientation) and
+//! `qx qy qz qw`, an absolute orientation in the arm base frame as a 6-DoF device (a VR controller, a tracked
+//! hand, a simulated operator) gives it; yaw then turns about z on top of it.
 
 use falcon_agent::teleop::{Axis, TeleopEvent};
 use falcon_agent::TeleopMapping;
@@ -11,7 +13,7 @@ use falcon_robot::ArmAction;
 
 use crate::side::ArmSide;
 
-pub const CHANNELS: [&str; 5] = ["x", "y", "z", "yaw", "gripper"];
+pub const CHANNELS: [&str; 9] = ["x", "y", "z", "yaw", "gripper", "qx", "qy", "qz", "qw"];
 const JOG: f32 = 0.01;
 const YAW_JOG: f32 = 0.05;
 const STICK_SPEED: f32 = 0.15;
@@ -20,6 +22,10 @@ const STICK_YAW_SPEED: f32 = 0.8;
 pub struct ArmTeleop {
     /// Orientation when teleop started; yaw is applied on top of it.
     start: Option<Pose>,
+    /// The orientation yaw turns (the start's until the operator sets one), and the last one of unit length
+    /// (a quaternion is set one component at a time; a degenerate one keeps the last good orientation).
+    orientation: [f32; 4],
+    valid_orientation: [f32; 4],
     position: [f32; 3],
     yaw: f32,
     gripper: f32,
@@ -30,13 +36,24 @@ pub struct ArmTeleop {
 
 impl ArmTeleop {
     pub fn new(gripper_range: [f32; 2]) -> Self {
-        Self { start: None, position: [0.0; 3], yaw: 0.0, gripper: gripper_range[1], gripper_range, rates: [0.0; 4] }
+        Self {
+            start: None,
+            orientation: [0.0, 0.0, 0.0, 1.0],
+            valid_orientation: [0.0, 0.0, 0.0, 1.0],
+            position: [0.0; 3],
+            yaw: 0.0,
+            gripper: gripper_range[1],
+            gripper_range,
+            rates: [0.0; 4],
+        }
     }
 
     /// Starts from the measured pose the first time one is known.
     pub fn seed(&mut self, current: ArmAction) {
         if self.start.is_none() {
             self.start = Some(current.pose);
+            self.orientation = current.pose.orientation;
+            self.valid_orientation = current.pose.orientation;
             self.position = current.pose.position;
             self.gripper = current.gripper;
         }
@@ -72,6 +89,10 @@ impl ArmTeleop {
                 "z" => self.position[2] = *v,
                 "yaw" => self.yaw = *v,
                 "gripper" => self.gripper = *v,
+                "qx" => self.orientation[0] = *v,
+                "qy" => self.orientation[1] = *v,
+                "qz" => self.orientation[2] = *v,
+                "qw" => self.orientation[3] = *v,
                 _ => return false,
             },
             TeleopEvent::EStop(_) | TeleopEvent::Engage(_) | TeleopEvent::ToggleEngage | TeleopEvent::Quit => {}
@@ -81,12 +102,16 @@ impl ArmTeleop {
 
     /// The target after integrating stick rates over `dt`; None until seeded with a measured pose.
     pub fn target(&mut self, dt: f32) -> Option<ArmAction> {
-        let start = self.start?;
+        self.start?;
         for i in 0..3 {
             self.position[i] += self.rates[i] * dt;
         }
         self.yaw += self.rates[3] * dt;
-        let pose = Pose { position: self.position, orientation: start.orientation }.rotated_about_z(self.yaw);
+        let norm = self.orientation.iter().map(|q| q * q).sum::<f32>().sqrt();
+        if norm > 0.5 {
+            self.valid_orientation = self.orientation.map(|q| q / norm);
+        }
+        let pose = Pose { position: self.position, orientation: self.valid_orientation }.rotated_about_z(self.yaw);
         Some(ArmAction { pose, gripper: self.gripper })
     }
 }
@@ -123,5 +148,24 @@ mod tests {
         assert!((start.angle_to(&a.pose) - 0.05).abs() < 1e-4);
         assert_eq!(a.gripper, 0.0);
         assert!(!t.apply(&TeleopEvent::Set("vx".into(), 1.0)));
+    }
+
+    #[test]
+    fn an_absolute_orientation_replaces_the_start_and_a_degenerate_one_is_ignored() {
+        let mut t = ArmTeleop::new([0.0, 0.08]);
+        let start = Pose { position: [0.3, 0.0, 0.2], orientation: [0.0, 0.0, 0.0, 1.0] };
+        t.seed(ArmAction { pose: start, gripper: 0.08 });
+        // 90 degrees about y, given unnormalised (a device's quaternion drifts off unit length).
+        let h = std::f32::consts::FRAC_1_SQRT_2 * 2.0;
+        for (name, v) in [("qx", 0.0), ("qy", h), ("qz", 0.0), ("qw", h)] {
+            assert!(t.apply(&TeleopEvent::Set(name.into(), v)));
+        }
+        let a = t.target(0.01).unwrap();
+        let expected = [0.0, std::f32::consts::FRAC_1_SQRT_2, 0.0, std::f32::consts::FRAC_1_SQRT_2];
+        assert!(a.pose.orientation.iter().zip(expected).all(|(q, e)| (q - e).abs() < 1e-5), "{:?}", a.pose);
+        for name in ["qx", "qy", "qz", "qw"] {
+            t.apply(&TeleopEvent::Set(name.into(), 0.0));
+        }
+        assert_eq!(t.target(0.01).unwrap().pose.orientation, a.pose.orientation, "a zero quaternion keeps the last");
     }
 }

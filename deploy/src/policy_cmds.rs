@@ -11,7 +11,8 @@ use falcon_agent::Side as AgentSide;
 use falcon_agent_arm::ArmSide;
 use falcon_agent_base::BaseSide;
 use falcon_common::config::FalconConfig;
-use falcon_eval::{run_episode, SideBy, StageTable};
+use falcon_eval::operator::OperatedSide;
+use falcon_eval::{run_episode, SideBy, StageTable, TakeoverPlan};
 use falcon_policy::dataset::{DatasetConfig, Side};
 use falcon_policy::model::PolicyConfig;
 use falcon_policy::train::{train, TrainConfig, TrainJob};
@@ -128,12 +129,18 @@ pub struct EvalPolicyArgs {
     /// First seed (episode i uses seed + i). Expert demonstrations use seeds from 0: evaluate on others.
     #[arg(long, default_value_t = 1000)]
     pub seed: u64,
-    /// Base policy checkpoint, or `expert`.
+    /// Base policy checkpoint, `expert`, or `operator:PROFILE`: a simulated operator (skilled, novice,
+    /// distracted, shaky, hesitant) drives the base through its teleop interface, as under `--control teleop`.
     #[arg(long)]
     pub base: String,
-    /// Arm policy checkpoint, or `expert`.
+    /// Arm policy checkpoint, `expert`, or `operator:PROFILE` (as for --base).
     #[arg(long)]
     pub arm: String,
+    /// A simulated operator takes a policy-driven side over and hands it back, through the side's take-over
+    /// path (as a person at `falcon teleop` does): `SIDE:PROFILE` for the whole episode or
+    /// `SIDE:PROFILE@START-END[,START-END]` in seconds of the episode, e.g. `base:novice@3-8`. Repeatable.
+    #[arg(long = "take-over")]
+    pub take_over: Vec<String>,
     /// Camera side; default: the checkpoints' image side.
     #[arg(long)]
     pub image_size: Option<u32>,
@@ -160,10 +167,14 @@ pub fn eval_policy(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Resu
     let table = evaluate(args, config)?;
     print!("{table}");
     if args.markdown {
-        let label = |who: &str| if who == "expert" { "expert" } else { "policy" };
+        let label = |who: &str| match who.strip_prefix("operator:") {
+            Some(profile) => format!("operator ({profile})"),
+            None if who == "expert" => "expert".to_string(),
+            None => "policy".to_string(),
+        };
         let z = if args.coordinator.is_some() { "z_t" } else { "no z_t" };
         println!("{}", table.markdown_header());
-        println!("{}", table.markdown_row(&args.task.to_uppercase(), label(&args.base), label(&args.arm), z));
+        println!("{}", table.markdown_row(&args.task.to_uppercase(), &label(&args.base), &label(&args.arm), z));
     }
     Ok(())
 }
@@ -174,8 +185,9 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
     task.region(&args.region)?;
     // Loaded once here so a bad checkpoint is refused before any episode; each episode loads its own copy (the
     // runtime moves a policy onto its worker thread), so every episode starts from the same sampler state.
-    side_by::<BaseSide>(&args.base)?;
-    side_by::<ArmSide>(&args.arm)?;
+    let take_over = TakeOvers::parse(&args.take_over)?;
+    side_by::<BaseSide>(&args.base, take_over.base.as_ref())?;
+    side_by::<ArmSide>(&args.arm, take_over.arm.as_ref())?;
     let coordinator =
         |task: &falcon_tasks::Task| -> anyhow::Result<Option<Box<dyn falcon_coordinator::LatentEncoder>>> {
             args.coordinator
@@ -188,7 +200,11 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
         Some(s) => s,
         None => checkpoint_image_side(&args.base).or_else(|| checkpoint_image_side(&args.arm)).unwrap_or(96),
     };
-    let title = format!("{} from {} (base: {}, arm: {})", task.id, args.region, args.base, args.arm);
+    let mut title = format!("{} from {} (base: {}, arm: {}", task.id, args.region, args.base, args.arm);
+    for plan in &args.take_over {
+        title.push_str(&format!(", take-over {plan}"));
+    }
+    title.push(')');
     let mut table = StageTable::new(title, task.stages().iter().map(|s| s.name().to_string()).collect());
     let bar = falcon_sim::collect::progress_bar(args.episodes, &format!("eval {} {}", task.id, args.region));
     let started = Instant::now();
@@ -200,10 +216,22 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
         std::sync::Mutex::new(vec![None; args.episodes as usize]);
     let successes = std::sync::atomic::AtomicU64::new(0);
     let traces: std::sync::Mutex<Vec<Vec<String>>> = std::sync::Mutex::new(vec![Vec::new(); args.episodes as usize]);
+    // Handovers, and base and arm driver ticks with an operator holding the side, over all episodes.
+    let operated = std::sync::Mutex::new((0u64, 0u64, 0u64));
     let episode = |i: u64| -> anyhow::Result<EpisodeReport> {
         let spec = EpisodeSpec { task: task.clone(), region: args.region.clone(), seed: args.seed + i };
-        let run =
-            run_episode(&spec, config, image_size, side_by(&args.base)?, side_by(&args.arm)?, coordinator(&task)?)?;
+        let (base, arm) = (side_by(&args.base, take_over.base.as_ref())?, side_by(&args.arm, take_over.arm.as_ref())?);
+        let run = run_episode(&spec, config, image_size, base, arm, coordinator(&task)?)?;
+        for h in &run.handovers {
+            tracing::info!(seed = spec.seed, time_s = h.time_s, side = h.side, to = h.to.name(), reason = h.reason,
+                "handover");
+        }
+        {
+            let mut totals = operated.lock().expect("operated lock");
+            totals.0 += run.handovers.len() as u64;
+            totals.1 += run.operated_ticks.base;
+            totals.2 += run.operated_ticks.arm;
+        }
         if i == 0 {
             if let Some(path) = &args.phase_plot {
                 let names: Vec<String> = task.phases.iter().map(|p| p.name.clone()).collect();
@@ -259,22 +287,68 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
         std::fs::write(path, csv).with_context(|| format!("writing the trajectory trace {}", path.display()))?;
         tracing::info!(path = %path.display(), "trajectories written");
     }
+    let (handovers, base_ticks, arm_ticks) = operated.into_inner().expect("operated lock");
+    if handovers > 0 || base_ticks > 0 || arm_ticks > 0 {
+        let seconds = |ticks: u64, hz: f64| ticks as f64 / hz;
+        table.note(format!(
+            "operators: {handovers} handovers; the base operated for {:.1} s, the arm for {:.1} s in all",
+            seconds(base_ticks, BaseSide::driver_hz(config)),
+            seconds(arm_ticks, ArmSide::driver_hz(config)),
+        ));
+    }
     tracing::info!(wall_s = started.elapsed().as_secs_f64(), "evaluation done");
     Ok(table)
 }
 
-/// `expert`, or the side's diffusion policy loaded from the checkpoint at `path`.
-fn side_by<S: AgentSide>(path: &str) -> anyhow::Result<SideBy<S>> {
+/// The `--take-over` plans, at most one per side.
+#[derive(Default)]
+struct TakeOvers {
+    base: Option<TakeoverPlan>,
+    arm: Option<TakeoverPlan>,
+}
+
+impl TakeOvers {
+    fn parse(specs: &[String]) -> anyhow::Result<Self> {
+        let mut plans = TakeOvers::default();
+        for spec in specs {
+            let (side, plan) = spec
+                .split_once(':')
+                .ok_or_else(|| anyhow::anyhow!("--take-over `{spec}` is not SIDE:PROFILE[@START-END,...]"))?;
+            let slot = match side {
+                "base" => &mut plans.base,
+                "arm" => &mut plans.arm,
+                _ => anyhow::bail!("--take-over `{spec}`: the side is `base` or `arm`, not `{side}`"),
+            };
+            anyhow::ensure!(slot.is_none(), "--take-over names the {side} side twice");
+            *slot = Some(TakeoverPlan::parse(plan).with_context(|| format!("--take-over `{spec}`"))?);
+        }
+        Ok(plans)
+    }
+}
+
+/// `expert`, `operator:PROFILE`, or the side's diffusion policy loaded from the checkpoint at `path`, which
+/// the take-over plan's operator takes over if there is one.
+fn side_by<S: AgentSide + OperatedSide>(path: &str, take_over: Option<&TakeoverPlan>) -> anyhow::Result<SideBy<S>> {
+    let replaced = path == "expert" || path.starts_with("operator:");
+    if let (true, Some(_)) = (replaced, take_over) {
+        anyhow::bail!("--take-over {}: the side must be driven by a policy to be taken over, not `{path}`", S::NAME);
+    }
     if path == "expert" {
         return Ok(SideBy::Expert);
     }
+    if let Some(profile) = path.strip_prefix("operator:") {
+        return Ok(SideBy::Operator(falcon_sim::experts::OperatorProfile::parse(profile)?));
+    }
     let policy: SidePolicy<S> = Box::new(DiffusionPolicy::<S>::load(Path::new(path))?);
-    Ok(SideBy::Policy(policy))
+    Ok(match take_over {
+        Some(plan) => SideBy::TakenOver(policy, plan.clone()),
+        None => SideBy::Policy(policy),
+    })
 }
 
 /// The image side a checkpoint was trained on (`None` for `expert` or an unreadable checkpoint).
 pub fn checkpoint_image_side(path: &str) -> Option<u32> {
-    if path == "expert" {
+    if path == "expert" || path.starts_with("operator:") {
         return None;
     }
     let text = std::fs::read_to_string(Path::new(path).join(falcon_policy::checkpoint::META_FILE)).ok()?;

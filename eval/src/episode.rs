@@ -9,7 +9,8 @@ use falcon_agent_arm::ArmSide;
 use falcon_agent_base::BaseSide;
 use falcon_common::config::FalconConfig;
 use falcon_common::msg::{
-    ArmJointCommand, ArmState, ArmTarget, BaseCommand, BaseState, Camera, CameraFrame, CommandSource, Latent,
+    ArmJointCommand, ArmState, ArmTarget, BaseCommand, BaseState, Camera, CameraFrame, CommandSource, ControlHolder,
+    Latent,
 };
 use falcon_common::safety::SafetyState;
 use falcon_common::WireMessage;
@@ -20,7 +21,10 @@ use falcon_sim::collect::RigRenderer;
 use falcon_sim::episode::{report, EpisodeReport};
 use falcon_sim::experts::{ArmExpert, BaseExpert};
 use falcon_sim::sim::{EpisodeSpec, SimWorld, DT};
+use falcon_sim::experts::OperatorProfile;
 use sha2::{Digest, Sha256};
+
+use crate::operator::{OperatedSide, SimulatedOperator, TakeoverPlan, OPERATOR_EVERY};
 
 /// Who drives a side.
 pub enum SideBy<S: Side> {
@@ -28,6 +32,21 @@ pub enum SideBy<S: Side> {
     Expert,
     /// A policy, run by the agent runtime exactly as the agent program runs it.
     Policy(SidePolicy<S>),
+    /// A simulated operator for the whole episode, in place of the side's program: the side runs under
+    /// `--control teleop` and the operator's events go through its teleop mapping.
+    Operator(OperatorProfile),
+    /// A policy that a simulated operator takes over and hands back by the plan, through the side's take-over
+    /// arbiter, as a person at `falcon teleop` does.
+    TakenOver(SidePolicy<S>, TakeoverPlan),
+}
+
+/// One change of hands on a side during an episode (the side's `EpisodeControl::Handover`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct HandoverSample {
+    pub time_s: f32,
+    pub side: &'static str,
+    pub to: ControlHolder,
+    pub reason: &'static str,
 }
 
 /// An episode's result and a digest of every command each side sent, per stream and in order: two runs that
@@ -40,6 +59,17 @@ pub struct EpisodeRun {
     pub phases: Vec<PhaseSample>,
     /// Where the robot was, at the policy rate (10 Hz of simulated time).
     pub trajectory: Vec<TrajectorySample>,
+    /// Every take-over and hand-back, in order (empty without a taking-over operator).
+    pub handovers: Vec<HandoverSample>,
+    /// Driver ticks of each side with the operator holding it (base at its driver rate, arm at its own).
+    pub operated_ticks: OperatedTicks,
+}
+
+/// How many driver ticks each side spent with an operator driving it (taken over, or under `--control teleop`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct OperatedTicks {
+    pub base: u64,
+    pub arm: u64,
 }
 
 /// The robot in the world frame at simulated time `time_s`: what a top-down trajectory plot and a failure
@@ -259,21 +289,63 @@ impl CoordinatorPilot {
     }
 }
 
-/// One side in the loop: the runtime's control for a policy, or the expert through the side's driver.
+/// One side in the loop: the runtime's control for a policy (perhaps with an operator who takes it over) or
+/// for a teleoperated side, or the expert through the side's driver.
 enum Pilot<S: Side> {
     Expert(S::Driver),
-    Policy(SideControl<S>),
+    Policy(SideControl<S>, Option<SimulatedOperator>),
+    Operator(SideControl<S>, SimulatedOperator),
 }
 
-impl<S: Side> Pilot<S> {
-    fn new(config: &FalconConfig, by: SideBy<S>) -> anyhow::Result<Self> {
+impl<S: OperatedSide> Pilot<S> {
+    fn new(config: &FalconConfig, by: SideBy<S>, seed: u64) -> anyhow::Result<Self> {
+        // Simulated time stands still while the policy thinks: chunks land in the tick that asked.
+        let policy = |p| SideControl::new(config, Control::Policy(p), Inference::InTick);
         Ok(match by {
             SideBy::Expert => Pilot::Expert(S::driver(config)?),
-            // Simulated time stands still while the policy thinks: chunks land in the tick that asked.
-            SideBy::Policy(policy) => {
-                Pilot::Policy(SideControl::new(config, Control::Policy(policy), Inference::InTick)?)
-            }
+            SideBy::Policy(p) => Pilot::Policy(policy(p)?, None),
+            SideBy::TakenOver(p, plan) => Pilot::Policy(policy(p)?, Some(SimulatedOperator::taking_over::<S>(plan, seed))),
+            SideBy::Operator(profile) => Pilot::Operator(
+                SideControl::new(config, Control::Teleop, Inference::InTick)?,
+                SimulatedOperator::replacing::<S>(profile, seed),
+            ),
         })
+    }
+
+    /// One driver tick of a runtime-driven side: the operator's message or events on operator ticks, then the
+    /// side's own tick. Returns the command and the switch the arbiter made, if any.
+    fn tick(
+        &mut self,
+        world: &SimWorld,
+        now: u64,
+        perception: &Perception<S::State>,
+    ) -> (Option<S::Command>, Option<falcon_agent::takeover::Switch>) {
+        let operator_tick = world.steps.is_multiple_of(OPERATOR_EVERY);
+        match self {
+            Pilot::Expert(_) => unreachable!("the expert is driven by the loop"),
+            Pilot::Policy(side, operator) => {
+                let switch = match operator.as_mut().filter(|_| operator_tick) {
+                    Some(op) => {
+                        let input = op.input(world, now);
+                        side.offer_operator(now, true, vec![Received { value: input, received_ns: now }])
+                    }
+                    None => None,
+                };
+                (side.tick(now, perception, &[]).command, switch)
+            }
+            Pilot::Operator(side, op) => {
+                let events = if operator_tick { op.events(world) } else { Vec::new() };
+                (side.tick(now, perception, &events).command, None)
+            }
+        }
+    }
+
+    fn operated(&self) -> bool {
+        match self {
+            Pilot::Expert(_) => false,
+            Pilot::Policy(side, _) => side.holder() == ControlHolder::Operator,
+            Pilot::Operator(..) => true,
+        }
     }
 }
 
@@ -327,8 +399,10 @@ pub fn run_episode_from(
     let mut rig = RigRenderer::new(image_size);
     let mut inbox = Inbox::default();
     let (mut base_expert, mut arm_expert) = (BaseExpert::new(), ArmExpert::new());
-    let mut base = Pilot::new(config, base)?;
-    let mut arm = Pilot::new(config, arm)?;
+    let mut base = Pilot::new(config, base, spec.seed)?;
+    let mut arm = Pilot::new(config, arm, spec.seed)?;
+    let mut handovers = Vec::new();
+    let mut operated = OperatedTicks::default();
     let mut digests = CommandDigests::default();
     let mut a_quad = [0.0, 0.0, 0.0, 0.0, config.limits.base.nominal_height];
     // The sides' clock before the first tick reads 0, as a lockstep controller's does (later episodes: the
@@ -363,7 +437,14 @@ pub fn run_episode_from(
                     driver.set_goal(base_expert.act(&world), CommandSource::Policy);
                     driver.step(SafetyState::Running, DT * base_every as f32, now)
                 }
-                Pilot::Policy(side) => side.tick(now, &inbox.perception(&BaseSide::CAMERAS, &inbox.base), &[]).command,
+                pilot => {
+                    let (command, switch) = pilot.tick(&world, now, &inbox.perception(&BaseSide::CAMERAS, &inbox.base));
+                    if let Some(s) = switch {
+                        handovers.push(HandoverSample { time_s: world.time_s, side: "base", to: s.to, reason: s.reason });
+                    }
+                    operated.base += u64::from(pilot.operated());
+                    command
+                }
             };
             if let Some(cmd) = command {
                 digests.base.add(&cmd)?;
@@ -383,7 +464,14 @@ pub fn run_episode_from(
                     }
                     driver.step(SafetyState::Running, DT * arm_every as f32, now)
                 }
-                Pilot::Policy(side) => side.tick(now, &inbox.perception(&ArmSide::CAMERAS, &inbox.arm), &[]).command,
+                pilot => {
+                    let (command, switch) = pilot.tick(&world, now, &inbox.perception(&ArmSide::CAMERAS, &inbox.arm));
+                    if let Some(s) = switch {
+                        handovers.push(HandoverSample { time_s: world.time_s, side: "arm", to: s.to, reason: s.reason });
+                    }
+                    operated.arm += u64::from(pilot.operated());
+                    command
+                }
             };
             if let Some((target, joints)) = command {
                 digests.arm_target.add(&target)?;
@@ -395,8 +483,15 @@ pub fn run_episode_from(
     }
     let ik_failures = match &arm {
         Pilot::Expert(driver) => driver.ik_failures(),
-        Pilot::Policy(side) => side.driver().ik_failures(),
+        Pilot::Policy(side, _) | Pilot::Operator(side, _) => side.driver().ik_failures(),
     };
     trajectory.push(TrajectorySample::of(&world));
-    Ok(EpisodeRun { report: report(&world, ik_failures), commands: digests, phases: rho_trace, trajectory })
+    Ok(EpisodeRun {
+        report: report(&world, ik_failures),
+        commands: digests,
+        phases: rho_trace,
+        trajectory,
+        handovers,
+        operated_ticks: operated,
+    })
 }

@@ -3,11 +3,13 @@
 //! (simulated time waits for inference), and episodes are scored stage by stage. The paper-reproduction experiments build on [`run_episode`] and [`StageTable`].
 
 pub mod episode;
+pub mod operator;
 pub mod phase_plot;
 pub mod table;
 
 pub use episode::{
-    run_episode, run_episode_from, CommandDigests, EpisodeRun, NumberedCommand, PhaseSample, SideBy, StreamDigest,
-    TrajectorySample,
+    run_episode, run_episode_from, CommandDigests, EpisodeRun, HandoverSample, NumberedCommand, OperatedTicks,
+    PhaseSample, SideBy, StreamDigest, TrajectorySample,
 };
+pub use operator::{SimulatedOperator, TakeoverPlan};
 pub use table::StageTable;

@@ -11,11 +11,17 @@ pub struct StageTable {
     pub title: String,
     pub stages: Vec<String>,
     pub reports: Vec<EpisodeReport>,
+    /// Lines printed below the table (what else the run measured, e.g. operators' handovers).
+    pub notes: Vec<String>,
 }
 
 impl StageTable {
     pub fn new(title: impl Into<String>, stages: Vec<String>) -> Self {
-        Self { title: title.into(), stages, reports: Vec::new() }
+        Self { title: title.into(), stages, reports: Vec::new(), notes: Vec::new() }
+    }
+
+    pub fn note(&mut self, line: String) {
+        self.notes.push(line);
     }
 
     pub fn push(&mut self, report: EpisodeReport) {
@@ -84,6 +90,9 @@ impl fmt::Display for StageTable {
         }
         for (reason, count) in reasons {
             writeln!(f, "  failed {count}x: {reason}")?;
+        }
+        for line in &self.notes {
+            writeln!(f, "  {line}")?;
         }
         Ok(())
     }

@@ -49,10 +49,12 @@ enum Command {
         region: String,
         #[arg(long, default_value_t = 10)]
         episodes: u64,
-        /// A simulated human drives the base side (mixed autonomy): skilled, novice or distracted.
+        /// A simulated human drives the base side beside the arm expert: skilled, novice, distracted, shaky or
+        /// hesitant (applied to the expert's command directly; `falcon eval-policy --base operator:PROFILE` drives
+        /// it through the side's teleop interface beside a policy).
         #[arg(long)]
         tele_base: Option<String>,
-        /// A simulated human drives the arm side: skilled, novice or distracted.
+        /// A simulated human drives the arm side: a profile as for --tele-base.
         #[arg(long)]
         tele_arm: Option<String>,
     },
@@ -147,11 +149,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             let def = TaskDef::load(&task)?;
             let profile = |name: &Option<String>| -> anyhow::Result<Option<OperatorProfile>> {
                 name.as_ref()
-                    .map(|n| {
-                        OperatorProfile::named(n).ok_or_else(|| {
-                            anyhow::anyhow!("unknown operator profile `{n}` (skilled, novice, distracted)")
-                        })
-                    })
+                    .map(|n| OperatorProfile::parse(n))
                     .transpose()
             };
             let operators = Operators { base: profile(&tele_base)?, arm: profile(&tele_arm)?, ..Operators::default() };

@@ -30,13 +30,32 @@ impl OperatorProfile {
     pub const DISTRACTED: OperatorProfile =
         OperatorProfile { reaction_latency_s: 0.5, noise: 0.05, hesitation_rate: 0.15, hesitation_s: 1.5 };
 
+    /// Shaky hands: quick, no pauses, but three times the novice's tremor.
+    pub const SHAKY: OperatorProfile =
+        OperatorProfile { reaction_latency_s: 0.2, noise: 0.3, hesitation_rate: 0.0, hesitation_s: 0.0 };
+    /// Hesitant: steady hands that stop often and briefly to look.
+    pub const HESITANT: OperatorProfile =
+        OperatorProfile { reaction_latency_s: 0.25, noise: 0.03, hesitation_rate: 0.3, hesitation_s: 0.6 };
+
+    /// Every named profile, in a fixed order (the human-in-the-loop experiments run each).
+    pub const NAMES: [&'static str; 5] = ["skilled", "novice", "distracted", "shaky", "hesitant"];
+
     pub fn named(name: &str) -> Option<OperatorProfile> {
         match name {
             "skilled" => Some(Self::SKILLED),
             "novice" => Some(Self::NOVICE),
             "distracted" => Some(Self::DISTRACTED),
+            "shaky" => Some(Self::SHAKY),
+            "hesitant" => Some(Self::HESITANT),
             _ => None,
         }
+    }
+
+    /// [`named`](Self::named), or an error listing the names.
+    pub fn parse(name: &str) -> anyhow::Result<OperatorProfile> {
+        Self::named(name).ok_or_else(|| {
+            anyhow::anyhow!("unknown operator profile `{name}` (one of {})", Self::NAMES.join(", "))
+        })
     }
 }
 
@@ -112,5 +131,7 @@ mod tests {
         let outs: Vec<f32> = (0..500).filter_map(|i| op.filter(i as f32 * 0.02, [1.0], 0.02)).map(|c| c[0]).collect();
         assert!(outs.iter().all(|v| (v - 1.0).abs() <= 0.03 * 1.05 + 1e-6));
         assert!(OperatorProfile::named("novice").is_some() && OperatorProfile::named("x").is_none());
+        assert!(OperatorProfile::NAMES.iter().all(|n| OperatorProfile::named(n).is_some()));
+        assert!(OperatorProfile::parse("x").unwrap_err().to_string().contains("hesitant"));
     }
 }
