@@ -83,6 +83,9 @@ pub enum Command {
     EvalPolicy(crate::policy_cmds::EvalPolicyArgs),
     /// Re-store trained policy checkpoints' weights as f16 (for shipping) and print how far the actions move.
     StoreF16(crate::store_f16::StoreF16Args),
+    /// Set how many actions of each sampled chunk policy checkpoints execute before sampling again (their
+    /// `n_action_steps`; training never reads it).
+    SetActionSteps(crate::action_steps::SetActionStepsArgs),
     /// Pretrain the embedded CLIP (models/clip) on simulator scenes and their state captions.
     PretrainClip(crate::clip_cmds::PretrainClipArgs),
     /// Zero-shot phase accuracy of a CLIP folder on held-out simulator episodes, per task.
@@ -150,6 +153,7 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
         Command::CheckLatents(a) => crate::check_latents::run(&a),
         Command::EvalPolicy(a) => crate::policy_cmds::eval_policy(&a, &config),
         Command::StoreF16(a) => crate::store_f16::run(&a),
+        Command::SetActionSteps(a) => crate::action_steps::set_action_steps(&a),
         Command::PretrainClip(a) => crate::clip_cmds::pretrain_clip(&a),
         Command::ClipPhaseAccuracy(a) => crate::clip_cmds::clip_phase_accuracy(&a),
         Command::Bench(Bench::Latency(a)) => crate::bench_latency::run(&a),

@@ -1,5 +1,6 @@
 //! The `falcon` command: operator and deployment tools around the three programs.
 
+pub mod action_steps;
 pub mod bench_coordinator;
 pub mod bench_kernels;
 pub mod bench_latency;

@@ -223,8 +223,14 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
         let (base, arm) = (side_by(&args.base, take_over.base.as_ref())?, side_by(&args.arm, take_over.arm.as_ref())?);
         let run = run_episode(&spec, config, image_size, base, arm, coordinator(&task)?)?;
         for h in &run.handovers {
-            tracing::info!(seed = spec.seed, time_s = h.time_s, side = h.side, to = h.to.name(), reason = h.reason,
-                "handover");
+            tracing::info!(
+                seed = spec.seed,
+                time_s = h.time_s,
+                side = h.side,
+                to = h.to.name(),
+                reason = h.reason,
+                "handover"
+            );
         }
         {
             let mut totals = operated.lock().expect("operated lock");

@@ -19,9 +19,9 @@ use falcon_robot::ArmAction;
 use falcon_sim::bridge::{due, CLOCK_START_NS, DT_NS, STATE_HZ};
 use falcon_sim::collect::RigRenderer;
 use falcon_sim::episode::{report, EpisodeReport};
+use falcon_sim::experts::OperatorProfile;
 use falcon_sim::experts::{ArmExpert, BaseExpert};
 use falcon_sim::sim::{EpisodeSpec, SimWorld, DT};
-use falcon_sim::experts::OperatorProfile;
 use sha2::{Digest, Sha256};
 
 use crate::operator::{OperatedSide, SimulatedOperator, TakeoverPlan, OPERATOR_EVERY};
@@ -304,7 +304,9 @@ impl<S: OperatedSide> Pilot<S> {
         Ok(match by {
             SideBy::Expert => Pilot::Expert(S::driver(config)?),
             SideBy::Policy(p) => Pilot::Policy(policy(p)?, None),
-            SideBy::TakenOver(p, plan) => Pilot::Policy(policy(p)?, Some(SimulatedOperator::taking_over::<S>(plan, seed))),
+            SideBy::TakenOver(p, plan) => {
+                Pilot::Policy(policy(p)?, Some(SimulatedOperator::taking_over::<S>(plan, seed)))
+            }
             SideBy::Operator(profile) => Pilot::Operator(
                 SideControl::new(config, Control::Teleop, Inference::InTick)?,
                 SimulatedOperator::replacing::<S>(profile, seed),
@@ -440,7 +442,12 @@ pub fn run_episode_from(
                 pilot => {
                     let (command, switch) = pilot.tick(&world, now, &inbox.perception(&BaseSide::CAMERAS, &inbox.base));
                     if let Some(s) = switch {
-                        handovers.push(HandoverSample { time_s: world.time_s, side: "base", to: s.to, reason: s.reason });
+                        handovers.push(HandoverSample {
+                            time_s: world.time_s,
+                            side: "base",
+                            to: s.to,
+                            reason: s.reason,
+                        });
                     }
                     operated.base += u64::from(pilot.operated());
                     command
@@ -467,7 +474,12 @@ pub fn run_episode_from(
                 pilot => {
                     let (command, switch) = pilot.tick(&world, now, &inbox.perception(&ArmSide::CAMERAS, &inbox.arm));
                     if let Some(s) = switch {
-                        handovers.push(HandoverSample { time_s: world.time_s, side: "arm", to: s.to, reason: s.reason });
+                        handovers.push(HandoverSample {
+                            time_s: world.time_s,
+                            side: "arm",
+                            to: s.to,
+                            reason: s.reason,
+                        });
                     }
                     operated.arm += u64::from(pilot.operated());
                     command

@@ -60,7 +60,10 @@ fn an_operator_takes_a_standing_policy_base_over_drives_it_and_hands_it_back() {
     assert_eq!(run.handovers.len(), 3, "{switches:?}");
     assert!(run.handovers.iter().all(|h| h.side == "base"));
     let [take, release, back] = [&run.handovers[0], &run.handovers[1], &run.handovers[2]];
-    assert_eq!((take.to, release.to, back.to), (ControlHolder::Operator, ControlHolder::HandingBack, ControlHolder::Policy));
+    assert_eq!(
+        (take.to, release.to, back.to),
+        (ControlHolder::Operator, ControlHolder::HandingBack, ControlHolder::Policy)
+    );
     assert!((take.time_s - 1.0).abs() < 0.05, "taken over at {} s, engaged from 1 s", take.time_s);
     assert!((release.time_s - 4.0).abs() < 0.05, "released at {} s, engaged until 4 s", release.time_s);
     let hold = config.safety.handback_hold_ms as f32 / 1000.0;
@@ -81,8 +84,8 @@ fn an_operator_takes_a_standing_policy_base_over_drives_it_and_hands_it_back() {
 fn operators_in_place_of_a_side_complete_its_stages_through_its_teleop_interface() {
     let config = FalconConfig::default();
     let profile = OperatorProfile::SKILLED;
-    let tele_base = run_episode(&spec("t2", 3, None), &config, 32, SideBy::Operator(profile), SideBy::Expert, None)
-        .unwrap();
+    let tele_base =
+        run_episode(&spec("t2", 3, None), &config, 32, SideBy::Operator(profile), SideBy::Expert, None).unwrap();
     let r = &tele_base.report;
     assert!(r.succeeded("Navigation"), "tele-base: {r:?}");
     assert!(tele_base.operated_ticks.base > 0 && tele_base.handovers.is_empty());

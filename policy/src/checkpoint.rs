@@ -248,6 +248,21 @@ impl Checkpoint {
     }
 }
 
+impl Checkpoint {
+    /// Sets how many actions of each sampled chunk the runtime executes before sampling again
+    /// (`policy.n_action_steps`, at least 1 and at most pred_horizon - obs_horizon + 1) in the checkpoint in `dir`. Training never
+    /// reads it (the model predicts the whole horizon), so it can be tuned by evaluation after training.
+    /// Returns the new checkpoint hash.
+    pub fn set_action_steps(dir: &Path, n_action_steps: usize) -> anyhow::Result<String> {
+        let mut meta = Checkpoint::load(dir, &Device::Cpu)?.meta;
+        meta.policy.n_action_steps = n_action_steps;
+        meta.validate()?;
+        let json = serde_json::to_vec_pretty(&meta)?;
+        write_atomic(&dir.join(META_FILE), &json)?;
+        Ok(sha256_hex(&json))
+    }
+}
+
 pub fn sha256_hex(bytes: &[u8]) -> String {
     hex::encode(Sha256::digest(bytes))
 }

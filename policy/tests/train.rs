@@ -205,3 +205,23 @@ fn weights_restored_as_f16_halve_the_file_and_keep_the_actions() {
     Checkpoint::restore_weights_as(&dir, WeightDtype::F32).unwrap();
     assert!(Checkpoint::load(&dir, &dev).is_ok());
 }
+
+#[test]
+fn the_execution_horizon_is_set_after_training_and_bounded_by_the_horizons() {
+    let dir = temp_dir("action-steps");
+    train(&job(Side::Arm, &dir, 10)).unwrap();
+    let dev = candle_core::Device::Cpu;
+    let before = Checkpoint::load(&dir, &dev).unwrap();
+    let hash = Checkpoint::set_action_steps(&dir, 2).unwrap();
+    let after = Checkpoint::load(&dir, &dev).unwrap();
+    assert_eq!((after.meta.policy.n_action_steps, after.hash.as_str()), (2, hash.as_str()));
+    assert_ne!(after.hash, before.hash, "the execution horizon is part of the hash");
+    assert_eq!(after.meta.weights_sha256, before.meta.weights_sha256, "the weights are untouched");
+    let cfg = &after.meta.policy;
+    let too_many = cfg.pred_horizon - cfg.obs_horizon + 2;
+    for bad in [0, too_many] {
+        let err = format!("{:#}", Checkpoint::set_action_steps(&dir, bad).unwrap_err());
+        assert!(err.contains("n_action_steps"), "{bad}: {err}");
+    }
+    assert_eq!(Checkpoint::load(&dir, &dev).unwrap().hash, hash, "a refused value leaves the checkpoint as it was");
+}

@@ -148,9 +148,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         Command::Experts { task, region, episodes, tele_base, tele_arm } => {
             let def = TaskDef::load(&task)?;
             let profile = |name: &Option<String>| -> anyhow::Result<Option<OperatorProfile>> {
-                name.as_ref()
-                    .map(|n| OperatorProfile::parse(n))
-                    .transpose()
+                name.as_ref().map(|n| OperatorProfile::parse(n)).transpose()
             };
             let operators = Operators { base: profile(&tele_base)?, arm: profile(&tele_arm)?, ..Operators::default() };
             let mut successes = 0;

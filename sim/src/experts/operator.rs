@@ -53,9 +53,8 @@ impl OperatorProfile {
 
     /// [`named`](Self::named), or an error listing the names.
     pub fn parse(name: &str) -> anyhow::Result<OperatorProfile> {
-        Self::named(name).ok_or_else(|| {
-            anyhow::anyhow!("unknown operator profile `{name}` (one of {})", Self::NAMES.join(", "))
-        })
+        Self::named(name)
+            .ok_or_else(|| anyhow::anyhow!("unknown operator profile `{name}` (one of {})", Self::NAMES.join(", ")))
     }
 }
 
