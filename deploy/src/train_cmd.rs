@@ -18,6 +18,12 @@ pub struct TrainArgs {
     /// Episode files or directories of them (`falcon collect`, `falcon record`): both sides on one time base.
     #[arg(long, required_unless_present = "replot", num_args = 1..)]
     pub data: Vec<PathBuf>,
+    /// Episode files or directories that train the arm (and the coordinator's adapter and contrastive loss)
+    /// but not the base's diffusion loss: e.g. demonstrations parked across the Navigation box
+    /// (`falcon collect --park-spread`), which teach the arm to reach from any stop and would teach the base to
+    /// stop anywhere.
+    #[arg(long, num_args = 1..)]
+    pub arm_only_data: Vec<PathBuf>,
     /// Output directory: gets coordinator/, arm/, base/, loss.csv, loss.png, train_state/.
     #[arg(long)]
     pub out: PathBuf,
@@ -86,6 +92,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let job = JointJob {
         task,
         data: args.data.clone(),
+        arm_only_data: args.arm_only_data.clone(),
         out: args.out.clone(),
         clip: args.clip.clone(),
         train: TrainConfig {

@@ -45,6 +45,7 @@ fn tiny_checkpoints(task: &falcon_tasks::Task, data: &Path, clip: &Path, out: &P
     let job = falcon_train::JointJob {
         task: task.clone(),
         data: vec![data.to_path_buf()],
+        arm_only_data: Vec::new(),
         out: out.to_path_buf(),
         clip: clip.to_path_buf(),
         train: TrainConfig {

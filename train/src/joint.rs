@@ -40,6 +40,8 @@ use crate::joint_data::JointData;
 pub struct JointJob {
     pub task: Task,
     pub data: Vec<PathBuf>,
+    /// Datasets that train the arm (and the adapter and contrastive loss) but not the base's diffusion loss.
+    pub arm_only_data: Vec<PathBuf>,
     /// Gets `coordinator/`, `arm/`, `base/`, `loss.csv`, `loss.png`, `train_state/`.
     pub out: PathBuf,
     /// The frozen CLIP folder.
@@ -156,7 +158,11 @@ fn losses(
     arm_batch.obs.latent = Some(z.clone());
     base_batch.obs.latent = Some(z.clone());
     let arm_loss = arm.compute_loss(&arm_batch, rng)?;
-    let base_loss = base.compute_loss(&base_batch, rng)?;
+    let base_loss = if data.all_train_base() {
+        base.compute_loss(&base_batch, rng)?
+    } else {
+        base.compute_loss_weighted(&base_batch, Some(&data.base_weights(picks)), rng)?
+    };
     let perm = derangement(picks.len(), rng);
     let coord = heads.loss(&z, &arm_batch.actions, &base_batch.actions, &perm)?;
     let total = ((&arm_loss + &base_loss)? + (&coord * delta as f64)?)?;
@@ -193,7 +199,15 @@ pub fn train(job: &JointJob) -> anyhow::Result<JointSummary> {
         enabled: job.coordinator.phase.enabled,
     };
     let instruction = Tensor::new(clip.text_embeddings(&[&task.instruction])?.remove(0), &device)?;
-    let (data, report) = JointData::load(&job.data, &job.arm_dataset, &job.base_dataset, &clip, &head, job.progress)?;
+    let (data, report) = JointData::load(
+        &job.data,
+        &job.arm_only_data,
+        &job.arm_dataset,
+        &job.base_dataset,
+        &clip,
+        &head,
+        job.progress,
+    )?;
     tracing::info!("{report}");
     let histogram = data.phase_histogram();
     tracing::info!(?histogram, "zero-shot phase (argmax rho) over the training ticks");

@@ -50,6 +50,8 @@ pub struct JointData {
     pub phases: usize,
     /// Statistics of the coordinator's proprioception over the training episodes.
     pub proprio_stats: Normalizer,
+    /// Per episode: whether the base's diffusion loss learns from it (false for the arm-only datasets).
+    trains_base: Vec<bool>,
 }
 
 /// The coordinator's proprioception at one tick: arm end effector + gripper, then the base state.
@@ -58,10 +60,14 @@ fn proprio_row(arm: &[f32], base: &[f32]) -> Vec<f32> {
 }
 
 impl JointData {
-    /// Loads both sides from `paths`; every episode must be usable for both (the two datasets then list the
-    /// same files in the same order and split them the same way). `clip` and `head` compute the fixed inputs.
+    /// Loads both sides from `paths` and `arm_only`; every episode must be usable for both (the two datasets
+    /// then list the same files in the same order and split them the same way). Episodes of `arm_only` train
+    /// the arm's diffusion loss, the adapter and the contrastive loss but not the base's diffusion loss (a
+    /// base demonstrated stopping where no camera shows why teaches the base to stop anywhere, while the arm
+    /// learns to reach from there). `clip` and `head` compute the fixed inputs.
     pub fn load(
         paths: &[PathBuf],
+        arm_only: &[PathBuf],
         arm_config: &DatasetConfig,
         base_config: &DatasetConfig,
         clip: &FrozenClip,
@@ -76,8 +82,9 @@ impl JointData {
                 && arm_config.split_seed == base_config.split_seed,
             "the arm and base datasets must share the rate, horizons and split (only crops may differ)"
         );
-        let (arm, report) = Dataset::load(paths, Side::Arm, arm_config)?;
-        let (base, base_report) = Dataset::load(paths, Side::Base, base_config)?;
+        let all: Vec<PathBuf> = paths.iter().chain(arm_only).cloned().collect();
+        let (arm, report) = Dataset::load(&all, Side::Arm, arm_config)?;
+        let (base, base_report) = Dataset::load(&all, Side::Base, base_config)?;
         let arm_files: Vec<&PathBuf> = arm.episodes().iter().map(|e| &e.path).collect();
         let base_files: Vec<&PathBuf> = base.episodes().iter().map(|e| &e.path).collect();
         if arm_files != base_files {
@@ -110,19 +117,36 @@ impl JointData {
                 base_sample.get(&(s.episode, k)).map(|&j| JointSample { arm: i, base: j })
             })
             .collect();
-        ensure!(!samples.is_empty(), "no tick is valid for both sides in {paths:?}");
+        ensure!(!samples.is_empty(), "no tick is valid for both sides in {all:?}");
+        let trains_base: Vec<bool> =
+            arm.episodes().iter().map(|e| !arm_only.iter().any(|dir| e.path.starts_with(dir))).collect();
+        ensure!(trains_base.iter().any(|&b| b), "every episode is arm-only: the base would learn from none");
         let inputs = coordinator_inputs(&arm, &base, &base_tick, clip, head, progress)?;
         let train = &arm.split().train;
         let rows: Vec<&[f32]> = train.iter().flat_map(|&e| inputs.proprio[e].chunks(PROPRIO_DIM)).collect();
         let proprio_stats = Normalizer::fit(PROPRIO_DIM, rows);
         let clip_dim = clip.dim();
-        Ok((Self { arm, base, samples, base_tick, inputs, clip_dim, phases: head.phases(), proprio_stats }, report))
+        let phases = head.phases();
+        Ok((Self { arm, base, samples, base_tick, inputs, clip_dim, phases, proprio_stats, trains_base }, report))
     }
 
     fn indices_in(&self, episodes: &[usize]) -> Vec<usize> {
         (0..self.samples.len())
             .filter(|&i| episodes.contains(&self.arm.samples()[self.samples[i].arm].episode))
             .collect()
+    }
+
+    /// The base diffusion loss's weight of each joint sample in `picks`: 1, or 0 for an arm-only episode.
+    pub fn base_weights(&self, picks: &[usize]) -> Vec<f32> {
+        picks
+            .iter()
+            .map(|&i| f32::from(u8::from(self.trains_base[self.arm.samples()[self.samples[i].arm].episode])))
+            .collect()
+    }
+
+    /// Whether every episode trains the base (no arm-only datasets).
+    pub fn all_train_base(&self) -> bool {
+        self.trains_base.iter().all(|&b| b)
     }
 
     /// Joint sample indices of the training episodes.

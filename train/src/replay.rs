@@ -153,7 +153,7 @@ pub fn replay_latents(
         enabled: meta.config.phase.enabled,
     };
     let instruction = Tensor::new(clip.text_embeddings(&[&task.instruction])?.remove(0), &device)?;
-    let (data, _) = JointData::load(paths, arm, base, &clip, &head, false)?;
+    let (data, _) = JointData::load(paths, &[], arm, base, &clip, &head, false)?;
     let fitted = &data.proprio_stats;
     let proprio_stats_max_diff = fitted
         .min

@@ -52,6 +52,7 @@ impl Fixture {
         JointJob {
             task: (*self.task).clone(),
             data: vec![self.dir.join("episodes")],
+            arm_only_data: Vec::new(),
             out: self.dir.join(out),
             clip: self.dir.join("clip"),
             train: TrainConfig {
@@ -150,4 +151,29 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does_and_ablations_reach_the_ch
     other.train.seed = 9;
     let err = falcon_train::train(&other).err().unwrap().to_string();
     assert!(err.contains("cannot resume"), "{err}");
+}
+
+#[test]
+fn arm_only_episodes_train_the_arm_but_not_the_base() {
+    let f = Fixture::new("arm-only");
+    let mut files: Vec<PathBuf> =
+        std::fs::read_dir(f.dir.join("episodes")).unwrap().map(|e| e.unwrap().path()).collect();
+    files.sort();
+    assert_eq!(files.len(), 2);
+    let mut job = f.job("out", 2);
+    job.arm_dataset.val_fraction = 0.0;
+    job.base_dataset.val_fraction = 0.0;
+    job.data = vec![files[0].clone()];
+    job.arm_only_data = vec![files[1].clone()];
+    let summary = falcon_train::train(&job).unwrap();
+    assert!(summary.last.arm.is_finite() && summary.last.base.is_finite() && summary.last.base > 0.0);
+    // Both sides' samples of both episodes pair up; only the base's loss leaves the arm-only one out.
+    let (mut all, mut arm_only) = (f.job("all", 2), f.job("none", 2));
+    all.arm_dataset.val_fraction = 0.0;
+    all.base_dataset.val_fraction = 0.0;
+    assert_eq!(falcon_train::train(&all).unwrap().samples, summary.samples);
+    arm_only.data = Vec::new();
+    arm_only.arm_only_data = vec![f.dir.join("episodes")];
+    let err = format!("{:#}", falcon_train::train(&arm_only).unwrap_err());
+    assert!(err.contains("arm-only"), "{err}");
 }

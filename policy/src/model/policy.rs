@@ -59,6 +59,17 @@ impl DiffusionPolicy {
 
     /// Epsilon-prediction MSE at uniformly random training timesteps (random crops if configured).
     pub fn compute_loss(&self, batch: &PolicyBatch, rng: &mut dyn RngCore) -> candle::Result<Tensor> {
+        self.compute_loss_weighted(batch, None, rng)
+    }
+
+    /// [`compute_loss`](Self::compute_loss) with a weight per sample `[B]` (0 leaves a sample out): the
+    /// weighted mean of each sample's mean squared noise error; all weights 0 give a loss of 0.
+    pub fn compute_loss_weighted(
+        &self,
+        batch: &PolicyBatch,
+        weights: Option<&[f32]>,
+        rng: &mut dyn RngCore,
+    ) -> candle::Result<Tensor> {
         let (b, t, a) = batch.actions.dims3()?;
         if t != self.config.pred_horizon || a != self.config.action_dim {
             candle::bail!(
@@ -74,7 +85,19 @@ impl DiffusionPolicy {
         let noisy = self.scheduler.add_noise(&batch.actions, &noise, &steps)?;
         let ts = Tensor::from_vec(steps.iter().map(|&s| s as f32).collect::<Vec<_>>(), b, dev)?;
         let pred = self.unet.forward(&noisy, &ts, &cond)?;
-        (pred - noise)?.sqr()?.mean_all()
+        let squared = (pred - noise)?.sqr()?;
+        match weights {
+            None => squared.mean_all(),
+            Some(w) => {
+                if w.len() != b {
+                    candle::bail!("{} loss weights for a batch of {b}", w.len());
+                }
+                let total: f32 = w.iter().sum();
+                let per_sample = squared.mean_keepdim(2)?.mean_keepdim(1)?.flatten_all()?;
+                let w = Tensor::from_vec(w.to_vec(), b, dev)?.to_dtype(per_sample.dtype())?;
+                ((per_sample * w)?.sum_all()? / f64::from(total.max(1e-6)))
+            }
+        }
     }
 
     /// DDIM (eta = 0, `num_inference_steps`) from Gaussian noise drawn from `rng`:

@@ -402,3 +402,24 @@ fn model_gradients_match_finite_differences() -> anyhow::Result<()> {
     assert!(bad.is_empty(), "gradient mismatches:\n{}", bad.join("\n"));
     Ok(())
 }
+
+#[test]
+fn weighted_loss_averages_the_weighted_samples_and_all_zero_weights_give_zero() -> anyhow::Result<()> {
+    let mut cfg = tiny_config(5);
+    cfg.vision.random_crop = false;
+    let (_vm, policy) = DiffusionPolicy::init(&cfg, &Device::Cpu)?;
+    let batch = fixed_batch(&cfg, 2, 7);
+    // The same noise and timesteps on every call: only the weights differ.
+    let loss = |w: Option<&[f32]>| -> anyhow::Result<f32> {
+        Ok(policy.compute_loss_weighted(&batch, w, &mut StdRng::seed_from_u64(5))?.to_scalar::<f32>()?)
+    };
+    let plain = loss(None)?;
+    let (first, second) = (loss(Some(&[1.0, 0.0]))?, loss(Some(&[0.0, 1.0]))?);
+    assert!((loss(Some(&[1.0, 1.0]))? - plain).abs() < 1e-6, "weights of 1 are the plain mean");
+    assert!((loss(Some(&[3.0, 3.0]))? - plain).abs() < 1e-6, "weights are normalised");
+    assert!((0.5 * (first + second) - plain).abs() < 1e-5, "{first} {second} {plain}");
+    assert!((first - second).abs() > 1e-6, "the two samples' losses differ");
+    assert_eq!(loss(Some(&[0.0, 0.0]))?, 0.0);
+    assert!(policy.compute_loss_weighted(&batch, Some(&[1.0]), &mut StdRng::seed_from_u64(5)).is_err());
+    Ok(())
+}
