@@ -81,6 +81,9 @@ pub enum Command {
     CheckLatents(crate::check_latents::CheckLatentsArgs),
     /// Run policies (or experts) on the simulator in-process and print the stage-wise success table.
     EvalPolicy(crate::policy_cmds::EvalPolicyArgs),
+    /// The human-in-the-loop experiment (paper Table III): a simulated operator drives one side through its
+    /// teleop interface while the other side's policy runs; base and arm success per operator profile.
+    EvalHitl(crate::hitl_cmd::EvalHitlArgs),
     /// Re-store trained policy checkpoints' weights as f16 (for shipping) and print how far the actions move.
     StoreF16(crate::store_f16::StoreF16Args),
     /// Set how many actions of each sampled chunk policy checkpoints execute before sampling again (their
@@ -152,6 +155,7 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
         Command::Train(a) => crate::train_cmd::run(&a),
         Command::CheckLatents(a) => crate::check_latents::run(&a),
         Command::EvalPolicy(a) => crate::policy_cmds::eval_policy(&a, &config),
+        Command::EvalHitl(a) => crate::hitl_cmd::run(&a, &config),
         Command::StoreF16(a) => crate::store_f16::run(&a),
         Command::SetActionSteps(a) => crate::action_steps::set_action_steps(&a),
         Command::PretrainClip(a) => crate::clip_cmds::pretrain_clip(&a),

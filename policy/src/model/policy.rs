@@ -95,7 +95,7 @@ impl DiffusionPolicy {
                 let total: f32 = w.iter().sum();
                 let per_sample = squared.mean_keepdim(2)?.mean_keepdim(1)?.flatten_all()?;
                 let w = Tensor::from_vec(w.to_vec(), b, dev)?.to_dtype(per_sample.dtype())?;
-                ((per_sample * w)?.sum_all()? / f64::from(total.max(1e-6)))
+                (per_sample * w)?.sum_all()? / f64::from(total.max(1e-6))
             }
         }
     }
