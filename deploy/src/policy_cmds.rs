@@ -216,8 +216,8 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
         std::sync::Mutex::new(vec![None; args.episodes as usize]);
     let successes = std::sync::atomic::AtomicU64::new(0);
     let traces: std::sync::Mutex<Vec<Vec<String>>> = std::sync::Mutex::new(vec![Vec::new(); args.episodes as usize]);
-    // Handovers, and base and arm driver ticks with an operator holding the side, over all episodes.
-    let operated = std::sync::Mutex::new((0u64, 0u64, 0u64));
+    // Handovers, and the driver ticks with an operator holding each side, over all episodes.
+    let operated = std::sync::Mutex::new((0u64, falcon_eval::OperatedTicks::default()));
     let episode = |i: u64| -> anyhow::Result<EpisodeReport> {
         let spec = EpisodeSpec { task: task.clone(), region: args.region.clone(), seed: args.seed + i };
         let (base, arm) = (side_by(&args.base, take_over.base.as_ref())?, side_by(&args.arm, take_over.arm.as_ref())?);
@@ -235,8 +235,7 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
         {
             let mut totals = operated.lock().expect("operated lock");
             totals.0 += run.handovers.len() as u64;
-            totals.1 += run.operated_ticks.base;
-            totals.2 += run.operated_ticks.arm;
+            totals.1.add(run.operated_ticks);
         }
         if i == 0 {
             if let Some(path) = &args.phase_plot {
@@ -293,13 +292,13 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
         std::fs::write(path, csv).with_context(|| format!("writing the trajectory trace {}", path.display()))?;
         tracing::info!(path = %path.display(), "trajectories written");
     }
-    let (handovers, base_ticks, arm_ticks) = operated.into_inner().expect("operated lock");
-    if handovers > 0 || base_ticks > 0 || arm_ticks > 0 {
+    let (handovers, ticks) = operated.into_inner().expect("operated lock");
+    if handovers > 0 || ticks != falcon_eval::OperatedTicks::default() {
         let seconds = |ticks: u64, hz: f64| ticks as f64 / hz;
         table.note(format!(
             "operators: {handovers} handovers; the base operated for {:.1} s, the arm for {:.1} s in all",
-            seconds(base_ticks, BaseSide::driver_hz(config)),
-            seconds(arm_ticks, ArmSide::driver_hz(config)),
+            seconds(ticks.base, BaseSide::driver_hz(config)),
+            seconds(ticks.arm, ArmSide::driver_hz(config)),
         ));
     }
     tracing::info!(wall_s = started.elapsed().as_secs_f64(), "evaluation done");

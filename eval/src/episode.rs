@@ -72,6 +72,13 @@ pub struct OperatedTicks {
     pub arm: u64,
 }
 
+impl OperatedTicks {
+    pub fn add(&mut self, other: OperatedTicks) {
+        self.base += other.base;
+        self.arm += other.arm;
+    }
+}
+
 /// The robot in the world frame at simulated time `time_s`: what a top-down trajectory plot and a failure
 /// analysis need.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -315,39 +322,44 @@ impl<S: OperatedSide> Pilot<S> {
     }
 
     /// One driver tick of a runtime-driven side: the operator's message or events on operator ticks, then the
-    /// side's own tick. Returns the command and the switch the arbiter made, if any.
+    /// side's own tick. A change of hands goes to `handovers`; `operated` counts the tick if an operator drove.
     fn tick(
         &mut self,
         world: &SimWorld,
         now: u64,
         perception: &Perception<S::State>,
-    ) -> (Option<S::Command>, Option<falcon_agent::takeover::Switch>) {
+        handovers: &mut Vec<HandoverSample>,
+        operated: &mut u64,
+    ) -> Option<S::Command> {
         let operator_tick = world.steps.is_multiple_of(OPERATOR_EVERY);
-        match self {
+        let command = match self {
             Pilot::Expert(_) => unreachable!("the expert is driven by the loop"),
             Pilot::Policy(side, operator) => {
-                let switch = match operator.as_mut().filter(|_| operator_tick) {
-                    Some(op) => {
-                        let input = op.input(world, now);
-                        side.offer_operator(now, true, vec![Received { value: input, received_ns: now }])
+                if let Some(op) = operator.as_mut().filter(|_| operator_tick) {
+                    let input = Received { value: op.input(world, now), received_ns: now };
+                    if let Some(s) = side.offer_operator(now, true, vec![input]) {
+                        handovers.push(HandoverSample {
+                            time_s: world.time_s,
+                            side: S::NAME,
+                            to: s.to,
+                            reason: s.reason,
+                        });
                     }
-                    None => None,
-                };
-                (side.tick(now, perception, &[]).command, switch)
+                }
+                side.tick(now, perception, &[]).command
             }
             Pilot::Operator(side, op) => {
                 let events = if operator_tick { op.events(world) } else { Vec::new() };
-                (side.tick(now, perception, &events).command, None)
+                side.tick(now, perception, &events).command
             }
-        }
-    }
-
-    fn operated(&self) -> bool {
-        match self {
+        };
+        let by_operator = match self {
             Pilot::Expert(_) => false,
             Pilot::Policy(side, _) => side.holder() == ControlHolder::Operator,
             Pilot::Operator(..) => true,
-        }
+        };
+        *operated += u64::from(by_operator);
+        command
     }
 }
 
@@ -440,17 +452,8 @@ pub fn run_episode_from(
                     driver.step(SafetyState::Running, DT * base_every as f32, now)
                 }
                 pilot => {
-                    let (command, switch) = pilot.tick(&world, now, &inbox.perception(&BaseSide::CAMERAS, &inbox.base));
-                    if let Some(s) = switch {
-                        handovers.push(HandoverSample {
-                            time_s: world.time_s,
-                            side: "base",
-                            to: s.to,
-                            reason: s.reason,
-                        });
-                    }
-                    operated.base += u64::from(pilot.operated());
-                    command
+                    let perception = inbox.perception(&BaseSide::CAMERAS, &inbox.base);
+                    pilot.tick(&world, now, &perception, &mut handovers, &mut operated.base)
                 }
             };
             if let Some(cmd) = command {
@@ -472,17 +475,8 @@ pub fn run_episode_from(
                     driver.step(SafetyState::Running, DT * arm_every as f32, now)
                 }
                 pilot => {
-                    let (command, switch) = pilot.tick(&world, now, &inbox.perception(&ArmSide::CAMERAS, &inbox.arm));
-                    if let Some(s) = switch {
-                        handovers.push(HandoverSample {
-                            time_s: world.time_s,
-                            side: "arm",
-                            to: s.to,
-                            reason: s.reason,
-                        });
-                    }
-                    operated.arm += u64::from(pilot.operated());
-                    command
+                    let perception = inbox.perception(&ArmSide::CAMERAS, &inbox.arm);
+                    pilot.tick(&world, now, &perception, &mut handovers, &mut operated.arm)
                 }
             };
             if let Some((target, joints)) = command {

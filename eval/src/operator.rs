@@ -11,7 +11,7 @@ use falcon_agent::Side;
 use falcon_agent_arm::ArmSide;
 use falcon_agent_base::BaseSide;
 use falcon_common::msg::OperatorInput;
-use falcon_sim::episode::POLICY_EVERY;
+use falcon_sim::episode::{target_channels, POLICY_EVERY};
 use falcon_sim::experts::{ArmExpert, BaseExpert, Operator, OperatorProfile};
 use falcon_sim::sim::{SimWorld, DT};
 
@@ -84,7 +84,7 @@ pub enum ExpertChannels {
     Arm { expert: ArmExpert, hand: Operator<8> },
 }
 
-const BASE_CHANNELS: [&str; 5] = ["vx", "vy", "wz", "pitch", "height"];
+/// The arm teleop channels in the order of [`target_channels`].
 const ARM_CHANNELS: [&str; 8] = ["x", "y", "z", "qx", "qy", "qz", "qw", "gripper"];
 
 impl ExpertChannels {
@@ -95,18 +95,19 @@ impl ExpertChannels {
         match self {
             ExpertChannels::Base { expert, hand } => {
                 let a_quad = expert.act(world);
-                hand.filter(world.time_s, a_quad, dt).map(|c| set(&BASE_CHANNELS, &c)).unwrap_or_default()
+                hand.filter(world.time_s, a_quad, dt)
+                    .map(|c| set(&falcon_agent_base::teleop::CHANNELS, &c))
+                    .unwrap_or_default()
             }
             ExpertChannels::Arm { expert, hand } => {
                 if !world.steps.is_multiple_of(POLICY_EVERY) {
                     return Vec::new();
                 }
                 let Some(target) = expert.act(world) else { return Vec::new() };
-                let [x, y, z] = target.pose.position;
-                let [qx, qy, qz, qw] = target.pose.orientation;
-                let channels = [x, y, z, qx, qy, qz, qw, target.gripper];
                 let dt = DT * POLICY_EVERY as f32;
-                hand.filter(world.time_s, channels, dt).map(|c| set(&ARM_CHANNELS, &c)).unwrap_or_default()
+                hand.filter(world.time_s, target_channels(&target), dt)
+                    .map(|c| set(&ARM_CHANNELS, &c))
+                    .unwrap_or_default()
             }
         }
     }

@@ -2,46 +2,18 @@
 //! policy that never moves the base never reaches the Navigation stage, and a run is deterministic down to
 //! every command.
 
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::Ordering;
 
 use falcon_agent::Policy;
 use falcon_agent_arm::{ArmAction, ArmObservation};
-use falcon_agent_base::{BaseAction, BaseObservation};
 use falcon_common::config::FalconConfig;
 use falcon_common::msg::Camera;
 use falcon_eval::{run_episode, SideBy, StageTable};
 use falcon_sim::sim::EpisodeSpec;
 use falcon_sim::task::TaskDef;
 
-/// Stands still, counting what it saw (the counters outlive the policy, which the runtime owns).
-#[derive(Default, Clone)]
-struct StandStill {
-    calls: Arc<AtomicUsize>,
-    frames_seen: Arc<AtomicUsize>,
-}
-
-impl Policy<BaseObservation, BaseAction> for StandStill {
-    fn name(&self) -> String {
-        "stand-still".into()
-    }
-    fn checkpoint_hash(&self) -> String {
-        String::new()
-    }
-    fn obs_horizon(&self) -> usize {
-        2
-    }
-    fn n_execute(&self) -> usize {
-        8
-    }
-    fn infer(&mut self, window: &[BaseObservation]) -> anyhow::Result<Vec<BaseAction>> {
-        assert_eq!(window.len(), 2);
-        self.calls.fetch_add(1, Ordering::SeqCst);
-        let seen = window.iter().filter(|o| o.camera(Camera::Head).is_some() && o.camera(Camera::Body).is_some());
-        self.frames_seen.fetch_add(seen.count(), Ordering::SeqCst);
-        Ok(vec![[0.0, 0.0, 0.0, 0.0, 0.30]; 16])
-    }
-}
+mod common;
+use common::StandStill;
 
 /// Holds the arm where it starts.
 struct HoldArm;

@@ -2,8 +2,6 @@
 //! policy's base over and hands it back through the take-over arbiter, and operators in place of a side's
 //! program (`--control teleop`) complete that side's stages beside the other side's expert.
 
-use falcon_agent::Policy;
-use falcon_agent_base::{BaseAction, BaseObservation};
 use falcon_common::config::FalconConfig;
 use falcon_common::msg::ControlHolder;
 use falcon_eval::{run_episode, EpisodeRun, SideBy, TakeoverPlan, TrajectorySample};
@@ -11,26 +9,8 @@ use falcon_sim::experts::OperatorProfile;
 use falcon_sim::sim::EpisodeSpec;
 use falcon_sim::task::TaskDef;
 
-/// Stands still: whatever moves the base is the operator.
-struct StandStill;
-
-impl Policy<BaseObservation, BaseAction> for StandStill {
-    fn name(&self) -> String {
-        "stand-still".into()
-    }
-    fn checkpoint_hash(&self) -> String {
-        String::new()
-    }
-    fn obs_horizon(&self) -> usize {
-        2
-    }
-    fn n_execute(&self) -> usize {
-        8
-    }
-    fn infer(&mut self, _window: &[BaseObservation]) -> anyhow::Result<Vec<BaseAction>> {
-        Ok(vec![[0.0, 0.0, 0.0, 0.0, 0.30]; 16])
-    }
-}
+mod common;
+use common::StandStill;
 
 fn spec(task: &str, seed: u64, time_limit_s: Option<f32>) -> EpisodeSpec {
     let mut task = TaskDef::load(task).unwrap();
@@ -53,7 +33,7 @@ fn moved(run: &EpisodeRun, from: f32, to: f32) -> f32 {
 fn an_operator_takes_a_standing_policy_base_over_drives_it_and_hands_it_back() {
     let config = FalconConfig::default();
     let plan = TakeoverPlan::parse("skilled@1-4").unwrap();
-    let base = SideBy::TakenOver(Box::new(StandStill), plan);
+    let base = SideBy::TakenOver(Box::new(StandStill::default()), plan);
     let run = run_episode(&spec("t2", 3, Some(7.0)), &config, 32, base, SideBy::Expert, None).unwrap();
 
     let switches: Vec<(ControlHolder, f32)> = run.handovers.iter().map(|h| (h.to, h.time_s)).collect();

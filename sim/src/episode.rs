@@ -186,7 +186,7 @@ pub fn run_with_operators(
 }
 
 /// An end-effector target as operator channels: position, quaternion, gripper.
-fn target_channels(t: &ArmTarget) -> [f32; 8] {
+pub fn target_channels(t: &ArmTarget) -> [f32; 8] {
     let [x, y, z] = t.pose.position;
     let [qx, qy, qz, qw] = t.pose.orientation;
     [x, y, z, qx, qy, qz, qw, t.gripper]

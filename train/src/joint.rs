@@ -158,11 +158,7 @@ fn losses(
     arm_batch.obs.latent = Some(z.clone());
     base_batch.obs.latent = Some(z.clone());
     let arm_loss = arm.compute_loss(&arm_batch, rng)?;
-    let base_loss = if data.all_train_base() {
-        base.compute_loss(&base_batch, rng)?
-    } else {
-        base.compute_loss_weighted(&base_batch, Some(&data.base_weights(picks)), rng)?
-    };
+    let base_loss = base.compute_loss_weighted(&base_batch, data.base_weights(picks).as_deref(), rng)?;
     let perm = derangement(picks.len(), rng);
     let coord = heads.loss(&z, &arm_batch.actions, &base_batch.actions, &perm)?;
     let total = ((&arm_loss + &base_loss)? + (&coord * delta as f64)?)?;

@@ -136,17 +136,14 @@ impl JointData {
             .collect()
     }
 
-    /// The base diffusion loss's weight of each joint sample in `picks`: 1, or 0 for an arm-only episode.
-    pub fn base_weights(&self, picks: &[usize]) -> Vec<f32> {
-        picks
-            .iter()
-            .map(|&i| f32::from(u8::from(self.trains_base[self.arm.samples()[self.samples[i].arm].episode])))
-            .collect()
-    }
-
-    /// Whether every episode trains the base (no arm-only datasets).
-    pub fn all_train_base(&self) -> bool {
-        self.trains_base.iter().all(|&b| b)
+    /// The base diffusion loss's weight of each joint sample in `picks` (1, or 0 for an arm-only episode);
+    /// None when every episode trains the base, so such runs compute the plain mean as before.
+    pub fn base_weights(&self, picks: &[usize]) -> Option<Vec<f32>> {
+        if self.trains_base.iter().all(|&b| b) {
+            return None;
+        }
+        let trains = |i: usize| self.trains_base[self.arm.samples()[self.samples[i].arm].episode];
+        Some(picks.iter().map(|&i| f32::from(u8::from(trains(i)))).collect())
     }
 
     /// Joint sample indices of the training episodes.
