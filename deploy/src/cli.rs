@@ -81,6 +81,9 @@ pub enum Command {
     CheckLatents(crate::check_latents::CheckLatentsArgs),
     /// Run policies (or experts) on the simulator in-process and print the stage-wise success table.
     EvalPolicy(crate::policy_cmds::EvalPolicyArgs),
+    /// The paper's experiments (Table II, Fig. 5): every method from fixed starts in each region through the
+    /// deployed runtime; markdown, CSV, JSON and PNG results; resumes an interrupted run.
+    Eval(crate::experiment_cmd::EvalArgs),
     /// The human-in-the-loop experiment (paper Table III): a simulated operator drives one side through its
     /// teleop interface while the other side's policy runs; base and arm success per operator profile.
     EvalHitl(crate::hitl_cmd::EvalHitlArgs),
@@ -155,6 +158,7 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
         Command::Train(a) => crate::train_cmd::run(&a),
         Command::CheckLatents(a) => crate::check_latents::run(&a),
         Command::EvalPolicy(a) => crate::policy_cmds::eval_policy(&a, &config),
+        Command::Eval(a) => crate::experiment_cmd::run(&a, &config),
         Command::EvalHitl(a) => crate::hitl_cmd::run(&a, &config),
         Command::StoreF16(a) => crate::store_f16::run(&a),
         Command::SetActionSteps(a) => crate::action_steps::set_action_steps(&a),

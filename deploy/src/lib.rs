@@ -12,6 +12,7 @@ pub mod clip_cmds;
 pub mod credentials;
 pub mod demo;
 pub mod demo_watch;
+pub mod experiment_cmd;
 pub mod hitl_cmd;
 pub mod machine;
 pub mod policy_cmds;

@@ -210,10 +210,7 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
     let started = Instant::now();
     // Episodes are independent (each builds its own simulator, policies and coordinator from its seed), so
     // workers take seeds in turn and the table is assembled in seed order: any `--jobs` gives the same table.
-    let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
-    let next = std::sync::atomic::AtomicU64::new(0);
-    let reports: std::sync::Mutex<Vec<Option<EpisodeReport>>> =
-        std::sync::Mutex::new(vec![None; args.episodes as usize]);
+    let jobs = falcon_eval::parallel::workers(args.jobs, args.episodes as usize);
     let successes = std::sync::atomic::AtomicU64::new(0);
     let traces: std::sync::Mutex<Vec<Vec<String>>> = std::sync::Mutex::new(vec![Vec::new(); args.episodes as usize]);
     // Handovers, and the driver ticks with an operator holding each side, over all episodes.
@@ -254,32 +251,18 @@ pub fn evaluate(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<
         }
         Ok(run.report)
     };
-    std::thread::scope(|scope| -> anyhow::Result<()> {
-        let workers: Vec<_> = (0..jobs.min(args.episodes.max(1) as usize))
-            .map(|_| {
-                scope.spawn(|| -> anyhow::Result<()> {
-                    loop {
-                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        if i >= args.episodes {
-                            return Ok(());
-                        }
-                        let report = episode(i).with_context(|| format!("episode seed {}", args.seed + i))?;
-                        if report.success {
-                            successes.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        }
-                        reports.lock().expect("reports lock")[i as usize] = Some(report);
-                        bar.set_message(format!("{} ok", successes.load(std::sync::atomic::Ordering::Relaxed)));
-                        bar.inc(1);
-                    }
-                })
-            })
-            .collect();
-        for w in workers {
-            w.join().map_err(|_| anyhow::anyhow!("an evaluation worker panicked"))??;
-        }
-        Ok(())
-    })?;
-    for report in reports.into_inner().expect("reports lock").into_iter().flatten() {
+    let reports = falcon_eval::parallel::run_indexed(
+        args.episodes as usize,
+        jobs,
+        |i| episode(i as u64).with_context(|| format!("episode seed {}", args.seed + i as u64)),
+        |report: &EpisodeReport| {
+            let ok = successes.fetch_add(u64::from(report.success), std::sync::atomic::Ordering::Relaxed)
+                + u64::from(report.success);
+            bar.set_message(format!("{ok} ok"));
+            bar.inc(1);
+        },
+    )?;
+    for report in reports {
         table.push(report);
     }
     bar.finish_and_clear();

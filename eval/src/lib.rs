@@ -3,7 +3,9 @@
 //! (simulated time waits for inference), and episodes are scored stage by stage. The paper-reproduction experiments build on [`run_episode`] and [`StageTable`].
 
 pub mod episode;
+pub mod experiment;
 pub mod operator;
+pub mod parallel;
 pub mod phase_plot;
 pub mod table;
 

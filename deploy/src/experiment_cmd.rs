@@ -1,0 +1,102 @@
+//! `falcon eval`: the paper's experiments from one command (Sec. V-C/D): every method from the same fixed starts
+//! in each region through the deployed runtime; stage-wise tables (Table II), task success per region
+//! (Fig. 5), markdown, CSV, JSON and PNGs, with the command, git revision and checkpoint hashes. Trials are
+//! stored as they end, so an interrupted run picks up where it stopped.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use falcon_common::config::FalconConfig;
+use falcon_eval::experiment::{self, Experiment, Method, MethodCheckpoints, Protocol, Provenance, TrialStore};
+use falcon_sim::task::TaskDef;
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// t1, t2 or a task file.
+    #[arg(long)]
+    pub task: String,
+    /// Methods, comma-separated (columns in this order): falcon, falcon-no-cl, falcon-no-phase-cl, no-zt,
+    /// expert. Default: every one.
+    #[arg(long, value_delimiter = ',')]
+    pub method: Vec<String>,
+    /// Checkpoints: FALCON in `<models>/<task>`, the others in `<models>/<method>/<task>`.
+    #[arg(long, default_value = "models")]
+    pub models: PathBuf,
+    /// Start regions, comma-separated (center is in distribution, left and right out of it).
+    #[arg(long, value_delimiter = ',', default_value = "center,left,right")]
+    pub regions: Vec<String>,
+    /// Trials per region and method (the paper: 5).
+    #[arg(long, default_value_t = Protocol::paper().trials)]
+    pub trials: u64,
+    /// Trial k of every region and method starts from seed + k (demonstrations use seeds from 0).
+    #[arg(long, default_value_t = Protocol::paper().first_seed)]
+    pub seed: u64,
+    /// Output directory (default `results/<task>`); its `trials.jsonl` is resumed.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Start over instead of resuming the trials stored in the output directory.
+    #[arg(long)]
+    pub fresh: bool,
+    /// Episodes run in parallel (default: one per core); the tables do not depend on it.
+    #[arg(long)]
+    pub jobs: Option<usize>,
+}
+
+pub fn run(args: &EvalArgs, config: &FalconConfig) -> anyhow::Result<()> {
+    let task = TaskDef::load(&args.task)?;
+    for region in &args.regions {
+        task.region(region)?;
+    }
+    let methods: Vec<Method> = if args.method.is_empty() {
+        Method::ALL.to_vec()
+    } else {
+        args.method.iter().map(|m| Method::parse(m)).collect::<anyhow::Result<_>>()?
+    };
+    // Every checkpoint is found and hashed before the first trial, so a missing one stops the run at once.
+    let methods = methods
+        .into_iter()
+        .map(|m| MethodCheckpoints::resolve(m, &args.models, &task.id))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let protocol = Protocol { regions: args.regions.clone(), trials: args.trials, first_seed: args.seed };
+    let experiment = Experiment { task, methods, protocol };
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("results").join(&experiment.task.id));
+    let (store, done) = TrialStore::open(&out.join("trials.jsonl"), args.fresh)?;
+    let plan = experiment.trials().len();
+    let jobs = falcon_eval::parallel::workers(args.jobs, plan);
+    let bar = falcon_sim::collect::progress_bar(plan as u64, &format!("eval {}", experiment.task.id));
+    let resumed = done.iter().filter(|r| r.task == experiment.task.id).count().min(plan);
+    bar.inc(resumed as u64);
+    let succeeded = std::sync::atomic::AtomicUsize::new(0);
+    let outcome = experiment::run(&experiment, config, store, done, jobs, |r| {
+        let ok =
+            succeeded.fetch_add(usize::from(r.success), std::sync::atomic::Ordering::Relaxed) + usize::from(r.success);
+        bar.set_message(format!("{ok} succeeded (new)"));
+        bar.inc(1);
+    })?;
+    bar.finish_and_clear();
+    let provenance = Provenance {
+        command: crate::cli::recorded_command(std::env::args()),
+        git_revision: experiment::git_revision(),
+        checkpoints: experiment.methods.iter().map(|m| (m.method.name().to_string(), m.hashes.clone())).collect(),
+        wall_s: outcome.wall_s,
+        trials_run: outcome.ran,
+    };
+    let results = experiment.results(&outcome.records);
+    println!("{} stage-wise success (%), {} trials per region:", experiment.task.id.to_uppercase(), args.trials);
+    print!("{}", results.stage_table());
+    println!();
+    print!("{}", results.success_table());
+    let written = experiment::write_outputs(&out, &experiment, &outcome, &provenance)?;
+    println!();
+    println!(
+        "{} trials run in {:.0} s ({} resumed from {}), {jobs} at a time",
+        outcome.ran,
+        outcome.wall_s,
+        plan - outcome.ran,
+        out.join("trials.jsonl").display()
+    );
+    for path in written {
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,216 @@
+//! The methods an experiment compares and where each one's checkpoints live under a models directory.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+/// A way of driving both sides of the robot. Every method runs through the deployed agent runtime and the
+/// side drivers ([`crate::run_episode`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Method {
+    /// FALCON: both decoupled policies conditioned on the coordinator's `z_t` (phase head and contrastive loss).
+    Falcon,
+    /// FALCON trained without the coordination-aware contrastive loss (`falcon train --no-contrastive`).
+    FalconNoCl,
+    /// FALCON without the phase-progress head and the contrastive loss (`--no-contrastive --no-phase`).
+    FalconNoPhaseCl,
+    /// The decoupled pair without `z_t`: each side's diffusion policy trained alone (`falcon train-policy`).
+    NoZt,
+    /// The scripted experts that recorded the demonstrations (privileged: they read the world), as the upper
+    /// bound of the table.
+    Expert,
+}
+
+/// The paper's baselines this build cannot run yet, named so a request for one says so instead of failing as
+/// a typo.
+const NOT_YET: [&str; 3] = ["cdp", "act", "latent-tom"];
+
+impl Method {
+    /// Every method this build runs, in the table's column order.
+    pub const ALL: [Method; 5] =
+        [Method::NoZt, Method::FalconNoPhaseCl, Method::FalconNoCl, Method::Falcon, Method::Expert];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Falcon => "falcon",
+            Method::FalconNoCl => "falcon-no-cl",
+            Method::FalconNoPhaseCl => "falcon-no-phase-cl",
+            Method::NoZt => "no-zt",
+            Method::Expert => "expert",
+        }
+    }
+
+    /// The column header, as the paper names the method.
+    pub fn label(self) -> &'static str {
+        match self {
+            Method::Falcon => "FALCON",
+            Method::FalconNoCl => "FALCON w/o CL",
+            Method::FalconNoPhaseCl => "FALCON w/o Phase & CL",
+            Method::NoZt => "Decoupled DP (no z_t)",
+            Method::Expert => "Expert (privileged)",
+        }
+    }
+
+    pub fn parse(name: &str) -> anyhow::Result<Method> {
+        if let Some(m) = Method::ALL.into_iter().find(|m| m.name() == name) {
+            return Ok(m);
+        }
+        let known: Vec<&str> = Method::ALL.iter().map(|m| m.name()).collect();
+        if NOT_YET.contains(&name) {
+            anyhow::bail!(
+                "method `{name}` (a baseline of the paper) is not implemented in this build yet; methods: {}",
+                known.join(", ")
+            );
+        }
+        anyhow::bail!("unknown method `{name}`; methods: {}", known.join(", "))
+    }
+
+    /// Whether the method's sides read `z_t` from a coordinator checkpoint.
+    pub fn uses_coordinator(self) -> bool {
+        matches!(self, Method::Falcon | Method::FalconNoCl | Method::FalconNoPhaseCl)
+    }
+
+    /// Where the method's checkpoints for `task` live under `models`.
+    pub fn dir(self, models: &Path, task: &str) -> PathBuf {
+        match self {
+            Method::Falcon => models.join(task),
+            Method::FalconNoCl | Method::FalconNoPhaseCl | Method::NoZt => models.join(self.name()).join(task),
+            Method::Expert => PathBuf::new(),
+        }
+    }
+
+    /// The command that writes the method's checkpoints for `task` into `dir` (models/README.md has the data).
+    pub fn train_command(self, task: &str, dir: &Path) -> String {
+        let data = format!("--data demos/{task}-64 demos/{task}-64-dart");
+        let joint = format!("falcon train --task {task} {data} --out {} --clip models/clip --seed 0", dir.display());
+        match self {
+            Method::Falcon => joint,
+            Method::FalconNoCl => format!("{joint} --no-contrastive"),
+            Method::FalconNoPhaseCl => format!("{joint} --no-contrastive --no-phase"),
+            Method::NoZt => format!(
+                "falcon train-policy --side arm {data} --out {0}/arm; falcon train-policy --side base {data} --out {0}/base",
+                dir.display()
+            ),
+            Method::Expert => String::new(),
+        }
+    }
+}
+
+/// One method's checkpoints for one task, checked to exist, with their content hashes.
+#[derive(Debug, Clone)]
+pub struct MethodCheckpoints {
+    pub method: Method,
+    pub arm: Option<PathBuf>,
+    pub base: Option<PathBuf>,
+    pub coordinator: Option<PathBuf>,
+    /// Camera side the policies were trained on (96 for the experts, as `falcon collect` renders by default).
+    pub image_size: u32,
+    /// (checkpoint, first 16 hex digits of the SHA-256 of its weights file), e.g. ("arm", "5df0a31d696fb9ed").
+    pub hashes: Vec<(String, String)>,
+}
+
+impl MethodCheckpoints {
+    pub fn resolve(method: Method, models: &Path, task: &str) -> anyhow::Result<Self> {
+        if method == Method::Expert {
+            return Ok(Self {
+                method,
+                arm: None,
+                base: None,
+                coordinator: None,
+                image_size: 96,
+                hashes: vec![("expert".into(), "scripted".into())],
+            });
+        }
+        let dir = method.dir(models, task);
+        let mut parts = vec!["arm", "base"];
+        if method.uses_coordinator() {
+            parts.push("coordinator");
+        }
+        let missing: Vec<&str> = parts.iter().copied().filter(|p| !dir.join(p).is_dir()).collect();
+        anyhow::ensure!(
+            missing.is_empty(),
+            "method `{}` has no {} checkpoint in {}; train it with: {}",
+            method.name(),
+            missing.join(", "),
+            dir.display(),
+            method.train_command(task, &dir)
+        );
+        let mut hashes = Vec::new();
+        for part in &parts {
+            hashes.push((part.to_string(), weights_hash(&dir.join(part))?));
+        }
+        let side = |s: &str| image_side(&dir.join(s));
+        let (arm_side, base_side) = (side("arm")?, side("base")?);
+        anyhow::ensure!(
+            arm_side == base_side,
+            "method `{}`: the arm was trained on {arm_side} px images and the base on {base_side} px ({})",
+            method.name(),
+            dir.display()
+        );
+        Ok(Self {
+            method,
+            arm: Some(dir.join("arm")),
+            base: Some(dir.join("base")),
+            coordinator: method.uses_coordinator().then(|| dir.join("coordinator")),
+            image_size: arm_side,
+            hashes,
+        })
+    }
+
+    /// One digest of every checkpoint of the method: a stored trial counts only for the checkpoints it ran.
+    pub fn fingerprint(&self) -> String {
+        let mut h = Sha256::new();
+        for (part, hash) in &self.hashes {
+            h.update(part.as_bytes());
+            h.update(hash.as_bytes());
+        }
+        hex::encode(h.finalize())[..16].to_string()
+    }
+}
+
+/// The first 16 hex digits of the SHA-256 of a checkpoint directory's `model.safetensors`.
+fn weights_hash(dir: &Path) -> anyhow::Result<String> {
+    let file = dir.join("model.safetensors");
+    let bytes = std::fs::read(&file).with_context(|| format!("cannot read {}", file.display()))?;
+    Ok(hex::encode(Sha256::digest(&bytes))[..16].to_string())
+}
+
+/// The image side in a policy checkpoint's metadata (`policy.cameras[0].image_side`).
+fn image_side(dir: &Path) -> anyhow::Result<u32> {
+    let file = dir.join(falcon_policy::checkpoint::META_FILE);
+    let text = std::fs::read_to_string(&file).with_context(|| format!("cannot read {}", file.display()))?;
+    let meta: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", file.display()))?;
+    meta["policy"]["cameras"][0]["image_side"]
+        .as_u64()
+        .map(|v| v as u32)
+        .with_context(|| format!("{}: no `policy.cameras[0].image_side`", file.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip_and_the_missing_baselines_say_so() {
+        for m in Method::ALL {
+            assert_eq!(Method::parse(m.name()).unwrap(), m);
+        }
+        let err = Method::parse("cdp").unwrap_err().to_string();
+        assert!(err.contains("not implemented"), "{err}");
+        let err = Method::parse("falcom").unwrap_err().to_string();
+        assert!(err.starts_with("unknown method `falcom`"), "{err}");
+    }
+
+    #[test]
+    fn a_missing_checkpoint_is_refused_with_the_command_that_trains_it() {
+        let dir = std::env::temp_dir().join(format!("falcon-method-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("falcon-no-cl/t2/arm")).unwrap();
+        let err = MethodCheckpoints::resolve(Method::FalconNoCl, &dir, "t2").unwrap_err().to_string();
+        assert!(err.contains("no base, coordinator checkpoint"), "{err}");
+        assert!(err.contains("--no-contrastive"), "{err}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
