@@ -116,6 +116,29 @@ impl ScreenVert {
     }
 }
 
+/// `x.floor()` without a call into libm (x86-64 before SSE4.1 has no rounding instruction, and the
+/// rasterizer rounds several times per triangle row): the same value for every f32, NaN and infinities
+/// included (every float of magnitude 2^23 or more is already an integer).
+#[inline(always)]
+pub(crate) fn floor(x: f32) -> f32 {
+    if x.abs() < 8_388_608.0 {
+        let t = x as i32 as f32;
+        if t > x {
+            t - 1.0
+        } else {
+            t
+        }
+    } else {
+        x
+    }
+}
+
+/// `x.ceil()`, as [`floor`].
+#[inline(always)]
+pub(crate) fn ceil(x: f32) -> f32 {
+    -floor(-x)
+}
+
 /// Per-pixel surface record of one frame (a g-buffer): rasterization keeps the nearest surface
 /// per pixel and shading runs once per pixel afterwards, so overdraw costs no texture lookups.
 pub(crate) struct Target<'a> {
@@ -147,10 +170,10 @@ impl Target<'_> {
         let min_y = v0.y.min(v1.y).min(v2.y);
         let max_y = v0.y.max(v1.y).max(v2.y);
         // Pixel i covers centre i + 0.5.
-        let x_lo = (min_x - 0.5).ceil().max(0.0);
-        let x_hi = (max_x - 0.5).floor().min(self.width as f32 - 1.0);
-        let y_lo = (min_y - 0.5).ceil().max(0.0);
-        let y_hi = (max_y - 0.5).floor().min(self.height as f32 - 1.0);
+        let x_lo = ceil(min_x - 0.5).max(0.0);
+        let x_hi = floor(max_x - 0.5).min(self.width as f32 - 1.0);
+        let y_lo = ceil(min_y - 0.5).max(0.0);
+        let y_hi = floor(max_y - 0.5).min(self.height as f32 - 1.0);
         if x_lo.is_nan() || y_lo.is_nan() || x_lo > x_hi || y_lo > y_hi {
             return;
         }
@@ -181,9 +204,9 @@ impl Target<'_> {
             let (mut k0, mut k1) = (0.0f32, (x_hi - x_lo) as f32);
             for i in 0..3 {
                 if step[i] > 0.0 {
-                    k0 = k0.max((-w_lo[i] / step[i]).floor());
+                    k0 = k0.max(floor(-w_lo[i] / step[i]));
                 } else if step[i] < 0.0 {
-                    k1 = k1.min((w_lo[i] / -step[i]).ceil());
+                    k1 = k1.min(ceil(w_lo[i] / -step[i]));
                 } else if w_lo[i] < 0.0 {
                     k1 = -1.0;
                 }
@@ -219,6 +242,26 @@ mod tests {
 
     fn cv(x: f32, y: f32, z: f32) -> ClipVert {
         ClipVert { p: [x, y, z], a: [x, y, z, 1.0] }
+    }
+
+    #[test]
+    fn the_rounding_matches_the_standard_library_for_every_kind_of_float() {
+        let mut x = 0x1234_5678u32;
+        let mut values = vec![0.0, -0.0, 0.5, -0.5, 1.0, -1.0, 8_388_607.5, -8_388_607.5, 8_388_608.0, 1e30, -1e30];
+        values.extend([f32::INFINITY, f32::NEG_INFINITY, f32::MIN_POSITIVE, -f32::MIN_POSITIVE, f32::MAX, f32::MIN]);
+        for _ in 0..200_000 {
+            // xorshift over every bit pattern: all exponents and signs.
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            values.push(f32::from_bits(x));
+            values.push((x % 20_000) as f32 / 64.0 - 150.0);
+        }
+        for v in values.into_iter().filter(|v| !v.is_nan()) {
+            assert_eq!(floor(v), v.floor(), "floor({v:e})");
+            assert_eq!(ceil(v), v.ceil(), "ceil({v:e})");
+        }
+        assert!(floor(f32::NAN).is_nan() && ceil(f32::NAN).is_nan());
     }
 
     #[test]
