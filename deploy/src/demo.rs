@@ -99,14 +99,58 @@ impl Drop for Procs {
     }
 }
 
-pub fn run(args: &DemoArgs, base_config: &FalconConfig) -> anyhow::Result<()> {
-    let exe = std::env::current_exe().context("cannot find the falcon executable")?;
-    let endpoint = format!("tcp/127.0.0.1:{}", args.port);
+/// The run's directory with fresh credentials and its configs, for a simulator in `sim_mode`.
+fn prepare(base_config: &FalconConfig, sim_mode: &str) -> anyhow::Result<(RunDir, Configs)> {
     let dir = RunDir(std::env::temp_dir().join(format!("falcon-demo-{}", std::process::id())));
     std::fs::create_dir_all(&dir.0)?;
     let credentials = dir.0.join("credentials");
     crate::credentials::write(&credentials, &crate::credentials::Templates::local(), true)?;
-    let configs = Configs::write(&dir.0, &credentials, base_config, &args.sim_mode)?;
+    let configs = Configs::write(&dir.0, &credentials, base_config, sim_mode)?;
+    Ok((dir, configs))
+}
+
+/// The distributed execution path of `falcon eval --distributed`: `episodes` episodes of `task` from `region`
+/// (seeds from `seed`) with one task's checkpoints in `models` (`arm`, `base`, and `coordinator` for FALCON)
+/// as separate processes over Zenoh in lockstep, isolated as the demo is. The simulator's reports, in order.
+pub fn run_lockstep(
+    models: &Path,
+    task: &TaskDef,
+    run: &LockstepRun,
+    base_config: &FalconConfig,
+) -> anyhow::Result<Vec<EpisodeReport>> {
+    let exe = std::env::current_exe().context("cannot find the falcon executable")?;
+    let args = DemoArgs {
+        tasks: task.id.clone(),
+        region: run.region.clone(),
+        episodes: run.episodes,
+        seed: run.seed,
+        models: models.to_path_buf(),
+        sim_mode: "lockstep".into(),
+        port: run.port,
+        image_size: Some(run.image_size),
+        plots: PathBuf::new(),
+    };
+    let (_dir, configs) = prepare(base_config, &args.sim_mode)?;
+    let endpoint = format!("tcp/127.0.0.1:{}", run.port);
+    let table = run_task(&args, &exe, &endpoint, &configs, task, models, base_config, false)?;
+    Ok(table.reports)
+}
+
+/// Which episodes a lockstep run plays: `episodes` from `region` with seeds from `seed`, at `image_size`,
+/// its router on 127.0.0.1:`port`.
+#[derive(Debug, Clone)]
+pub struct LockstepRun {
+    pub region: String,
+    pub seed: u64,
+    pub episodes: u64,
+    pub image_size: u32,
+    pub port: u16,
+}
+
+pub fn run(args: &DemoArgs, base_config: &FalconConfig) -> anyhow::Result<()> {
+    let exe = std::env::current_exe().context("cannot find the falcon executable")?;
+    let endpoint = format!("tcp/127.0.0.1:{}", args.port);
+    let (_dir, configs) = prepare(base_config, &args.sim_mode)?;
     for task_id in args.tasks.split(',').map(str::trim).filter(|t| !t.is_empty()) {
         let task = TaskDef::load(task_id)?;
         let models = args.models.join(&task.id);
@@ -131,7 +175,7 @@ pub fn run(args: &DemoArgs, base_config: &FalconConfig) -> anyhow::Result<()> {
             args.region,
             if with_coordinator { "coordinator and z_t" } else { "no coordinator checkpoint: the agents without z_t" }
         );
-        let table = run_task(args, &exe, &endpoint, &configs, &task, &models, base_config)?;
+        let table = run_task(args, &exe, &endpoint, &configs, &task, &models, base_config, true)?;
         print!("{table}");
     }
     Ok(())
@@ -283,6 +327,7 @@ fn spawn(exe: &Path, name: &str, args: &[String]) -> anyhow::Result<(String, Chi
     Ok((name.to_string(), child))
 }
 
+#[allow(clippy::too_many_arguments)] // one task's run: the demo's arguments and what it prepared
 fn run_task(
     args: &DemoArgs,
     exe: &Path,
@@ -291,6 +336,7 @@ fn run_task(
     task: &TaskDef,
     models: &Path,
     base_config: &FalconConfig,
+    measure: bool,
 ) -> anyhow::Result<StageTable> {
     let with_coordinator = models.join("coordinator").join(falcon_coordinator::model::checkpoint::META_FILE).is_file();
     let cfg = if with_coordinator { &configs.programs } else { &configs.programs_without_latent }.display().to_string();
@@ -392,7 +438,9 @@ fn run_task(
         std::thread::sleep(Duration::from_millis(20));
     }
     let reports = watch.finish();
-    report_measurements(args, task, &watch, &results.lock().unwrap(), &reports, with_coordinator)?;
+    if measure {
+        report_measurements(args, task, &watch, &results.lock().unwrap(), &reports, with_coordinator)?;
+    }
     // Our own sessions first, while the router still runs to take their goodbye.
     drop(watch);
     drop(sub);

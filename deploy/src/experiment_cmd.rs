@@ -5,9 +5,12 @@
 
 use std::path::PathBuf;
 
+use anyhow::Context;
 use clap::Args;
 use falcon_common::config::FalconConfig;
-use falcon_eval::experiment::{self, Experiment, Method, MethodCheckpoints, Protocol, Provenance, TrialStore};
+use falcon_eval::experiment::{
+    self, Execution, Experiment, Method, MethodCheckpoints, Protocol, Provenance, TrialStore,
+};
 use falcon_sim::task::TaskDef;
 
 #[derive(Debug, Args)]
@@ -40,6 +43,14 @@ pub struct EvalArgs {
     /// Episodes run in parallel (default: one per core); the tables do not depend on it.
     #[arg(long)]
     pub jobs: Option<usize>,
+    /// Run each trial as the deployed programs: router, simulator, coordinator and both agents as separate
+    /// processes over Zenoh in lockstep (one trial at a time; stored apart from in-process trials; no trunk
+    /// paths). The same seeds give the in-process results.
+    #[arg(long)]
+    pub distributed: bool,
+    /// Router port on 127.0.0.1 for --distributed.
+    #[arg(long, default_value_t = 7461)]
+    pub port: u16,
 }
 
 pub fn run(args: &EvalArgs, config: &FalconConfig) -> anyhow::Result<()> {
@@ -58,21 +69,59 @@ pub fn run(args: &EvalArgs, config: &FalconConfig) -> anyhow::Result<()> {
         .map(|m| MethodCheckpoints::resolve(m, &args.models, &task.id))
         .collect::<anyhow::Result<Vec<_>>>()?;
     let protocol = Protocol { regions: args.regions.clone(), trials: args.trials, first_seed: args.seed };
-    let experiment = Experiment { task, methods, protocol };
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("results").join(&experiment.task.id));
+    let execution = if args.distributed { Execution::Distributed } else { Execution::InProcess };
+    anyhow::ensure!(
+        !(args.distributed && methods.iter().any(|m| m.method == Method::Expert)),
+        "--distributed runs the agent programs; the `expert` method has none (run it in-process)"
+    );
+    if args.distributed && methods.iter().any(|m| m.method.uses_coordinator()) {
+        // The lockstep simulator waits for the two agents' commands each step, not for the coordinator, so
+        // when a z_t lands in simulated time depends on the wall clock there.
+        tracing::warn!(
+            "--distributed with a coordinator: the lockstep simulator does not wait for z_t, so these trials \
+             need not match the in-process ones (the no-z_t pair matches them exactly)"
+        );
+    }
+    let experiment = Experiment { task, methods, protocol, execution };
+    let default_out = match execution {
+        Execution::InProcess => experiment.task.id.clone(),
+        Execution::Distributed => format!("{}-distributed", experiment.task.id),
+    };
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("results").join(default_out));
     let (store, done) = TrialStore::open(&out.join("trials.jsonl"), args.fresh)?;
     let plan = experiment.trials().len();
-    let jobs = falcon_eval::parallel::workers(args.jobs, plan);
+    // Distributed trials share one router port and the cores: one at a time.
+    let jobs = if args.distributed { 1 } else { falcon_eval::parallel::workers(args.jobs, plan) };
     let bar = falcon_sim::collect::progress_bar(plan as u64, &format!("eval {}", experiment.task.id));
-    let resumed = done.iter().filter(|r| r.task == experiment.task.id).count().min(plan);
+    let resumed = experiment.stored(&done);
     bar.inc(resumed as u64);
     let succeeded = std::sync::atomic::AtomicUsize::new(0);
-    let outcome = experiment::run(&experiment, config, store, done, jobs, |r| {
+    let progress = |r: &experiment::TrialRecord| {
         let ok =
             succeeded.fetch_add(usize::from(r.success), std::sync::atomic::Ordering::Relaxed) + usize::from(r.success);
         bar.set_message(format!("{ok} succeeded (new)"));
         bar.inc(1);
-    })?;
+    };
+    let outcome = match execution {
+        Execution::InProcess => experiment::run(&experiment, config, store, done, jobs, progress)?,
+        Execution::Distributed => {
+            let lockstep = |t: &experiment::Trial| -> anyhow::Result<experiment::TrialRecord> {
+                let ck = experiment.checkpoints(t.method);
+                let run = crate::demo::LockstepRun {
+                    region: t.region.clone(),
+                    seed: t.seed,
+                    episodes: 1,
+                    image_size: ck.image_size,
+                    port: args.port,
+                };
+                let dir = t.method.dir(&args.models, &experiment.task.id);
+                let reports = crate::demo::run_lockstep(&dir, &experiment.task, &run, config)?;
+                let report = reports.first().context("the simulator reported no episode")?;
+                Ok(experiment.record(t, report, Vec::new()))
+            };
+            experiment::run_with(&experiment, store, done, jobs, lockstep, progress)?
+        }
+    };
     bar.finish_and_clear();
     let provenance = Provenance {
         command: crate::cli::recorded_command(std::env::args()),

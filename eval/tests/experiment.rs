@@ -4,7 +4,9 @@
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use falcon_common::config::FalconConfig;
-use falcon_eval::experiment::{self, Experiment, Method, MethodCheckpoints, Protocol, Provenance, TrialStore};
+use falcon_eval::experiment::{
+    self, Execution, Experiment, Method, MethodCheckpoints, Protocol, Provenance, TrialStore,
+};
 use falcon_sim::task::TaskDef;
 
 fn experts(regions: &[&str], trials: u64) -> Experiment {
@@ -14,6 +16,7 @@ fn experts(regions: &[&str], trials: u64) -> Experiment {
         task: TaskDef::load("t2").unwrap(),
         methods: vec![expert],
         protocol: Protocol { regions: regions.iter().map(|r| r.to_string()).collect(), trials, first_seed: 3000 },
+        execution: Execution::InProcess,
     }
 }
 
@@ -87,6 +90,7 @@ fn an_interrupted_run_resumes_with_the_trials_it_had_not_finished() {
         stages: Vec::new(),
         duration_s: 1.0,
         path: Vec::new(),
+        execution: "in-process".into(),
     };
     // The third trial fails (a crash, an interrupt): the two before it are stored.
     let calls = AtomicUsize::new(0);

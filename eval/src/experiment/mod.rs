@@ -22,7 +22,8 @@ pub use method::{Method, MethodCheckpoints};
 pub use report::{Provenance, Results};
 pub use store::{TrialRecord, TrialStore};
 
-use crate::episode::{run_episode, EpisodeRun, SideBy};
+use crate::episode::{run_episode, SideBy};
+use falcon_sim::episode::EpisodeReport;
 
 /// Trials per region and where their seeds start: trial k of every region and method uses seed `first_seed + k`,
 /// so the methods meet the same starts.
@@ -49,11 +50,30 @@ pub struct Trial {
     pub seed: u64,
 }
 
+/// How the trials run: in this process (the runtime's `SideControl` of each side on the simulator's clock) or
+/// as the deployed programs, separate processes over Zenoh in lockstep. The same seeds command the robot
+/// identically either way (tests/tests/eval_lockstep.rs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Execution {
+    InProcess,
+    Distributed,
+}
+
+impl Execution {
+    pub fn name(self) -> &'static str {
+        match self {
+            Execution::InProcess => "in-process",
+            Execution::Distributed => "distributed",
+        }
+    }
+}
+
 /// What to run: a task, its methods' checkpoints and the protocol.
 pub struct Experiment {
     pub task: TaskDef,
     pub methods: Vec<MethodCheckpoints>,
     pub protocol: Protocol,
+    pub execution: Execution,
 }
 
 impl Experiment {
@@ -75,7 +95,7 @@ impl Experiment {
         out
     }
 
-    fn checkpoints(&self, method: Method) -> &MethodCheckpoints {
+    pub fn checkpoints(&self, method: Method) -> &MethodCheckpoints {
         self.methods.iter().find(|m| m.method == method).expect("every trial's method is in the experiment")
     }
 
@@ -86,10 +106,17 @@ impl Experiment {
             && record.region == trial.region
             && record.seed == trial.seed
             && record.checkpoints == self.checkpoints(trial.method).fingerprint()
+            && record.execution == self.execution.name()
+    }
+
+    /// How many of the plan's trials `done` already holds.
+    pub fn stored(&self, done: &[TrialRecord]) -> usize {
+        self.trials().iter().filter(|t| done.iter().any(|r| self.is_outcome_of(r, t))).count()
     }
 
     /// Runs one trial through the deployed runtime.
     pub fn run_trial(&self, trial: &Trial, config: &FalconConfig) -> anyhow::Result<TrialRecord> {
+        anyhow::ensure!(self.execution == Execution::InProcess, "run_trial runs trials in this process");
         let ck = self.checkpoints(trial.method);
         let spec = EpisodeSpec { task: self.task.clone(), region: trial.region.clone(), seed: trial.seed };
         let run = match trial.method {
@@ -106,12 +133,15 @@ impl Experiment {
                 run_episode(&spec, config, ck.image_size, base, arm, coordinator)?
             }
         };
-        Ok(self.record(trial, ck, &run, config.rates.policy_hz))
+        // The trajectory is sampled on the policy ticks.
+        let every = (config.rates.policy_hz / store::PATH_HZ as f64).round().max(1.0) as usize;
+        let path = run.trajectory.iter().step_by(every).map(|s| [s.base[0], s.base[1]]).collect();
+        Ok(self.record(trial, &run.report, path))
     }
 
-    /// `policy_hz`: the rate of the run's trajectory samples (they are taken on the policy ticks).
-    fn record(&self, trial: &Trial, ck: &MethodCheckpoints, run: &EpisodeRun, policy_hz: f64) -> TrialRecord {
-        let every = (policy_hz / store::PATH_HZ as f64).round().max(1.0) as usize;
+    /// The record of `trial` from its episode's report and the trunk path seen (at [`store::PATH_HZ`]).
+    pub fn record(&self, trial: &Trial, report: &EpisodeReport, path: Vec<[f32; 2]>) -> TrialRecord {
+        let ck = self.checkpoints(trial.method);
         TrialRecord {
             task: self.task.id.clone(),
             method: trial.method.name().into(),
@@ -119,11 +149,12 @@ impl Experiment {
             region: trial.region.clone(),
             trial: trial.index,
             seed: trial.seed,
-            success: run.report.success,
-            reason: run.report.reason.clone(),
-            stages: run.report.stages.clone(),
-            duration_s: run.report.duration_s,
-            path: run.trajectory.iter().step_by(every).map(|s| [s.base[0], s.base[1]]).collect(),
+            success: report.success,
+            reason: report.reason.clone(),
+            stages: report.stages.clone(),
+            duration_s: report.duration_s,
+            path,
+            execution: self.execution.name().into(),
         }
     }
 

@@ -23,8 +23,15 @@ pub struct TrialRecord {
     pub reason: String,
     pub stages: Vec<StageResult>,
     pub duration_s: f32,
-    /// Trunk x, y in the world frame (m) at [`PATH_HZ`].
+    /// Trunk x, y in the world frame (m) at [`PATH_HZ`] (empty for a distributed trial).
     pub path: Vec<[f32; 2]>,
+    /// How the trial ran: `in-process` or `distributed` (separate processes over Zenoh in lockstep).
+    #[serde(default = "in_process")]
+    pub execution: String,
+}
+
+fn in_process() -> String {
+    super::Execution::InProcess.name().to_string()
 }
 
 /// Rate of the stored trunk path.
@@ -105,6 +112,7 @@ pub(crate) fn record(method: &str, region: &str, trial: u64, stages: &[(&str, bo
         stages: stages.iter().map(|(s, ok)| StageResult { stage: s.to_string(), success: *ok, at_s: 1.0 }).collect(),
         duration_s: 10.0,
         path: vec![[-0.4, 0.1], [1.5, 0.0]],
+        execution: "in-process".into(),
     }
 }
 
