@@ -7,6 +7,7 @@ pub mod experiment;
 pub mod operator;
 pub mod parallel;
 pub mod phase_plot;
+mod plot_style;
 pub mod table;
 
 pub use episode::{

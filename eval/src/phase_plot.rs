@@ -7,19 +7,7 @@ use anyhow::Context;
 use plotters::prelude::*;
 
 use crate::episode::PhaseSample;
-
-const PALETTE: [RGBColor; 6] = [
-    RGBColor(30, 90, 200),
-    RGBColor(30, 160, 60),
-    RGBColor(200, 120, 0),
-    RGBColor(150, 50, 180),
-    RGBColor(0, 150, 160),
-    RGBColor(120, 120, 120),
-];
-
-fn err(e: impl std::fmt::Display) -> anyhow::Error {
-    anyhow::anyhow!("{e}")
-}
+use crate::plot_style::{err, PALETTE};
 
 /// Draws `samples` (time in seconds from the episode start) with the task's phase names.
 pub fn phase_png(path: &Path, title: &str, phases: &[String], samples: &[PhaseSample]) -> anyhow::Result<()> {

@@ -111,22 +111,20 @@ fn an_interrupted_run_resumes_with_the_trials_it_had_not_finished() {
     .err()
     .unwrap();
     assert!(format!("{err:#}").contains("center") || format!("{err:#}").contains("left"), "{err:#}");
-    let (store, done) = TrialStore::open(&path, false).unwrap();
-    assert_eq!(done.len(), 2);
-    let calls = AtomicUsize::new(0);
-    let out = experiment::run_with(
-        &exp,
-        store,
-        done,
-        2,
-        |t| {
+    // Resumed: how many trials run, and the outcome.
+    let resume = |done_edit: &dyn Fn(&mut Vec<experiment::TrialRecord>)| {
+        let (store, mut done) = TrialStore::open(&path, false).unwrap();
+        done_edit(&mut done);
+        let calls = AtomicUsize::new(0);
+        let count = |t: &experiment::Trial| {
             calls.fetch_add(1, Ordering::Relaxed);
             Ok(stand_in(t))
-        },
-        |_| {},
-    )
-    .unwrap();
-    assert_eq!(calls.load(Ordering::Relaxed), 4, "only the four unfinished trials run again");
+        };
+        let out = experiment::run_with(&exp, store, done, 2, count, |_| {}).unwrap();
+        (calls.load(Ordering::Relaxed), out)
+    };
+    let (calls, out) = resume(&|done| assert_eq!(done.len(), 2));
+    assert_eq!(calls, 4, "only the four unfinished trials run again");
     assert_eq!(out.ran, 4);
     assert_eq!(out.records.len(), 6);
     let results = exp.results(&out.records);
@@ -134,21 +132,7 @@ fn an_interrupted_run_resumes_with_the_trials_it_had_not_finished() {
     assert_eq!((all.successes, all.trials), (3, 6));
 
     // A trial stored for other checkpoints does not count for these: it runs again.
-    let (store, mut done) = TrialStore::open(&path, false).unwrap();
-    done[0].checkpoints = "another".into();
-    let calls = AtomicUsize::new(0);
-    experiment::run_with(
-        &exp,
-        store,
-        done,
-        1,
-        |t| {
-            calls.fetch_add(1, Ordering::Relaxed);
-            Ok(stand_in(t))
-        },
-        |_| {},
-    )
-    .unwrap();
-    assert_eq!(calls.load(Ordering::Relaxed), 1);
+    let (calls, _) = resume(&|done| done[0].checkpoints = "another".into());
+    assert_eq!(calls, 1);
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -9,19 +9,7 @@ use plotters::prelude::*;
 
 use super::report::{Results, TASK_SUCCESS};
 use super::store::TrialRecord;
-
-const PALETTE: [RGBColor; 6] = [
-    RGBColor(120, 120, 120),
-    RGBColor(200, 120, 0),
-    RGBColor(150, 50, 180),
-    RGBColor(30, 90, 200),
-    RGBColor(30, 160, 60),
-    RGBColor(0, 150, 160),
-];
-
-fn err(e: impl std::fmt::Display) -> anyhow::Error {
-    anyhow::anyhow!("{e}")
-}
+use crate::plot_style::{err, PALETTE};
 
 /// Grouped bars: one group per region (and `all`), one bar per method, height = task success (%).
 pub fn success_bars(path: &Path, results: &Results) -> anyhow::Result<()> {
