@@ -81,14 +81,19 @@ impl Method {
         }
     }
 
-    /// The command that writes the method's checkpoints for `task` into `dir` (models/README.md has the data).
-    pub fn train_command(self, task: &str, dir: &Path) -> String {
+    /// The command that writes the method's checkpoints for `task` into `dir`. The ablations repeat the shipped
+    /// FALCON run's own command (its data, steps and seed, from `<models>/<task>/arm/policy.json`) with their
+    /// switches, so they train on the same demonstrations with the same budget.
+    pub fn train_command(self, models: &Path, task: &str, dir: &Path) -> String {
         let data = format!("--data demos/{task}-64 demos/{task}-64-dart");
-        let joint = format!("falcon train --task {task} {data} --out {} --clip models/clip --seed 0", dir.display());
+        let default = format!("falcon train --task {task} {data} --out {} --clip models/clip --seed 0", dir.display());
+        let falcon = recorded_command(&Method::Falcon.dir(models, task).join("arm"))
+            .map(|c| with_out(&c, dir))
+            .unwrap_or(default);
         match self {
-            Method::Falcon => joint,
-            Method::FalconNoCl => format!("{joint} --no-contrastive"),
-            Method::FalconNoPhaseCl => format!("{joint} --no-contrastive --no-phase"),
+            Method::Falcon => falcon,
+            Method::FalconNoCl => format!("{falcon} --no-contrastive"),
+            Method::FalconNoPhaseCl => format!("{falcon} --no-contrastive --no-phase"),
             Method::NoZt => format!(
                 "falcon train-policy --side arm {data} --out {0}/arm; falcon train-policy --side base {data} --out {0}/base",
                 dir.display()
@@ -96,6 +101,23 @@ impl Method {
             Method::Expert => String::new(),
         }
     }
+}
+
+/// The command line a policy checkpoint records it was trained with.
+fn recorded_command(checkpoint: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(checkpoint.join(falcon_policy::checkpoint::META_FILE)).ok()?;
+    let meta: serde_json::Value = serde_json::from_str(&text).ok()?;
+    meta["training"]["command"].as_str().map(str::to_string)
+}
+
+/// `command` with its `--out` value replaced by `dir`.
+fn with_out(command: &str, dir: &Path) -> String {
+    let mut words: Vec<String> = command.split_whitespace().map(str::to_string).collect();
+    match words.iter().position(|w| w == "--out") {
+        Some(i) if i + 1 < words.len() => words[i + 1] = dir.display().to_string(),
+        _ => words.extend(["--out".to_string(), dir.display().to_string()]),
+    }
+    words.join(" ")
 }
 
 /// One method's checkpoints for one task, checked to exist, with their content hashes.
@@ -135,7 +157,7 @@ impl MethodCheckpoints {
             method.name(),
             missing.join(", "),
             dir.display(),
-            method.train_command(task, &dir)
+            method.train_command(models, task, &dir)
         );
         let mut hashes = Vec::new();
         for part in &parts {
@@ -211,6 +233,14 @@ mod tests {
         let err = MethodCheckpoints::resolve(Method::FalconNoCl, &dir, "t2").unwrap_err().to_string();
         assert!(err.contains("no base, coordinator checkpoint"), "{err}");
         assert!(err.contains("--no-contrastive"), "{err}");
+        // With a FALCON checkpoint beside it, the ablation repeats that run's command with its switch.
+        std::fs::create_dir_all(dir.join("t2/arm")).unwrap();
+        let meta = r#"{"training": {"command": "falcon train --task t2 --data d1 d2 --out models/t2 --steps 2400"}}"#;
+        std::fs::write(dir.join("t2/arm").join(falcon_policy::checkpoint::META_FILE), meta).unwrap();
+        assert_eq!(
+            Method::FalconNoPhaseCl.train_command(&dir, "t2", Path::new("models/falcon-no-phase-cl/t2")),
+            "falcon train --task t2 --data d1 d2 --out models/falcon-no-phase-cl/t2 --steps 2400 --no-contrastive --no-phase"
+        );
         std::fs::remove_dir_all(&dir).ok();
     }
 }
