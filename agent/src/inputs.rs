@@ -66,6 +66,11 @@ impl<S: WireMessage + Clone + Send + 'static> AgentInputs<S> {
         }
     }
 
+    /// Whether a `z_t` stamped at or after `stamp_ns` has arrived.
+    pub fn has_latent_since(&self, stamp_ns: u64) -> bool {
+        self.latent.get().is_some_and(|(z, _)| z.stamp_ns >= stamp_ns)
+    }
+
     /// The newest `z_t`'s sequence number and how many arrived (for status).
     pub fn latent_progress(&self) -> (Option<u64>, u64) {
         (self.latent.get().map(|(z, _)| z.seq), self.latent.updates())

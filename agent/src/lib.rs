@@ -10,7 +10,8 @@ pub mod control;
 pub mod diffusion;
 pub mod inputs;
 pub mod observation;
-pub mod pace;
+/// The loop pacer moved to `falcon_common::pace` (the coordinator paces its loop the same way).
+pub use falcon_common::pace;
 pub mod perception;
 pub mod policy;
 pub mod run;

@@ -48,6 +48,7 @@ pub fn run<S: Side>(rt: Runtime, driver: Driver<S>) -> anyhow::Result<()> {
     };
     let mut side = SideControl::<S>::new(&rt.config, control, Inference::for_clock(rt.config.clock.source))?;
     let mut pacer = Pacer::new(&clock, S::driver_hz(&rt.config));
+    let mut latent_gate = LatentGate::new(&rt.config, &clock);
     let mut last_status = Instant::now() - Duration::from_secs(1);
     let mut resets_seen = inputs.resets();
 
@@ -73,6 +74,9 @@ pub fn run<S: Side>(rt: Runtime, driver: Driver<S>) -> anyhow::Result<()> {
                 })?;
             }
         }
+        if let Some(gate) = latent_gate.as_mut() {
+            gate.wait(now, &inputs, &rt.shutdown);
+        }
         let perception = inputs.perceive();
         let outcome = side.tick(now, &perception, &events);
         if let Some(command) = &outcome.command {
@@ -97,6 +101,9 @@ pub fn run<S: Side>(rt: Runtime, driver: Driver<S>) -> anyhow::Result<()> {
             status["episode_resets"] = resets_seen.into();
             status["last_command"] = format!("{:?}", outcome.command).into();
             status["loop"] = pacer.summary().into();
+            if let Some(gate) = &latent_gate {
+                status["latent_waits_timed_out"] = gate.timeouts.into();
+            }
             node.set_status(status);
         }
     }
@@ -110,4 +117,74 @@ pub fn run<S: Side>(rt: Runtime, driver: Driver<S>) -> anyhow::Result<()> {
     }
     tracing::info!(side = S::NAME, loop_stats = %pacer.summary(), "side stopped, holding");
     Ok(())
+}
+
+/// On the simulator's clock (lockstep) with `z_t` required: at the first tick of every latent period, the step
+/// the coordinator computes `z_t` at (it paces itself on the same clock), the side waits for that `z_t` before
+/// it perceives, so it acts on the `z_t` of that step as the in-process evaluation does, whatever the hosts'
+/// speed (the simulator waits for the side's answer meanwhile). A `z_t` that does not come within
+/// [`LatentGate::PATIENCE`] of wall time is not waited for longer (the coordinator publishes none while an
+/// input is stale, e.g. at a run's first step); after [`LatentGate::ABSENT_AFTER`] such steps in a row the
+/// coordinator counts as gone and the side waits again only once a new `z_t` arrives, so a stopped coordinator
+/// slows the run a few times, not every step (the safety monitor sees its `z_t` go stale).
+struct LatentGate {
+    period_ns: u64,
+    last_period: Option<u64>,
+    /// Due steps in a row whose `z_t` did not come, and the stamp waited for last.
+    missed: u32,
+    missed_at: u64,
+    timeouts: u64,
+}
+
+impl LatentGate {
+    const PATIENCE: Duration = Duration::from_secs(5);
+    const ABSENT_AFTER: u32 = 3;
+
+    fn new(config: &falcon_common::config::FalconConfig, clock: &falcon_common::Clock) -> Option<Self> {
+        (clock.is_simulated() && config.safety.require_latent).then(|| Self {
+            period_ns: (1e9 / config.rates.latent_hz).round() as u64,
+            last_period: None,
+            missed: 0,
+            missed_at: 0,
+            timeouts: 0,
+        })
+    }
+
+    fn wait<S: falcon_common::WireMessage + Clone + Send + 'static>(
+        &mut self,
+        now: u64,
+        inputs: &AgentInputs<S>,
+        shutdown: &falcon_common::cli::Shutdown,
+    ) {
+        let period = now / self.period_ns;
+        if self.last_period == Some(period) {
+            return;
+        }
+        self.last_period = Some(period);
+        if self.missed >= Self::ABSENT_AFTER {
+            if !inputs.has_latent_since(self.missed_at) {
+                return; // still gone
+            }
+            self.missed = 0;
+            tracing::info!("z_t is back: waiting for each step's z_t again");
+        }
+        let started = Instant::now();
+        while !inputs.has_latent_since(now) {
+            if started.elapsed() > Self::PATIENCE || shutdown.requested() {
+                self.timeouts += 1;
+                self.missed += 1;
+                self.missed_at = now;
+                if self.missed == Self::ABSENT_AFTER {
+                    tracing::warn!(
+                        now,
+                        "no z_t for {} steps of simulated time: not waiting for it until one comes",
+                        self.missed
+                    );
+                }
+                return;
+            }
+            std::thread::sleep(Duration::from_micros(100));
+        }
+        self.missed = 0;
+    }
 }

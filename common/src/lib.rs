@@ -8,6 +8,7 @@ pub mod config;
 pub mod keys;
 pub mod limits;
 pub mod msg;
+pub mod pace;
 pub mod rate;
 pub mod safety;
 pub mod transport;

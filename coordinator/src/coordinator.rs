@@ -6,11 +6,40 @@ use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
 use falcon_common::cli::Runtime;
+use falcon_common::config::SafetyConfig;
 use falcon_common::msg::{ArmState, BaseState, Camera, CameraFrame, Latent};
-use falcon_common::rate::RateLoop;
+use falcon_common::pace::Pacer;
 use falcon_common::transport::Latest;
 
 use crate::encoder::{CoordinatorObservation, LatentEncoder};
+
+/// The coordinator's inputs that are stale at `now`: never received, or received more than their timeout ago
+/// (`safety.camera_timeout_ms`, `safety.state_timeout_ms`). While any is, no `z_t` is published; the in-process
+/// evaluation applies the same rule.
+pub fn stale_inputs(
+    now: u64,
+    cameras: &[(Camera, Option<u64>)],
+    arm: Option<u64>,
+    base: Option<u64>,
+    safety: &SafetyConfig,
+) -> BTreeSet<String> {
+    let fresh = |received: Option<u64>, timeout_ms: u64| {
+        received.is_some_and(|t| now.saturating_sub(t) <= timeout_ms * 1_000_000)
+    };
+    let mut missing = BTreeSet::new();
+    for (camera, received) in cameras {
+        if !fresh(*received, safety.camera_timeout_ms) {
+            missing.insert(format!("{} camera", camera.name()));
+        }
+    }
+    if !fresh(arm, safety.state_timeout_ms) {
+        missing.insert("arm state".to_string());
+    }
+    if !fresh(base, safety.state_timeout_ms) {
+        missing.insert("base state".to_string());
+    }
+    missing
+}
 
 pub fn run(rt: Runtime, mut encoder: Box<dyn LatentEncoder>) -> anyhow::Result<()> {
     let node = &rt.node;
@@ -31,31 +60,19 @@ pub fn run(rt: Runtime, mut encoder: Box<dyn LatentEncoder>) -> anyhow::Result<(
     tracing::info!(encoder = %encoder.name(), hash = %encoder.model_hash(), task = %encoder.task_id(), "coordinator up");
 
     let safety = &rt.config.safety;
-    let mut rate = RateLoop::new(rt.config.rates.latent_hz);
+    // On the simulator's clock (lockstep) the coordinator ticks once per latent period of simulated time, at
+    // the step it enters it, so z_t is computed from the same frames whatever the host's speed; the agents wait
+    // for that step's z_t (`falcon_agent::run`).
+    let mut pacer = Pacer::new(&clock, rt.config.rates.latent_hz);
     let mut seq = 0u64;
     let mut missing_logged: BTreeSet<String> = BTreeSet::new();
     let mut last_status = Instant::now() - Duration::from_secs(1);
     let mut encode_ms = 0.0;
     let (task_id, model_hash) = (encoder.task_id(), encoder.model_hash());
 
-    while !rt.shutdown.requested() {
-        rate.wait();
-        let now = clock.now_ns();
-        let fresh = |received: Option<u64>, timeout_ms: u64| {
-            received.is_some_and(|t| now.saturating_sub(t) <= timeout_ms * 1_000_000)
-        };
-        let mut missing = BTreeSet::new();
-        for (camera, slot) in &cameras {
-            if !fresh(slot.received_ns(), safety.camera_timeout_ms) {
-                missing.insert(format!("{} camera", camera.name()));
-            }
-        }
-        if !fresh(arm.received_ns(), safety.state_timeout_ms) {
-            missing.insert("arm state".to_string());
-        }
-        if !fresh(base.received_ns(), safety.state_timeout_ms) {
-            missing.insert("base state".to_string());
-        }
+    while let Some(now) = pacer.wait(&clock, &rt.shutdown) {
+        let received: Vec<(Camera, Option<u64>)> = cameras.iter().map(|(c, slot)| (*c, slot.received_ns())).collect();
+        let missing = stale_inputs(now, &received, arm.received_ns(), base.received_ns(), safety);
         if missing != missing_logged {
             if missing.is_empty() {
                 tracing::info!("all inputs fresh: publishing z_t");
@@ -99,11 +116,11 @@ pub fn run(rt: Runtime, mut encoder: Box<dyn LatentEncoder>) -> anyhow::Result<(
                 "published": seq,
                 "missing": missing,
                 "encode_ms": encode_ms,
-                "loop": rate.stats.summary(),
+                "loop": pacer.summary(),
             }));
         }
     }
-    tracing::info!(published = seq, loop_stats = %rate.stats.summary(), "coordinator stopped");
+    tracing::info!(published = seq, loop_stats = %pacer.summary(), "coordinator stopped");
     drop(subscriptions);
     Ok(())
 }

@@ -415,6 +415,12 @@ fn run_task(
         .iter()
         .map(|s| s.to_string()),
     );
+    if args.sim_mode == "lockstep" {
+        // Lockstep is for runs that must repeat exactly: the simulator never steps without an agent's answer
+        // (a policy thinking on a loaded host takes longer than the default answer timeout), unless the agent
+        // is gone for a minute.
+        sim.extend(["--answer-timeout-ms".to_string(), "60000".to_string()]);
+    }
     let mut sim_child = Command::new(exe).args(&sim).stdin(Stdio::null()).stdout(Stdio::null()).spawn()?;
     let limit = Duration::from_secs_f32(task.time_limit_s * args.episodes as f32 * 4.0 + 60.0);
     let started = Instant::now();

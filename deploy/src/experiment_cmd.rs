@@ -74,14 +74,6 @@ pub fn run(args: &EvalArgs, config: &FalconConfig) -> anyhow::Result<()> {
         !(args.distributed && methods.iter().any(|m| m.method == Method::Expert)),
         "--distributed runs the agent programs; the `expert` method has none (run it in-process)"
     );
-    if args.distributed && methods.iter().any(|m| m.method.uses_coordinator()) {
-        // The lockstep simulator waits for the two agents' commands each step, not for the coordinator, so
-        // when a z_t lands in simulated time depends on the wall clock there.
-        tracing::warn!(
-            "--distributed with a coordinator: the lockstep simulator does not wait for z_t, so these trials \
-             need not match the in-process ones (the no-z_t pair matches them exactly)"
-        );
-    }
     let experiment = Experiment { task, methods, protocol, execution };
     let default_out = match execution {
         Execution::InProcess => experiment.task.id.clone(),

@@ -7,7 +7,7 @@ use falcon_agent::cli::SidePolicy;
 use falcon_agent::{Control, Inference, Perception, Received, Side, SideControl, SideDriver};
 use falcon_agent_arm::ArmSide;
 use falcon_agent_base::BaseSide;
-use falcon_common::config::FalconConfig;
+use falcon_common::config::{FalconConfig, SafetyConfig};
 use falcon_common::msg::{
     ArmJointCommand, ArmState, ArmTarget, BaseCommand, BaseState, Camera, CameraFrame, CommandSource, ControlHolder,
     Latent,
@@ -259,7 +259,7 @@ impl Inbox {
 
 /// The coordinator in the loop: at its rate it encodes what it has received (the latest frame of every camera
 /// and both states, as its Zenoh loop does) into `z_t`, which both sides receive like any other stream. It
-/// encodes nothing until every input has arrived, as the deployed coordinator publishes nothing until then.
+/// encodes nothing while an input is missing or stale, as the deployed coordinator publishes nothing then.
 struct CoordinatorPilot {
     encoder: Box<dyn LatentEncoder>,
     every: u64,
@@ -267,7 +267,15 @@ struct CoordinatorPilot {
 }
 
 impl CoordinatorPilot {
-    fn tick(&mut self, inbox: &Inbox, now: u64) -> anyhow::Result<Option<Latent>> {
+    fn tick(&mut self, inbox: &Inbox, now: u64, safety: &SafetyConfig) -> anyhow::Result<Option<Latent>> {
+        let received = |c: Camera| inbox.frames.iter().find(|(k, _)| *k == c).map(|(_, f)| f.received_ns);
+        let cameras: Vec<(Camera, Option<u64>)> = Camera::ALL.iter().map(|c| (*c, received(*c))).collect();
+        let (arm, base) = (inbox.arm.as_ref().map(|s| s.received_ns), inbox.base.as_ref().map(|s| s.received_ns));
+        // The deployed coordinator's rule: nothing while an input is stale (in lockstep, the frames of the first
+        // step count as received before the first clock tick).
+        if !falcon_coordinator::coordinator::stale_inputs(now, &cameras, arm, base, safety).is_empty() {
+            return Ok(None);
+        }
         let frame = |c: Camera| inbox.frames.iter().find(|(k, _)| *k == c).map(|(_, f)| f.value.clone());
         let (Some(wrist), Some(body), Some(head), Some(arm), Some(base)) =
             (frame(Camera::Wrist), frame(Camera::Body), frame(Camera::Head), &inbox.arm, &inbox.base)
@@ -427,7 +435,7 @@ pub fn run_episode_from(
         let now = CLOCK_START_NS + g * DT_NS;
         inbox.deliver(&world, &mut rig, now, previous_tick_ns);
         if let Some(c) = coordinator.as_mut().filter(|c| g.is_multiple_of(c.every)) {
-            if let Some(z) = c.tick(&inbox, now)? {
+            if let Some(z) = c.tick(&inbox, now, &config.safety)? {
                 rho_trace.push(PhaseSample {
                     time_s: world.time_s,
                     rho: z.rho.clone(),

@@ -1,8 +1,9 @@
-//! Evaluation runs the deployed runtime: for the shipped Task 2 no-z_t pair and two seeds, the in-process
-//! evaluation (`falcon eval-policy`'s loop) and the same seeds over Zenoh in lockstep — one `falcon-sim run` of
-//! two episodes, `falcon-agent-arm` and `falcon-agent-base` as separate processes running both — give
-//! identical stage results and identical command streams per episode (a SHA-256 over every command of each
-//! stream, its sender's `seq` left out).
+//! Evaluation runs the deployed runtime: for the shipped Task 2 no-z_t pair and two seeds, and for shipped
+//! FALCON (its coordinator as a third process) and one seed, the in-process evaluation (`falcon eval`'s loop)
+//! and the same seeds over Zenoh in lockstep — one `falcon-sim run`, `falcon-agent-arm` and
+//! `falcon-agent-base` (and `falcon-coordinator`) as separate processes — give identical stage results and
+//! identical command streams per episode (a SHA-256 over every command of each stream, its sender's `seq` left
+//! out).
 //!
 //! The task's time limit is cut to a few seconds so the test stays short in a debug build: every step of both
 //! paths is compared, and nothing in either path depends on how long the episode runs.
@@ -28,8 +29,14 @@ use falcon_tests::harness::{wait_for, Cluster};
 const IMAGE_SIZE: &str = "64";
 const TIME_LIMIT_S: f32 = 4.0;
 
-fn models() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/no-zt/t2")
+/// The shipped no-z_t pair, or FALCON (with its coordinator).
+fn models(falcon: bool) -> PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
+    if falcon {
+        root.join("t2")
+    } else {
+        root.join("no-zt/t2")
+    }
 }
 
 fn task() -> TaskDef {
@@ -38,10 +45,12 @@ fn task() -> TaskDef {
     task
 }
 
-fn in_process(seed: u64, first_step: u64) -> (Vec<StageResult>, CommandDigests) {
+fn in_process(seed: u64, first_step: u64, falcon: bool) -> (Vec<StageResult>, CommandDigests) {
     let spec = EpisodeSpec { task: task(), region: "center".into(), seed };
-    let base = DiffusionPolicy::<BaseSide>::load(&models().join("base")).unwrap();
-    let arm = DiffusionPolicy::<ArmSide>::load(&models().join("arm")).unwrap();
+    let base = DiffusionPolicy::<BaseSide>::load(&models(falcon).join("base")).unwrap();
+    let arm = DiffusionPolicy::<ArmSide>::load(&models(falcon).join("arm")).unwrap();
+    let coordinator = falcon
+        .then(|| falcon_coordinator::cli::load_encoder(Some(models(true).join("coordinator")), &spec.task).unwrap());
     let config = FalconConfig::default();
     let run = run_episode_from(
         &spec,
@@ -49,7 +58,7 @@ fn in_process(seed: u64, first_step: u64) -> (Vec<StageResult>, CommandDigests) 
         IMAGE_SIZE.parse().unwrap(),
         SideBy::Policy(Box::new(base)),
         SideBy::Policy(Box::new(arm)),
-        None,
+        coordinator,
         first_step,
     )
     .unwrap();
@@ -89,9 +98,10 @@ fn split<M: NumberedCommand>(messages: &[M], stamp: impl Fn(&M) -> u64, starts_n
     digests
 }
 
-/// `episodes` episodes from `seed` in one `falcon-sim run` in lockstep, the agents running all of them.
-fn distributed(seed: u64, episodes: usize) -> Vec<HeardEpisode> {
-    let mut c = Cluster::new(&format!("evalls{seed}"));
+/// `episodes` episodes from `seed` in one `falcon-sim run` in lockstep, the agents (and for FALCON the
+/// coordinator) running all of them.
+fn distributed(seed: u64, episodes: usize, falcon: bool) -> Vec<HeardEpisode> {
+    let mut c = Cluster::new(&format!("evalls{seed}{}", if falcon { "z" } else { "" }));
     let heard = Arc::new(Mutex::new(Heard::default()));
     let keys = c.observer.node.keys().clone();
     let node = &c.observer.node;
@@ -124,17 +134,27 @@ fn distributed(seed: u64, episodes: usize) -> Vec<HeardEpisode> {
     });
     let _subs = [s1.unwrap(), s2.unwrap(), s3.unwrap(), s4.unwrap(), s5.unwrap()];
 
-    // Simulated time, and no z_t required: no coordinator runs here, as in the in-process loop.
-    let sim_clock = c.write_file("sim-clock.toml", "[clock]\nsource = \"sim\"\n[safety]\nrequire_latent = false\n");
+    // Simulated time; z_t required only with a coordinator, as in the in-process loop.
+    let config = format!("[clock]\nsource = \"sim\"\n[safety]\nrequire_latent = {falcon}\n");
+    let sim_clock = c.write_file("sim-clock.toml", &config);
     let sim_clock = sim_clock.to_str().unwrap();
-    let (arm_policy, base_policy) = (models().join("arm"), models().join("base"));
+    let models = models(falcon);
+    let (arm_policy, base_policy) = (models.join("arm"), models.join("base"));
     let _arm = c.spawn("falcon-agent-arm", &["--config", sim_clock, "--policy", arm_policy.to_str().unwrap()]);
     let _base = c.spawn("falcon-agent-base", &["--config", sim_clock, "--policy", base_policy.to_str().unwrap()]);
-    // The agents must be listening before the first tick: the simulator's first streams go out only once.
-    let up = wait_for(Duration::from_secs(60), || {
-        (c.observer.report(Role::AgentArm).is_some() && c.observer.report(Role::AgentBase).is_some()).then_some(())
+    let coordinator = models.join("coordinator");
+    let _coordinator = falcon.then(|| {
+        c.spawn(
+            "falcon-coordinator",
+            &["--config", sim_clock, "--model", coordinator.to_str().unwrap(), "--task", "t2"],
+        )
     });
-    assert!(up.is_some(), "the agents did not come up");
+    // The programs must be listening before the first tick: the simulator's first streams go out only once.
+    let up = wait_for(Duration::from_secs(60), || {
+        let agents = c.observer.report(Role::AgentArm).is_some() && c.observer.report(Role::AgentBase).is_some();
+        (agents && (!falcon || c.observer.report(Role::Coordinator).is_some())).then_some(())
+    });
+    assert!(up.is_some(), "the programs did not come up");
     std::thread::sleep(Duration::from_millis(500));
 
     let task_file = c.write_file("t2-short.toml", &toml::to_string(&*task()).unwrap());
@@ -204,12 +224,22 @@ fn outcome(stages: &[StageResult]) -> Vec<(String, bool)> {
 /// plans, histories, set-points and the policies' noise start over), as a fresh in-process episode does.
 #[test]
 fn in_process_evaluation_commands_the_robot_exactly_as_the_agent_programs_do_in_lockstep() {
-    let seed = 1000;
-    let remote = distributed(seed, 2);
+    same_commands(1000, 2, false);
+}
+
+/// FALCON in lockstep: the coordinator paces itself on the simulator's clock and the agents wait for each
+/// step's z_t, so z_t lands on the same steps as in-process and the runs command the robot identically.
+#[test]
+fn with_its_coordinator_falcon_commands_the_robot_exactly_as_in_process() {
+    same_commands(1000, 1, true);
+}
+
+fn same_commands(seed: u64, episodes: usize, falcon: bool) {
+    let remote = distributed(seed, episodes, falcon);
     assert_eq!(remote[0].first_step, 0);
     for (i, episode) in remote.iter().enumerate() {
         let seed = seed + i as u64;
-        let (local_stages, local) = in_process(seed, episode.first_step);
+        let (local_stages, local) = in_process(seed, episode.first_step, falcon);
         eprintln!(
             "seed {seed} from step {}: in-process {local}\nseed {seed}: lockstep   {}",
             episode.first_step, episode.commands

@@ -1,12 +1,13 @@
-//! When a side's loop ticks. On the wall clock: a fixed-rate loop. On the simulator's clock (lockstep): exactly
+//! When a program's loop ticks (the agents' sides, the coordinator, teleop senders). On the wall clock: a
+//! fixed-rate loop. On the simulator's clock (lockstep): exactly
 //! once per driver period of simulated time, as soon as the clock enters it — so a run's commands depend on
 //! simulated time only, never on how fast the host is (the simulator waits for each answer).
 
 use std::time::Duration;
 
-use falcon_common::cli::Shutdown;
-use falcon_common::rate::RateLoop;
-use falcon_common::Clock;
+use crate::cli::Shutdown;
+use crate::rate::RateLoop;
+use crate::Clock;
 
 /// How long to sleep between looks at a simulated clock that has not advanced.
 const SIM_POLL: Duration = Duration::from_micros(200);
@@ -60,7 +61,7 @@ impl Pacer {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use falcon_common::clock::SimTime;
+    use crate::clock::SimTime;
 
     #[test]
     fn on_sim_time_it_ticks_once_per_period_the_clock_enters() {
