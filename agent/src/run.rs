@@ -75,7 +75,7 @@ pub fn run<S: Side>(rt: Runtime, driver: Driver<S>) -> anyhow::Result<()> {
             }
         }
         if let Some(gate) = latent_gate.as_mut() {
-            gate.wait(now, &inputs, &rt.shutdown);
+            gate.wait(now, &inputs, &clock, &rt.shutdown);
         }
         let perception = inputs.perceive();
         let outcome = side.tick(now, &perception, &events);
@@ -120,8 +120,8 @@ pub fn run<S: Side>(rt: Runtime, driver: Driver<S>) -> anyhow::Result<()> {
 }
 
 /// On the simulator's clock (lockstep) with `z_t` required: at the first tick of every latent period, the step
-/// the coordinator computes `z_t` at (it paces itself on the same clock), the side waits for that `z_t` before
-/// it perceives, so it acts on the `z_t` of that step as the in-process evaluation does, whatever the hosts'
+/// the coordinator computes `z_t` at (it paces itself on the same clock), the side waits, while the clock stays
+/// on that step, for that `z_t` before it perceives, so it acts on the `z_t` of that step as the in-process evaluation does, whatever the hosts'
 /// speed (the simulator waits for the side's answer meanwhile). A `z_t` that does not come within
 /// [`LatentGate::PATIENCE`] of wall time is not waited for longer (the coordinator publishes none while an
 /// input is stale, e.g. at a run's first step); after [`LatentGate::ABSENT_AFTER`] such steps in a row the
@@ -154,6 +154,7 @@ impl LatentGate {
         &mut self,
         now: u64,
         inputs: &AgentInputs<S>,
+        clock: &falcon_common::Clock,
         shutdown: &falcon_common::cli::Shutdown,
     ) {
         let period = now / self.period_ns;
@@ -170,6 +171,11 @@ impl LatentGate {
         }
         let started = Instant::now();
         while !inputs.has_latent_since(now) {
+            // Only while the step lasts: a simulator clock that runs on by itself (not lockstep) never waits
+            // for this side, so waiting there would only delay its safety reactions.
+            if clock.now_ns() != now {
+                return;
+            }
             if started.elapsed() > Self::PATIENCE || shutdown.requested() {
                 self.timeouts += 1;
                 self.missed += 1;
