@@ -339,7 +339,6 @@ pub fn checkpoint_image_side(path: &str) -> Option<u32> {
     if path == "expert" || path.starts_with("operator:") {
         return None;
     }
-    let text = std::fs::read_to_string(Path::new(path).join(falcon_policy::checkpoint::META_FILE)).ok()?;
-    let meta: serde_json::Value = serde_json::from_str(&text).ok()?;
-    meta["policy"]["cameras"][0]["image_side"].as_u64().map(|v| v as u32)
+    let meta = falcon_policy::checkpoint::CheckpointMeta::read(Path::new(path)).ok()?;
+    meta.policy.cameras.first().map(|c| c.image_side as u32)
 }

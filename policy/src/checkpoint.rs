@@ -120,9 +120,15 @@ pub struct Checkpoint {
     pub model: DiffusionPolicy,
 }
 
-impl Checkpoint {
-    /// Load and verify `dir`.
-    pub fn load(dir: &Path, device: &Device) -> anyhow::Result<Checkpoint> {
+impl CheckpointMeta {
+    /// `dir`'s `policy.json`, checked, without loading the weights (what a tool needs to know of a checkpoint:
+    /// its image side, how it was trained).
+    pub fn read(dir: &Path) -> anyhow::Result<CheckpointMeta> {
+        Ok(Self::read_with_bytes(dir)?.0)
+    }
+
+    /// [`CheckpointMeta::read`] and the file's bytes (whose SHA-256 is the checkpoint's content hash).
+    fn read_with_bytes(dir: &Path) -> anyhow::Result<(CheckpointMeta, Vec<u8>)> {
         let meta_path = dir.join(META_FILE);
         let meta_bytes = std::fs::read(&meta_path).with_context(|| {
             format!("cannot read {} (is {} a policy checkpoint?)", meta_path.display(), dir.display())
@@ -130,6 +136,14 @@ impl Checkpoint {
         let meta: CheckpointMeta = serde_json::from_slice(&meta_bytes)
             .with_context(|| format!("{} is not a valid policy checkpoint", meta_path.display()))?;
         meta.validate().with_context(|| format!("{} refused", meta_path.display()))?;
+        Ok((meta, meta_bytes))
+    }
+}
+
+impl Checkpoint {
+    /// Load and verify `dir`.
+    pub fn load(dir: &Path, device: &Device) -> anyhow::Result<Checkpoint> {
+        let (meta, meta_bytes) = CheckpointMeta::read_with_bytes(dir)?;
         let weights_path = dir.join(WEIGHTS_FILE);
         let weights =
             std::fs::read(&weights_path).with_context(|| format!("cannot read {}", weights_path.display()))?;

@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use falcon_policy::checkpoint::CheckpointMeta;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
@@ -105,9 +106,7 @@ impl Method {
 
 /// The command line a policy checkpoint records it was trained with.
 fn recorded_command(checkpoint: &Path) -> Option<String> {
-    let text = std::fs::read_to_string(checkpoint.join(falcon_policy::checkpoint::META_FILE)).ok()?;
-    let meta: serde_json::Value = serde_json::from_str(&text).ok()?;
-    meta["training"]["command"].as_str().map(str::to_string)
+    CheckpointMeta::read(checkpoint).ok().map(|m| m.training.command)
 }
 
 /// `command` with its `--out` value replaced by `dir`.
@@ -129,7 +128,8 @@ pub struct MethodCheckpoints {
     pub coordinator: Option<PathBuf>,
     /// Camera side the policies were trained on (96 for the experts, as `falcon collect` renders by default).
     pub image_size: u32,
-    /// (checkpoint, first 16 hex digits of the SHA-256 of its weights file), e.g. ("arm", "5df0a31d696fb9ed").
+    /// (checkpoint, first 16 hex digits of its content hash: the SHA-256 of its `policy.json` or
+    /// `coordinator.json`, which carries its weights' digest and every setting, as the agents report it).
     pub hashes: Vec<(String, String)>,
 }
 
@@ -161,7 +161,11 @@ impl MethodCheckpoints {
         );
         let mut hashes = Vec::new();
         for part in &parts {
-            hashes.push((part.to_string(), weights_hash(&dir.join(part))?));
+            let meta = match *part {
+                "coordinator" => falcon_coordinator::model::checkpoint::META_FILE,
+                _ => falcon_policy::checkpoint::META_FILE,
+            };
+            hashes.push((part.to_string(), content_hash(&dir.join(part).join(meta))?));
         }
         let side = |s: &str| image_side(&dir.join(s));
         let (arm_side, base_side) = (side("arm")?, side("base")?);
@@ -192,23 +196,17 @@ impl MethodCheckpoints {
     }
 }
 
-/// The first 16 hex digits of the SHA-256 of a checkpoint directory's `model.safetensors`.
-fn weights_hash(dir: &Path) -> anyhow::Result<String> {
-    let file = dir.join("model.safetensors");
-    let bytes = std::fs::read(&file).with_context(|| format!("cannot read {}", file.display()))?;
+/// The first 16 hex digits of a checkpoint's content hash (the SHA-256 of its metadata file).
+fn content_hash(file: &Path) -> anyhow::Result<String> {
+    let bytes = std::fs::read(file).with_context(|| format!("cannot read {}", file.display()))?;
     Ok(hex::encode(Sha256::digest(&bytes))[..16].to_string())
 }
 
-/// The image side in a policy checkpoint's metadata (`policy.cameras[0].image_side`).
+/// The image side a policy checkpoint was trained on.
 fn image_side(dir: &Path) -> anyhow::Result<u32> {
-    let file = dir.join(falcon_policy::checkpoint::META_FILE);
-    let text = std::fs::read_to_string(&file).with_context(|| format!("cannot read {}", file.display()))?;
-    let meta: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", file.display()))?;
-    meta["policy"]["cameras"][0]["image_side"]
-        .as_u64()
-        .map(|v| v as u32)
-        .with_context(|| format!("{}: no `policy.cameras[0].image_side`", file.display()))
+    let meta = CheckpointMeta::read(dir)?;
+    let camera = meta.policy.cameras.first().with_context(|| format!("{}: the policy has no camera", dir.display()))?;
+    Ok(camera.image_side as u32)
 }
 
 #[cfg(test)]
@@ -235,8 +233,11 @@ mod tests {
         assert!(err.contains("--no-contrastive"), "{err}");
         // With a FALCON checkpoint beside it, the ablation repeats that run's command with its switch.
         std::fs::create_dir_all(dir.join("t2/arm")).unwrap();
-        let meta = r#"{"training": {"command": "falcon train --task t2 --data d1 d2 --out models/t2 --steps 2400"}}"#;
-        std::fs::write(dir.join("t2/arm").join(falcon_policy::checkpoint::META_FILE), meta).unwrap();
+        let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/t2/arm");
+        let mut meta = CheckpointMeta::read(&shipped).unwrap();
+        meta.training.command = "falcon train --task t2 --data d1 d2 --out models/t2 --steps 2400".into();
+        let json = serde_json::to_string(&meta).unwrap();
+        std::fs::write(dir.join("t2/arm").join(falcon_policy::checkpoint::META_FILE), json).unwrap();
         assert_eq!(
             Method::FalconNoPhaseCl.train_command(&dir, "t2", Path::new("models/falcon-no-phase-cl/t2")),
             "falcon train --task t2 --data d1 d2 --out models/falcon-no-phase-cl/t2 --steps 2400 --no-contrastive --no-phase"
