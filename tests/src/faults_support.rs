@@ -583,6 +583,20 @@ pub fn both_hold_within(c: &Cluster, since: Instant, timeout: Duration) -> (Dura
     (base - since, arm - since)
 }
 
+/// How long each agent took, on the robot's clock (the simulator's in a simulated run), from the last `z_t`
+/// published before `since` to its first hold after `since`. With a simulated clock this is what the safety
+/// timeout promises: it does not grow when a loaded host runs the simulator slower than real time, as the
+/// wall-clock reaction does.
+pub fn hold_after_last_latent_on_robot_clock(c: &Cluster, since: Instant) -> (Duration, Duration) {
+    let last_latent =
+        c.observer.latents.lock().unwrap().iter().rev().find(|(t, _)| *t < since).map(|(_, z)| z.stamp_ns);
+    let last_latent = last_latent.expect("no z_t was seen before the event");
+    let base = first_after(&c.observer.base_cmds, since, |m| m.source == CommandSource::SafetyHold).expect("base held");
+    let arm = first_after(&c.observer.arm_targets, since, |m| m.source == CommandSource::SafetyHold).expect("arm held");
+    let after = |stamp: u64| Duration::from_nanos(stamp.saturating_sub(last_latent));
+    (after(base.1.stamp_ns), after(arm.1.stamp_ns))
+}
+
 /// Deletes a directory (recordings) however the test ends.
 pub struct RemoveOnDrop(pub std::path::PathBuf);
 

@@ -52,8 +52,14 @@ fn a_killed_coordinator_stops_both_agents_and_a_new_one_brings_them_back() {
     coord.kill(); // SIGKILL: no goodbye, the token just vanishes
     let killed = Instant::now();
     let (base_dt, arm_dt) = both_hold_within(&c, killed, Duration::from_secs(3));
-    eprintln!("safe-stop after kill -9 of the coordinator: base {base_dt:?}, arm {arm_dt:?}");
-    assert!(base_dt <= SAFE_STOP_BUDGET && arm_dt <= SAFE_STOP_BUDGET, "base {base_dt:?}, arm {arm_dt:?}");
+    // The agents run on the simulator's clock: the budget holds on that clock. The wall-clock figure is
+    // printed; it grows when a loaded host runs the simulator slower than real time.
+    let (base_sim, arm_sim) = hold_after_last_latent_on_robot_clock(&c, killed);
+    eprintln!(
+        "safe-stop after kill -9 of the coordinator: wall clock base {base_dt:?}, arm {arm_dt:?}; \
+         simulated clock from the last z_t: base {base_sim:?}, arm {arm_sim:?}"
+    );
+    assert!(base_sim <= SAFE_STOP_BUDGET && arm_sim <= SAFE_STOP_BUDGET, "base {base_sim:?}, arm {arm_sim:?}");
 
     // The state says why: both agents in SafeStop for a stale z_t, no z_t counted, no coordinator answering.
     std::thread::sleep(Duration::from_millis(500));
