@@ -50,6 +50,29 @@ pub enum MessageKind {
     SideStatus = 13,
 }
 
+impl MessageKind {
+    pub const ALL: [MessageKind; 13] = [
+        MessageKind::Latent,
+        MessageKind::CameraFrame,
+        MessageKind::ArmState,
+        MessageKind::BaseState,
+        MessageKind::BaseCommand,
+        MessageKind::ArmTarget,
+        MessageKind::ArmJointCommand,
+        MessageKind::LegJointCommand,
+        MessageKind::EStop,
+        MessageKind::Episode,
+        MessageKind::Clock,
+        MessageKind::OperatorInput,
+        MessageKind::SideStatus,
+    ];
+
+    /// The kind whose wire byte is `byte`.
+    pub fn from_byte(byte: u8) -> Option<MessageKind> {
+        Self::ALL.into_iter().find(|k| *k as u8 == byte)
+    }
+}
+
 /// A type that may cross the wire.
 pub trait WireMessage: Serialize + DeserializeOwned + Send + 'static {
     const KIND: MessageKind;

@@ -10,6 +10,7 @@ pub mod limits;
 pub mod msg;
 pub mod pace;
 pub mod rate;
+pub mod ros2;
 pub mod safety;
 pub mod transport;
 

@@ -117,7 +117,7 @@ pub fn run(args: &EvalArgs, config: &FalconConfig) -> anyhow::Result<()> {
     bar.finish_and_clear();
     let provenance = Provenance {
         command: crate::cli::recorded_command(std::env::args()),
-        git_revision: experiment::git_revision(),
+        git_revision: experiment::git_revision(&out),
         checkpoints: experiment.methods.iter().map(|m| (m.method.name().to_string(), m.hashes.clone())).collect(),
         wall_s: outcome.wall_s,
         trials_run: outcome.ran,

@@ -56,7 +56,7 @@ fn experts_run_the_protocol_resume_for_free_and_repeat_exactly() {
 
     let provenance = Provenance {
         command: "falcon eval --task t2 --method expert".into(),
-        git_revision: experiment::git_revision(),
+        git_revision: experiment::git_revision(&dir),
         checkpoints: vec![("expert".into(), vec![("expert".into(), "scripted".into())])],
         wall_s: fresh.wall_s,
         trials_run: fresh.ran,

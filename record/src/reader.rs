@@ -7,13 +7,14 @@
 use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 
+use falcon_common::codec::MessageKind;
 use falcon_common::msg::CameraFrame;
-use falcon_common::WireMessage;
+use falcon_common::{ros2, WireMessage};
 use mcap::records::{op, Record};
 use mcap::sans_io::{LinearReadEvent, LinearReader as SansIoReader, LinearReaderOptions};
 
 use crate::meta::{EpisodeMeta, METADATA_NAME};
-use crate::writer::CHUNK_MAX_BYTES;
+use crate::writer::{CHUNK_MAX_BYTES, KEY_METADATA, KIND_METADATA, LEGACY_MESSAGE_ENCODING, MESSAGE_ENCODING};
 
 /// Why a file cannot be read as an episode. Every variant names the file.
 #[derive(Debug, thiserror::Error)]
@@ -30,7 +31,8 @@ pub enum RecordError {
     BadMetadata { path: PathBuf, reason: String },
 }
 
-/// One stored message: its key, when it was logged and its exact wire bytes.
+/// One stored message: its key, when it was logged and its wire bytes (the codec's, as it crossed Zenoh; a
+/// CDR channel's message is converted back to them).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RecordedMessage {
     pub topic: String,
@@ -51,6 +53,10 @@ pub struct Episode {
     pub chunks: usize,
     /// Every message, sorted by log time (stable: equal times keep file order).
     pub messages: Vec<RecordedMessage>,
+    /// Messages in complete chunks that did not decode against their channel's schema (counted and left out),
+    /// with the first reason.
+    pub undecodable: usize,
+    pub undecodable_reason: Option<String>,
 }
 
 impl Episode {
@@ -110,9 +116,10 @@ fn read_bytes(path: PathBuf, bytes: &[u8]) -> Result<Episode, RecordError> {
     if !bytes.starts_with(mcap::MAGIC) {
         return Err(RecordError::NotMcap { path });
     }
-    let mut topics: HashMap<u16, String> = HashMap::new();
+    let mut channels: HashMap<u16, ChannelInfo> = HashMap::new();
     let mut meta = None;
     let mut messages = Vec::new();
+    let mut undecodable = Undecodable::default();
     let mut chunks = 0;
     let mut footer = false;
     let mut stop: Option<String> = None;
@@ -136,9 +143,9 @@ fn read_bytes(path: PathBuf, bytes: &[u8]) -> Result<Episode, RecordError> {
                 meta.get_or_insert(parsed);
             }
             Record::Channel(c) => {
-                topics.insert(c.id, c.topic);
+                channels.insert(c.id, ChannelInfo::of(&c));
             }
-            Record::Chunk { header, data } => match read_chunk(header, &data, &mut topics) {
+            Record::Chunk { header, data } => match read_chunk(header, &data, &mut channels, &mut undecodable) {
                 Ok(mut chunk) => {
                     chunks += 1;
                     messages.append(&mut chunk);
@@ -149,12 +156,8 @@ fn read_bytes(path: PathBuf, bytes: &[u8]) -> Result<Episode, RecordError> {
                 }
             },
             Record::Message { header, data } => {
-                if let Some(topic) = topics.get(&header.channel_id) {
-                    messages.push(RecordedMessage {
-                        topic: topic.clone(),
-                        log_time_ns: header.log_time,
-                        payload: data.into_owned(),
-                    });
+                if let Some(channel) = channels.get(&header.channel_id) {
+                    messages.extend(undecodable.keep(channel.message(&header, &data)));
                 }
             }
             Record::Footer(_) => footer = true,
@@ -169,7 +172,72 @@ fn read_bytes(path: PathBuf, bytes: &[u8]) -> Result<Episode, RecordError> {
         stop = Some("footer without the closing magic bytes".to_string());
     }
     messages.sort_by_key(|m| m.log_time_ns);
-    Ok(Episode { path, meta, truncated: stop.is_some(), truncation: stop, chunks, messages })
+    if undecodable.count > 0 {
+        let reason = undecodable.first.as_deref().unwrap_or_default();
+        tracing::warn!(file = %path.display(), count = undecodable.count, reason, "left out undecodable messages");
+    }
+    Ok(Episode {
+        path,
+        meta,
+        truncated: stop.is_some(),
+        truncation: stop,
+        chunks,
+        messages,
+        undecodable: undecodable.count,
+        undecodable_reason: undecodable.first,
+    })
+}
+
+/// What a channel record says about its messages.
+struct ChannelInfo {
+    /// The Zenoh key (`falcon.key` metadata; the topic itself in recordings made before it).
+    key: String,
+    /// `Some(kind)`: CDR to be converted back to wire bytes; `None`: already wire bytes (the old encoding).
+    cdr_kind: Option<Result<MessageKind, String>>,
+}
+
+impl ChannelInfo {
+    fn of(c: &mcap::records::Channel) -> Self {
+        let key = c.metadata.get(KEY_METADATA).cloned().unwrap_or_else(|| c.topic.clone());
+        let cdr_kind = (c.message_encoding != LEGACY_MESSAGE_ENCODING).then(|| {
+            if c.message_encoding != MESSAGE_ENCODING {
+                return Err(format!("{}: message encoding `{}` is not CDR", c.topic, c.message_encoding));
+            }
+            let byte = c.metadata.get(KIND_METADATA).and_then(|b| b.parse::<u8>().ok());
+            byte.and_then(MessageKind::from_byte)
+                .ok_or_else(|| format!("{}: no FALCON message kind in its `{KIND_METADATA}` metadata", c.topic))
+        });
+        Self { key, cdr_kind }
+    }
+
+    fn message(&self, header: &mcap::records::MessageHeader, data: &[u8]) -> Result<RecordedMessage, String> {
+        let payload = match &self.cdr_kind {
+            None => data.to_vec(),
+            Some(Ok(kind)) => {
+                ros2::cdr_to_wire(*kind, data, header.sequence as u64).map_err(|e| format!("{}: {e}", self.key))?
+            }
+            Some(Err(why)) => return Err(why.clone()),
+        };
+        Ok(RecordedMessage { topic: self.key.clone(), log_time_ns: header.log_time, payload })
+    }
+}
+
+/// Messages left out because they did not decode, and the first reason.
+#[derive(Default)]
+struct Undecodable {
+    count: usize,
+    first: Option<String>,
+}
+
+impl Undecodable {
+    fn keep(&mut self, message: Result<RecordedMessage, String>) -> Option<RecordedMessage> {
+        message
+            .map_err(|why| {
+                self.count += 1;
+                self.first.get_or_insert(why);
+            })
+            .ok()
+    }
 }
 
 /// Largest chunk our writer produces: it closes a chunk once it holds [`CHUNK_MAX_BYTES`], so one more message
@@ -319,21 +387,18 @@ fn chunk_record_bytes(header: &mcap::records::ChunkHeader, data: &[u8]) -> Vec<u
 fn read_chunk(
     header: mcap::records::ChunkHeader,
     data: &[u8],
-    topics: &mut HashMap<u16, String>,
+    channels: &mut HashMap<u16, ChannelInfo>,
+    undecodable: &mut Undecodable,
 ) -> Result<Vec<RecordedMessage>, String> {
     let mut out = Vec::new();
     for record in chunk_records(&header, data)? {
         match record {
             Record::Channel(c) => {
-                topics.entry(c.id).or_insert(c.topic);
+                channels.entry(c.id).or_insert_with(|| ChannelInfo::of(&c));
             }
             Record::Message { header, data } => {
-                let Some(topic) = topics.get(&header.channel_id) else { continue };
-                out.push(RecordedMessage {
-                    topic: topic.clone(),
-                    log_time_ns: header.log_time,
-                    payload: data.into_owned(),
-                });
+                let Some(channel) = channels.get(&header.channel_id) else { continue };
+                out.extend(undecodable.keep(channel.message(&header, &data)));
             }
             _ => {}
         }

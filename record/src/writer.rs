@@ -11,14 +11,22 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use falcon_common::codec::{MessageKind, SCHEMA_VERSION};
+use falcon_common::codec::MessageKind;
+use falcon_common::ros2;
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{WriteOptions, Writer};
 
 use crate::meta::{EpisodeMeta, METADATA_NAME};
 
-/// Message encoding of every channel: the FALCON codec's bytes, header included.
-pub const MESSAGE_ENCODING: &str = "falcon-bincode";
+/// Message encoding of every channel this writer adds: ROS 2 CDR, each channel with its `ros2msg` schema.
+pub const MESSAGE_ENCODING: &str = falcon_common::ros2::MESSAGE_ENCODING;
+/// Message encoding of recordings made before the ROS 2 schemas: the FALCON codec's bytes, header included.
+/// [`EpisodeReader`](crate::EpisodeReader) still reads them.
+pub const LEGACY_MESSAGE_ENCODING: &str = "falcon-bincode";
+/// Channel metadata naming the Zenoh key a channel was recorded from (its MCAP topic is the ROS name).
+pub const KEY_METADATA: &str = "falcon.key";
+/// Channel metadata naming the message kind (its wire byte).
+pub const KIND_METADATA: &str = "falcon.kind";
 /// A chunk is closed once its payload reaches this many bytes...
 pub const CHUNK_MAX_BYTES: usize = 1 << 20;
 /// ... or once it spans this much log time.
@@ -26,14 +34,11 @@ pub const CHUNK_MAX_NS: u64 = 1_000_000_000;
 /// Per-message overhead of a Message record inside a chunk (opcode, length, header).
 const MESSAGE_OVERHEAD: usize = 1 + 8 + 2 + 4 + 8 + 8;
 
-/// Schema name of a message kind, e.g. `falcon.Latent`.
-pub fn schema_name(kind: MessageKind) -> String {
-    format!("falcon.{kind:?}")
-}
-
-/// Schema encoding: the codec's schema version (the schema itself lives in `falcon_common::msg`).
-pub fn schema_encoding() -> String {
-    format!("falcon-codec-v{SCHEMA_VERSION}")
+/// The ROS 2 topic name a Zenoh key is recorded under: a leading slash, and characters ROS names do not allow
+/// (`-`, `.`, ...) as `_`. The key itself is kept in the channel's [`KEY_METADATA`].
+pub fn ros_topic(key: &str) -> String {
+    let name: String = key.chars().map(|c| if c.is_ascii_alphanumeric() || c == '/' { c } else { '_' }).collect();
+    format!("/{}", name.trim_start_matches('/'))
 }
 
 /// What a finished file holds.
@@ -68,7 +73,8 @@ impl EpisodeWriter {
         let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
         let options = WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
-            .profile("falcon")
+            // rosbag2 opens MCAP files of the `ros2` profile: CDR messages with `ros2msg` schemas.
+            .profile("ros2")
             .library(format!("falcon-record {}", env!("CARGO_PKG_VERSION")))
             // We close chunks ourselves (size or log time) so that each closed chunk is flushed.
             .chunk_size(None)
@@ -102,13 +108,17 @@ impl EpisodeWriter {
         self.messages
     }
 
-    /// Stores one message's wire bytes (already validated by the codec) on the channel of `topic`.
+    /// Stores one message given as its wire bytes (the codec's, already validated) on the channel of `topic`,
+    /// as ROS 2 CDR.
     pub fn write(&mut self, topic: &str, kind: MessageKind, log_time_ns: u64, payload: &[u8]) -> anyhow::Result<()> {
+        let (cdr, own_sequence) = ros2::wire_to_cdr(kind, payload).with_context(|| format!("a message on {topic}"))?;
+        let payload = cdr.as_slice();
         let channel_id = self.channel(topic, kind)?;
-        let sequence = self.sequences.entry(channel_id).or_insert(0);
-        *sequence = sequence.wrapping_add(1);
-        let header =
-            MessageHeader { channel_id, sequence: *sequence, log_time: log_time_ns, publish_time: log_time_ns };
+        let counter = self.sequences.entry(channel_id).or_insert(0);
+        *counter = counter.wrapping_add(1);
+        // A camera frame's own `seq` has no field in sensor_msgs/Image: the MCAP sequence keeps it.
+        let sequence = own_sequence.map(|s| s as u32).unwrap_or(*counter);
+        let header = MessageHeader { channel_id, sequence, log_time: log_time_ns, publish_time: log_time_ns };
         self.mcap
             .write_to_known_channel(&header, payload)
             .with_context(|| format!("writing a message on {topic} to {}", self.path.display()))?;
@@ -172,15 +182,18 @@ impl EpisodeWriter {
         let schema_id = match self.schemas.get(&(kind as u8)) {
             Some(&id) => id,
             None => {
-                let id = self.mcap.add_schema(&schema_name(kind), &schema_encoding(), &[])?;
+                let schema = ros2::schema(kind);
+                let id = self.mcap.add_schema(ros2::ros_type(kind), ros2::SCHEMA_ENCODING, schema.as_bytes())?;
                 self.schemas.insert(kind as u8, id);
                 id
             }
         };
-        let metadata = [("falcon.kind".to_string(), (kind as u8).to_string())].into();
+        let metadata =
+            [(KIND_METADATA.to_string(), (kind as u8).to_string()), (KEY_METADATA.to_string(), topic.to_string())]
+                .into();
         let id = self
             .mcap
-            .add_channel(schema_id, topic, MESSAGE_ENCODING, &metadata)
+            .add_channel(schema_id, &ros_topic(topic), MESSAGE_ENCODING, &metadata)
             .with_context(|| format!("adding channel {topic} to {}", self.path.display()))?;
         self.channels.insert(topic.to_string(), (id, kind));
         Ok(id)

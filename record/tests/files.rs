@@ -297,3 +297,98 @@ fn camera_frames_chunk_by_size_and_compress() {
         100.0 * stats.file_bytes as f64 / stats.payload_bytes as f64
     );
 }
+
+/// A recording made before the ROS 2 schemas: every channel `falcon-bincode`, the codec's bytes, no schema
+/// text. Written here with the `mcap` crate the way the old writer did.
+#[test]
+fn recordings_in_the_old_codec_encoding_still_load() {
+    let dir = temp_dir("legacy");
+    let path = dir.join("old.mcap");
+    let keys = Keys::new("go2").unwrap();
+    {
+        let file = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
+        let mut w = mcap::WriteOptions::new().profile("falcon").create(file).unwrap();
+        let metadata = [("episode_id", "3"), ("task_id", "t2"), ("seed", "9"), ("region", "left")];
+        let metadata = metadata.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect();
+        w.write_metadata(&mcap::records::Metadata { name: falcon_record::METADATA_NAME.into(), metadata }).unwrap();
+        let schema = w.add_schema("falcon.BaseState", "falcon-codec-v1", &[]).unwrap();
+        let kind = [("falcon.kind".to_string(), (MessageKind::BaseState as u8).to_string())].into();
+        let channel = w.add_channel(schema, &keys.base_state(), "falcon-bincode", &kind).unwrap();
+        for i in 0..5u64 {
+            let header = mcap::records::MessageHeader {
+                channel_id: channel,
+                sequence: i as u32,
+                log_time: i * MS,
+                publish_time: i * MS,
+            };
+            w.write_to_known_channel(&header, &encode(&base_state(i)).unwrap()).unwrap();
+        }
+        w.finish().unwrap();
+    }
+    let episode = EpisodeReader::open(&path).unwrap();
+    assert!(!episode.truncated, "{:?}", episode.truncation);
+    assert_eq!((episode.meta.episode_id, episode.meta.region.as_str()), (3, "left"));
+    let states: Vec<(u64, BaseState)> = episode.decode(&keys.base_state());
+    assert_eq!(states, (0..5).map(|i| (i * MS, base_state(i))).collect::<Vec<_>>());
+    assert_eq!(episode.undecodable, 0);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The new files: ROS 2 topic names (the key kept in the channel metadata), CDR, and a message whose CDR does
+/// not decode is counted and left out, not fatal to the episode.
+#[test]
+fn channels_carry_ros_names_and_a_corrupt_cdr_message_is_counted_and_left_out() {
+    let dir = temp_dir("rosnames");
+    let path = dir.join("ep.mcap");
+    let keys = Keys::new("robot-1").unwrap();
+    let mut w = EpisodeWriter::create(&path, &meta(1)).unwrap();
+    for i in 0..3 {
+        w.write(&keys.base_state(), MessageKind::BaseState, i * MS, &encode(&base_state(i)).unwrap()).unwrap();
+    }
+    w.finish().unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let channel = summary.channels.values().next().unwrap();
+    assert_eq!(channel.topic, "/falcon/robot_1/base/state", "a ROS 2 name: no '-'");
+    assert_eq!(channel.metadata["falcon.key"], keys.base_state());
+    assert_eq!(channel.message_encoding, "cdr");
+    assert_eq!(channel.schema.as_ref().unwrap().name, "falcon_msgs/msg/BaseState");
+
+    // The same file with the second message's CDR encapsulation broken (its header bytes, found by content).
+    let (cdr, _) = falcon_common::ros2::wire_to_cdr(MessageKind::BaseState, &encode(&base_state(1)).unwrap()).unwrap();
+    let plain = {
+        // Rewritten uncompressed, so the message bytes can be found and changed in place.
+        let out = dir.join("plain.mcap");
+        let file = std::io::BufWriter::new(std::fs::File::create(&out).unwrap());
+        // No chunks (so no chunk CRC covers the bytes changed below), metadata first as our writer puts it.
+        let mut p = mcap::WriteOptions::new().use_chunks(false).create(file).unwrap();
+        let meta = mcap::records::Metadata {
+            name: falcon_record::METADATA_NAME.into(),
+            metadata: [("episode_id", "1"), ("task_id", "t1"), ("seed", "42"), ("region", "kitchen")]
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect(),
+        };
+        p.write_metadata(&meta).unwrap();
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            p.write(&m.unwrap()).unwrap();
+        }
+        p.finish().unwrap();
+        std::fs::read(&out).unwrap()
+    };
+    let at = plain.windows(cdr.len()).position(|w| w == cdr.as_slice()).expect("the message's CDR in the file");
+    let mut broken = plain.clone();
+    broken[at] = 0x7f; // no longer a CDR encapsulation header
+    let broken_path = dir.join("broken.mcap");
+    std::fs::write(&broken_path, &broken).unwrap();
+    let episode = EpisodeReader::open(&broken_path).unwrap();
+    let states: Vec<(u64, BaseState)> = episode.decode(&keys.base_state());
+    assert_eq!(states.iter().map(|s| s.0).collect::<Vec<_>>(), [0, 2 * MS]);
+    assert_eq!(episode.undecodable, 1);
+    assert!(
+        episode.undecodable_reason.as_deref().unwrap().contains("encapsulation"),
+        "{:?}",
+        episode.undecodable_reason
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -124,6 +124,14 @@ fn collected_episodes_read_back_with_every_stream() {
             other => panic!("last episode message is {other:?}"),
         }
     }
+    // A tool that knows only the file's schemas (Foxglove, rosbag2) decodes every message of every channel.
+    for collected in &summary.episodes {
+        let per_channel = decode_with_the_files_schemas_alone(&collected.file.path);
+        assert_eq!(per_channel.len(), 9, "{per_channel:?}");
+        let wrist = per_channel.iter().find(|(topic, ..)| topic.ends_with("/cam/wrist")).expect("the wrist camera");
+        assert_eq!(wrist.1, "sensor_msgs/msg/Image");
+        assert!(per_channel.iter().all(|(topic, _, n)| topic.starts_with('/') && *n > 0), "{per_channel:?}");
+    }
     // The stage-wise counts are the episodes' stage results.
     for (stage, &n) in summary.stages.iter().zip(&summary.reached) {
         assert_eq!(n, summary.episodes.iter().filter(|e| e.report.succeeded(stage)).count() as u64);
@@ -145,4 +153,28 @@ fn picture_writes_a_png_of_the_requested_size() {
     let reader = decoder.read_info().unwrap();
     assert_eq!((reader.info().width, reader.info().height), (200, 200));
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Reads an MCAP file with the `mcap` crate and decodes every message with [`Ros2Schema`] from the schema text
+/// its channel names, nothing of FALCON's codec. Returns (topic, schema name, messages) per channel.
+fn decode_with_the_files_schemas_alone(path: &std::path::Path) -> Vec<(String, String, usize)> {
+    let bytes = std::fs::read(path).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().expect("a finished file has a summary");
+    let mut counts = std::collections::BTreeMap::new();
+    let mut schemas = std::collections::HashMap::new();
+    for message in mcap::MessageStream::new(&bytes).unwrap() {
+        let message = message.unwrap();
+        let channel = &message.channel;
+        assert_eq!(channel.message_encoding, "cdr", "{}", channel.topic);
+        let schema = channel.schema.as_ref().expect("every channel has a schema");
+        assert_eq!(schema.encoding, "ros2msg", "{}", channel.topic);
+        let parsed = schemas.entry(schema.id).or_insert_with(|| {
+            let text = std::str::from_utf8(&schema.data).unwrap();
+            falcon_record::Ros2Schema::parse(&schema.name, text).unwrap_or_else(|e| panic!("{}: {e}", schema.name))
+        });
+        parsed.decode(&message.data).unwrap_or_else(|e| panic!("{} at {}: {e}", channel.topic, message.log_time));
+        *counts.entry((channel.topic.clone(), schema.name.clone())).or_insert(0) += 1;
+    }
+    assert_eq!(summary.stats.map(|s| s.message_count), Some(counts.values().sum::<usize>() as u64));
+    counts.into_iter().map(|((topic, name), n)| (topic, name, n)).collect()
 }

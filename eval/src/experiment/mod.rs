@@ -260,11 +260,17 @@ pub fn write_outputs(
     Ok(written)
 }
 
-/// `git rev-parse HEAD` of the working directory, `+dirty` when it has uncommitted changes; `unknown` outside
-/// a git checkout.
-pub fn git_revision() -> String {
+/// `git rev-parse HEAD` of the working directory, `+dirty` when it has uncommitted changes outside `outputs`
+/// (the run's own output directory: committed results rewritten by a rerun do not make the code dirty);
+/// `unknown` outside a git checkout.
+pub fn git_revision(outputs: &Path) -> String {
+    revision_of(Path::new("."), outputs)
+}
+
+fn revision_of(checkout: &Path, outputs: &Path) -> String {
     let git = |args: &[&str]| {
         std::process::Command::new("git")
+            .current_dir(checkout)
             .args(args)
             .output()
             .ok()
@@ -273,7 +279,12 @@ pub fn git_revision() -> String {
     };
     match git(&["rev-parse", "HEAD"]) {
         Some(rev) => {
-            let dirty = git(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
+            let outputs = std::path::absolute(checkout.join(outputs)).unwrap_or_else(|_| outputs.to_path_buf());
+            let exclude = format!(":(exclude){}", outputs.display());
+            let status = git(&["status", "--porcelain", "--untracked-files=no", "--", ":/", &exclude])
+                // git refuses an exclude outside the work tree: then nothing is to be left out.
+                .or_else(|| git(&["status", "--porcelain", "--untracked-files=no"]));
+            let dirty = status.is_some_and(|s| !s.is_empty());
             if dirty {
                 format!("{rev}+dirty")
             } else {
@@ -281,5 +292,40 @@ pub fn git_revision() -> String {
             }
         }
         None => "unknown".into(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_revision_is_dirty_for_changed_code_not_for_rewritten_results() {
+        let repo = std::env::temp_dir().join(format!("falcon-revision-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&repo);
+        std::fs::create_dir_all(repo.join("results/t2")).unwrap();
+        std::fs::write(repo.join("code.rs"), "fn main() {}\n").unwrap();
+        std::fs::write(repo.join("results/t2/results.md"), "old\n").unwrap();
+        let git = |args: &[&str]| {
+            let out = std::process::Command::new("git").current_dir(&repo).args(args).output();
+            out.is_ok_and(|o| o.status.success())
+        };
+        let committed = git(&["init", "-q"])
+            && git(&["add", "."])
+            && git(&["-c", "user.name=t", "-c", "user.email=t@example.invalid", "commit", "-q", "-m", "init"]);
+        if !committed {
+            assert!(std::env::var("CI").is_err(), "git is needed for this test and did not run");
+            eprintln!("SKIPPED: git did not run here");
+            return;
+        }
+        let outputs = Path::new("results/t2");
+        let clean = revision_of(&repo, outputs);
+        assert_eq!(clean.len(), 40, "{clean}");
+        std::fs::write(repo.join("results/t2/results.md"), "new\n").unwrap();
+        assert_eq!(revision_of(&repo, outputs), clean, "rewritten outputs are not dirty code");
+        assert_eq!(revision_of(&repo, Path::new("elsewhere")), format!("{clean}+dirty"));
+        std::fs::write(repo.join("code.rs"), "fn main() { changed() }\n").unwrap();
+        assert_eq!(revision_of(&repo, outputs), format!("{clean}+dirty"));
+        std::fs::remove_dir_all(&repo).unwrap();
     }
 }
