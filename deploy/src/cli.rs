@@ -2,6 +2,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::atomic::Ordering::Relaxed;
 
 use clap::{Parser, Subcommand};
 use falcon_common::cli::{config_or_print, exit_status, init_logging, CommonArgs, Runtime, Shutdown};
@@ -41,6 +42,15 @@ pub enum Command {
         /// Directory for the episode files (created if missing).
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Serve the running system's cameras, z_t, states and commands to Foxglove over its WebSocket protocol
+    /// (ROS 2 schemas, as recordings) until SIGINT/SIGTERM: in Foxglove, open a connection to ws://HOST:PORT.
+    View {
+        /// Address to listen on (0.0.0.0 to reach it from another host).
+        #[arg(long, default_value = "127.0.0.1")]
+        host: String,
+        #[arg(long, default_value_t = 8765)]
+        port: u16,
     },
     /// Run the simulator's scripted experts in-process and record each episode as MCAP (the cameras rendered
     /// at their rates, every stream in its wire encoding), then print the experts' stage-wise success.
@@ -139,6 +149,7 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
         Command::Status => crate::tools::status(config),
         Command::Estop { release, reason } => crate::tools::estop(config, release, &reason),
         Command::Record { out } => record(config, &out),
+        Command::View { host, port } => view(config, &host, port),
         Command::Collect { task, episodes, out, region, seed, image_size, perturb_base, park_spread } => {
             let task = falcon_sim::task::TaskDef::load(&task)?;
             falcon_sim::experts::base::park_for(seed, park_spread)?;
@@ -180,6 +191,24 @@ fn record(config: FalconConfig, out: &Path) -> anyhow::Result<()> {
     tracing::info!(robot = %rt.config.robot, out = %out.display(), "recording episodes");
     let stats = falcon_record::run_recorder(&rt.node, out, || rt.shutdown.requested())?;
     print!("{stats}");
+    Ok(())
+}
+
+fn view(config: FalconConfig, host: &str, port: u16) -> anyhow::Result<()> {
+    let rt = Runtime::start(config, Role::Tool, Shutdown::install()?)?;
+    let view = falcon_record::LiveView::start(&rt.node, host, port)?;
+    println!(
+        "Foxglove live view of robot {}: open a connection to ws://{host}:{} ({} channels); Ctrl-C to stop",
+        rt.config.robot,
+        view.port(),
+        view.channels()
+    );
+    while !rt.shutdown.requested() {
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    let counters = view.counters();
+    let (forwarded, dropped) = (counters.forwarded.load(Relaxed), counters.dropped_invalid.load(Relaxed));
+    println!("{forwarded} messages forwarded, {dropped} dropped (did not decode)");
     Ok(())
 }
 

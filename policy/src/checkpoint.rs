@@ -268,8 +268,24 @@ impl Checkpoint {
     /// reads it (the model predicts the whole horizon), so it can be tuned by evaluation after training.
     /// Returns the new checkpoint hash.
     pub fn set_action_steps(dir: &Path, n_action_steps: usize) -> anyhow::Result<String> {
+        Self::set_sampling(dir, Some(n_action_steps), None)
+    }
+
+    /// Rewrites how the checkpoint samples: `n_action_steps` and/or the DDIM steps per chunk
+    /// (`num_inference_steps`, at most the training timesteps); neither is read by training. Returns the new
+    /// hash of `policy.json`.
+    pub fn set_sampling(
+        dir: &Path,
+        n_action_steps: Option<usize>,
+        num_inference_steps: Option<usize>,
+    ) -> anyhow::Result<String> {
         let mut meta = Checkpoint::load(dir, &Device::Cpu)?.meta;
-        meta.policy.n_action_steps = n_action_steps;
+        if let Some(n) = n_action_steps {
+            meta.policy.n_action_steps = n;
+        }
+        if let Some(n) = num_inference_steps {
+            meta.policy.num_inference_steps = n;
+        }
         meta.validate()?;
         let json = serde_json::to_vec_pretty(&meta)?;
         write_atomic(&dir.join(META_FILE), &json)?;
