@@ -12,8 +12,11 @@ fn pose() -> Pose {
     Pose { position: [0.25, -0.5, 0.75], orientation: [0.0, 0.0, 0.6, 0.8] }
 }
 
+/// A message's kind, its wire bytes, and (field path, value) pairs the schema decoder must find.
+type Sample = (MessageKind, Vec<u8>, Vec<(&'static str, Value)>);
+
 /// One message of every kind, each value distinct, with what the schema decoder must find in chosen fields.
-fn samples() -> Vec<(MessageKind, Vec<u8>, Vec<(&'static str, Value)>)> {
+fn samples() -> Vec<Sample> {
     fn wire<T: WireMessage>(m: &T) -> Vec<u8> {
         codec::encode(m).unwrap()
     }
