@@ -204,9 +204,12 @@ fn model_runs_with_and_without_latent() -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A field's name and a change that makes the config invalid in that field.
+type BadField = (&'static str, Box<dyn Fn(&mut PolicyConfig)>);
+
 #[test]
 fn model_bad_configs_are_refused_naming_the_field() {
-    let cases: Vec<(&str, Box<dyn Fn(&mut PolicyConfig)>)> = vec![
+    let cases: Vec<BadField> = vec![
         ("action_dim", Box::new(|c| c.action_dim = 0)),
         ("proprio_dim", Box::new(|c| c.proprio_dim = 0)),
         ("n_action_steps", Box::new(|c| c.n_action_steps = 20)),
