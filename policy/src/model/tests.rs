@@ -353,18 +353,23 @@ fn model_gradients_match_finite_differences() -> anyhow::Result<()> {
     // differences are exact enough to compare tightly.
     let vm = VarMap::new();
     let policy = DiffusionPolicy::new(VarBuilder::from_varmap(&vm, DType::F64, &Device::Cpu), &cfg)?;
-    // candle's initialisation is unseeded, and some draws put a ReLU kink inside a probe (CI failed on one):
-    // redraw every non-constant parameter from a seeded normal of the same mean and spread, so the test checks
-    // the same model every run.
+    // candle's initialisation is unseeded, and some draws put a ReLU kink inside a probe (CI failed on one,
+    // twice): redraw every non-constant parameter from a seeded normal whose spread depends on its shape only
+    // (1/sqrt(fan-in) for weights, 0.05 for vectors), so the test checks the very same model every run. The
+    // constant ones (GroupNorm scales and shifts) keep their values.
     let mut init_rng = StdRng::seed_from_u64(11);
     let mut init: Vec<_> = vm.data().lock().unwrap().clone().into_iter().collect();
     init.sort_by(|a, b| a.0.cmp(&b.0));
     for (_, var) in &init {
         let t = var.as_tensor();
-        let mean = t.mean_all()?.to_scalar::<f64>()?;
-        let sd = t.broadcast_sub(&t.mean_all()?)?.sqr()?.mean_all()?.to_scalar::<f64>()?.sqrt();
-        if sd > 0.0 {
-            var.set(&randn(&mut init_rng, t.shape(), &Device::Cpu)?.to_dtype(DType::F64)?.affine(sd, mean)?)?;
+        let spread = t.broadcast_sub(&t.mean_all()?)?.sqr()?.mean_all()?.to_scalar::<f64>()?.sqrt();
+        if spread > 0.0 {
+            let dims = t.dims();
+            let sd = match dims {
+                [out, ..] if dims.len() > 1 => 1.0 / ((t.elem_count() / out) as f64).sqrt(),
+                _ => 0.05,
+            };
+            var.set(&randn(&mut init_rng, t.shape(), &Device::Cpu)?.to_dtype(DType::F64)?.affine(sd, 0.0)?)?;
         }
     }
     let batch = to_f64(&fixed_batch(&cfg, 4, 7))?;
