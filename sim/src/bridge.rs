@@ -82,6 +82,15 @@ pub fn camera_hz(camera: Camera) -> u64 {
 const RESET_GRACE: Duration = Duration::from_millis(200);
 /// How often the tick is re-published while the sim waits for answers.
 const TICK_RESEND: Duration = Duration::from_millis(50);
+/// How often a waiting lockstep step sends its newest observations again.
+const OBSERVATION_RESEND: Duration = Duration::from_secs(1);
+
+/// The newest states and frames (by camera index) the simulator published.
+#[derive(Default)]
+struct LastPublished {
+    states: Option<(ArmState, BaseState)>,
+    frames: BTreeMap<usize, CameraFrame>,
+}
 
 /// Whether a stream of `hz` has a message at step `g` of an episode (exactly `hz` messages per 100 steps).
 pub fn due(g: u64, hz: u64) -> bool {
@@ -322,6 +331,8 @@ struct Bridge<'n> {
     absent: BTreeMap<Controller, u64>,
     every: BTreeMap<Controller, u64>,
     warned_wall_stamps: bool,
+    /// The newest states and frames published, sent again while a lockstep step waits (see `wait_for_answers`).
+    last_published: LastPublished,
     last_status: Instant,
 }
 
@@ -382,6 +393,7 @@ impl<'n> Bridge<'n> {
             absent: BTreeMap::new(),
             every,
             warned_wall_stamps: false,
+            last_published: LastPublished::default(),
             last_status: Instant::now() - Duration::from_secs(1),
         })
     }
@@ -398,6 +410,9 @@ impl<'n> Bridge<'n> {
 
     fn put_episode(&mut self, msg: EpisodeControl) -> anyhow::Result<()> {
         tracing::info!(?msg, "episode");
+        if matches!(msg, EpisodeControl::Reset { .. }) {
+            self.last_published = LastPublished::default(); // nothing of the last episode is sent again
+        }
         self.streams.episode.put(&msg)?;
         let key = self.streams.episode.key().to_string();
         self.count(&key);
@@ -503,9 +518,12 @@ impl<'n> Bridge<'n> {
     ) -> anyhow::Result<()> {
         if due(step, STATE_HZ) {
             let seq = self.next_seq("arm/state");
-            self.streams.arm_state.put(&world.arm_state(seq, t))?;
+            let arm = world.arm_state(seq, t);
+            self.streams.arm_state.put(&arm)?;
             let seq = self.next_seq("base/state");
-            self.streams.base_state.put(&world.base_state(seq, t))?;
+            let base = world.base_state(seq, t);
+            self.streams.base_state.put(&base)?;
+            self.last_published.states = Some((arm, base));
             for key in [self.streams.arm_state.key().to_string(), self.streams.base_state.key().to_string()] {
                 self.count(&key);
             }
@@ -522,8 +540,21 @@ impl<'n> Bridge<'n> {
             let seq = self.next_seq(camera.name());
             let frame = scene.render(world, camera, self.options.image_size, seq, t);
             self.streams.cameras[i].1.put(&frame)?;
+            self.last_published.frames.insert(i, frame);
             let key = self.streams.cameras[i].1.key().to_string();
             self.count(&key);
+        }
+        Ok(())
+    }
+
+    /// The newest states and camera frames, again (same stamps and sequence numbers).
+    fn republish_observations(&mut self) -> anyhow::Result<()> {
+        if let Some((arm, base)) = &self.last_published.states {
+            self.streams.arm_state.put(arm)?;
+            self.streams.base_state.put(base)?;
+        }
+        for (i, frame) in &self.last_published.frames {
+            self.streams.cameras[*i].1.put(frame)?;
         }
         Ok(())
     }
@@ -534,6 +565,7 @@ impl<'n> Bridge<'n> {
         let start = Instant::now();
         let deadline = start + self.options.answer_timeout;
         let mut resend_at = start + TICK_RESEND;
+        let mut observations_at = start + OBSERVATION_RESEND;
         let mut inbox = self.shared.inbox.lock().unwrap();
         // Absent controllers that sent something since they were marked rejoin.
         self.absent.retain(|&c, marked| {
@@ -574,6 +606,12 @@ impl<'n> Bridge<'n> {
                 drop(inbox);
                 if let Some(clock) = &self.streams.clock {
                     clock.put(tick)?;
+                }
+                // A controller that joined as the step was published (its subscriptions still on their way
+                // through the router) missed its observations and cannot answer: send them again, once a second.
+                if now >= observations_at {
+                    self.republish_observations()?;
+                    observations_at = now + OBSERVATION_RESEND;
                 }
                 resend_at = now + TICK_RESEND;
                 inbox = self.shared.inbox.lock().unwrap();
