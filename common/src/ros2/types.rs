@@ -90,50 +90,33 @@ macro_rules! ros_message {
 }
 
 // ---------------------------------------------------------------------------------------------------------
-// sensor_msgs/Image
+// sensor_msgs/Image: the hardened reader and writer the ROS camera input already uses (`msg::ros_image`).
 
-#[derive(Serialize, Deserialize)]
-struct RosImageLayout {
-    sec: i32,
-    nanosec: u32,
-    frame_id: String,
-    height: u32,
-    width: u32,
-    encoding: String,
-    is_bigendian: u8,
-    step: u32,
-    #[serde(with = "serde_bytes")]
-    data: Vec<u8>,
-}
-
-ros_message!(
-    CameraFrame,
-    RosImageLayout,
-    |m| RosImageLayout {
-        sec: (m.stamp_ns / 1_000_000_000) as i32,
-        nanosec: (m.stamp_ns % 1_000_000_000) as u32,
-        frame_id: m.camera.name().to_string(),
-        height: m.height,
-        width: m.width,
-        encoding: "rgb8".to_string(),
-        is_bigendian: 0,
-        step: m.width * 3,
-        data: m.rgb8.clone(),
-    },
-    |r| {
-        let camera = Camera::parse(&r.frame_id)
-            .ok_or_else(|| DecodeError::Malformed(format!("field `frame_id`: `{}` is no camera", r.frame_id)))?;
-        if r.encoding != "rgb8" || r.step != r.width * 3 {
-            let why = format!("encoding `{}` with step {} (expected rgb8, {})", r.encoding, r.step, r.width * 3);
-            return Err(DecodeError::Malformed(why));
-        }
-        let stamp_ns = u64::try_from(r.sec)
-            .map_err(|_| DecodeError::Malformed(format!("field `header.stamp.sec`: {} before 1970", r.sec)))?
-            * 1_000_000_000
-            + r.nanosec as u64;
-        Ok(CameraFrame { camera, seq: 0, stamp_ns, width: r.width, height: r.height, rgb8: r.data })
+impl RosMessage for CameraFrame {
+    fn to_cdr(&self) -> Vec<u8> {
+        let image = RosImage {
+            stamp: RosTime {
+                sec: (self.stamp_ns / 1_000_000_000) as i32,
+                nanosec: (self.stamp_ns % 1_000_000_000) as u32,
+            },
+            frame_id: self.camera.name(),
+            height: self.height,
+            width: self.width,
+            encoding: "rgb8",
+            is_bigendian: 0,
+            step: self.width * 3,
+            data: &self.rgb8,
+        };
+        encode_ros_image(&image, CdrEndian::Little)
     }
-);
+
+    fn from_cdr(bytes: &[u8]) -> Result<Self, DecodeError> {
+        let image = parse_ros_image(bytes)?;
+        let camera = Camera::parse(image.frame_id)
+            .ok_or_else(|| DecodeError::Malformed(format!("field `frame_id`: `{}` is no camera", image.frame_id)))?;
+        Ok(image.to_camera_frame(camera)?)
+    }
+}
 
 // ---------------------------------------------------------------------------------------------------------
 // falcon_msgs
