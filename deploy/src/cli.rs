@@ -80,7 +80,15 @@ pub enum Command {
         /// arm's demonstrations reach from the spread of stops a base policy makes. 0: always the same pose.
         #[arg(long, default_value_t = 0.0)]
         park_spread: f32,
+        /// The arm expert pauses before each manipulation stage for a time drawn per episode and stage in
+        /// [0, S) seconds, so the base's demonstrations wait for the arm's progress (what its cameras show),
+        /// not for a time. 0: no pause.
+        #[arg(long, default_value_t = 0.0)]
+        arm_hesitation: f32,
     },
+    /// Write recorded demonstrations in another format (a LeRobotDataset).
+    #[command(subcommand)]
+    Export(crate::export_cmd::ExportFormat),
     /// Train one side's diffusion policy on recorded episodes (progress bar, loss CSV and PNG, resumable).
     TrainPolicy(crate::policy_cmds::TrainPolicyArgs),
     /// Joint training of both policies and the coordinator (L_diff_arm + L_diff_quad + delta L_coord):
@@ -150,12 +158,27 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
         Command::Estop { release, reason } => crate::tools::estop(config, release, &reason),
         Command::Record { out } => record(config, &out),
         Command::View { host, port } => view(config, &host, port),
-        Command::Collect { task, episodes, out, region, seed, image_size, perturb_base, park_spread } => {
+        Command::Collect {
+            task,
+            episodes,
+            out,
+            region,
+            seed,
+            image_size,
+            perturb_base,
+            park_spread,
+            arm_hesitation,
+        } => {
+            anyhow::ensure!(
+                arm_hesitation.is_finite() && (0.0..=10.0).contains(&arm_hesitation),
+                "--arm-hesitation {arm_hesitation} s outside 0..=10"
+            );
             let task = falcon_sim::task::TaskDef::load(&task)?;
             falcon_sim::experts::base::park_for(seed, park_spread)?;
             let operators = falcon_sim::episode::Operators {
                 base_perturbation: perturb_base.then(Default::default),
                 park_spread,
+                arm_hesitation_s: arm_hesitation,
                 ..Default::default()
             };
             let summary = falcon_sim::collect::collect_with(
@@ -165,6 +188,7 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Demo(a) => crate::demo::run(&a, &config),
+        Command::Export(f) => crate::export_cmd::run(&f),
         Command::TrainPolicy(a) => crate::policy_cmds::train_policy(&a),
         Command::Train(a) => crate::train_cmd::run(&a),
         Command::CheckLatents(a) => crate::check_latents::run(&a),

@@ -13,6 +13,7 @@ pub mod credentials;
 pub mod demo;
 pub mod demo_watch;
 pub mod experiment_cmd;
+pub mod export_cmd;
 pub mod hitl_cmd;
 pub mod machine;
 pub mod policy_cmds;

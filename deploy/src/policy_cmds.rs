@@ -13,6 +13,7 @@ use falcon_agent_base::BaseSide;
 use falcon_common::config::FalconConfig;
 use falcon_eval::operator::OperatedSide;
 use falcon_eval::{run_episode, SideBy, StageTable, TakeoverPlan};
+use falcon_policy::dataset::lerobot::LeRobotMapping;
 use falcon_policy::dataset::{DatasetConfig, Side};
 use falcon_policy::model::PolicyConfig;
 use falcon_policy::train::{train, TrainConfig, TrainJob};
@@ -39,9 +40,14 @@ impl From<SideArg> for Side {
 pub struct TrainPolicyArgs {
     #[arg(long, value_enum)]
     pub side: SideArg,
-    /// Episode files or directories of them (`falcon collect`, `falcon record`).
+    /// Episode files or directories of them (`falcon collect`, `falcon record`), or LeRobotDataset folders
+    /// (v3.0, images in the frames; see --lerobot-map).
     #[arg(long, required = true, num_args = 1..)]
     pub data: Vec<PathBuf>,
+    /// How the features of LeRobotDataset folders in --data map onto the sides (a TOML file, docs/datasets.md);
+    /// default: the layout `falcon export lerobot` writes.
+    #[arg(long)]
+    pub lerobot_map: Option<PathBuf>,
     /// Checkpoint directory (created; with --resume, continued).
     #[arg(long)]
     pub out: PathBuf,
@@ -74,6 +80,11 @@ pub struct TrainPolicyArgs {
     pub no_fused: bool,
 }
 
+/// The `--lerobot-map` file, parsed (None: the exported layout).
+pub fn lerobot_mapping(path: Option<&std::path::Path>) -> anyhow::Result<Option<LeRobotMapping>> {
+    path.map(LeRobotMapping::load).transpose()
+}
+
 pub fn train_policy(args: &TrainPolicyArgs) -> anyhow::Result<()> {
     let _kernels = falcon_kernels::Mode::from_fused(!args.no_fused).enter(); // this thread trains
     let model = match &args.model {
@@ -94,7 +105,12 @@ pub fn train_policy(args: &TrainPolicyArgs) -> anyhow::Result<()> {
             seed: args.seed,
             ..TrainConfig::default()
         },
-        dataset: DatasetConfig { use_latent: args.use_latent, crop: args.crop, ..DatasetConfig::default() },
+        dataset: DatasetConfig {
+            use_latent: args.use_latent,
+            crop: args.crop,
+            lerobot_mapping: lerobot_mapping(args.lerobot_map.as_deref())?,
+            ..DatasetConfig::default()
+        },
         model,
         resume: args.resume,
         stop_after: args.stop_after,

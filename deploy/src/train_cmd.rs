@@ -16,8 +16,13 @@ pub struct TrainArgs {
     #[arg(long)]
     pub task: String,
     /// Episode files or directories of them (`falcon collect`, `falcon record`): both sides on one time base.
+    /// LeRobotDataset folders are read too (see --lerobot-map).
     #[arg(long, required_unless_present = "replot", num_args = 1..)]
     pub data: Vec<PathBuf>,
+    /// How the features of LeRobotDataset folders in --data map onto the arm and base (a TOML file,
+    /// docs/datasets.md); default: the layout `falcon export lerobot` writes.
+    #[arg(long)]
+    pub lerobot_map: Option<PathBuf>,
     /// Episode files or directories that train the arm (and the coordinator's adapter and contrastive loss)
     /// but not the base's diffusion loss: e.g. demonstrations parked across the Navigation box
     /// (`falcon collect --park-spread`), which teach the arm to reach from any stop and would teach the base to
@@ -88,7 +93,8 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         .with_context(|| format!("loading CLIP from {}", args.clip.display()))?
         .config()
         .projection_dim;
-    let dataset = |crop| DatasetConfig { crop, ..DatasetConfig::default() };
+    let mapping = crate::policy_cmds::lerobot_mapping(args.lerobot_map.as_deref())?;
+    let dataset = |crop| DatasetConfig { crop, lerobot_mapping: mapping.clone(), ..DatasetConfig::default() };
     let job = JointJob {
         task,
         data: args.data.clone(),

@@ -118,6 +118,9 @@ pub struct Operators {
     pub base_perturbation: Option<BasePerturbation>,
     /// The base expert parks at a pose drawn per episode within this spread (m; 0: always at `PARK`).
     pub park_spread: f32,
+    /// The arm expert pauses up to this long before each manipulation stage, drawn per episode and stage
+    /// (s; 0: no pause). See [`crate::experts::arm::Hesitation`].
+    pub arm_hesitation_s: f32,
 }
 
 /// [`run_experts_observed`] with simulated operators on the chosen sides.
@@ -133,7 +136,11 @@ pub fn run_with_operators(
     let mut perturber = operators.base_perturbation.map(|p| Perturber::new(p, spec.seed));
     let mut executed = [0.0, 0.0, 0.0, 0.0, 0.30];
     let mut base = BaseExpert::parking_at(crate::experts::base::park_for(spec.seed, operators.park_spread)?);
-    let mut arm = ArmExpert::new();
+    let mut arm = if operators.arm_hesitation_s > 0.0 {
+        ArmExpert::hesitating(crate::experts::arm::Hesitation { max_s: operators.arm_hesitation_s, seed: spec.seed })
+    } else {
+        ArmExpert::new()
+    };
     let mut arm_side = ArmSide::new(config, &world)?;
     while !world.done() {
         let stamp_ns = step_ns(world.steps);

@@ -67,3 +67,25 @@ fn walking_into_the_cabinet_ends_the_trial_with_a_collision() {
     assert!(outcome.reason.contains("collision"), "{}", outcome.reason);
     assert!(world.base_pose().x < 2.0, "stopped at the cabinet front, not through it");
 }
+
+#[test]
+fn a_hesitating_arm_expert_still_succeeds_later_and_the_base_waits_for_it() {
+    use falcon_sim::episode::{run_with_operators, Operators};
+    use falcon_sim::experts::arm::Hesitation;
+    use falcon_sim::stages::Stage;
+    let config = FalconConfig::default();
+    let hesitating = Operators { arm_hesitation_s: 2.5, ..Operators::default() };
+    for seed in 0..3 {
+        let s = spec("t1", seed);
+        let plain = run_experts(&s, &config).unwrap();
+        let r = run_with_operators(&s, &config, hesitating, None).unwrap();
+        assert!(r.success, "Task 1 with a hesitating arm: {r:?}");
+        // The episode is longer by about the drawn pauses (the base's moves wait for the arm's stages).
+        let pauses: f32 = [Stage::OpenDrawer, Stage::PickToy, Stage::PlaceToy]
+            .iter()
+            .map(|&st| Hesitation { max_s: 2.5, seed }.delay_s(st))
+            .sum();
+        let longer = r.duration_s - plain.duration_s;
+        assert!(longer > 0.5 * pauses && longer < pauses + 3.0, "seed {seed}: {longer} s longer, pauses {pauses} s");
+    }
+}

@@ -208,10 +208,44 @@ pub(crate) fn build(
         None
     };
 
+    let cameras =
+        cam_times.into_iter().zip(cam_frames).map(|(t, f)| (t, f.into_iter().map(|f| f.rgb8).collect())).collect();
+    let streams = SideStreams { image_side, cameras, proprio: (p_times, proprio), action: (a_times, action), latent };
+    assemble(episode.path.clone(), episode.meta.clone(), side, config, streams)
+}
+
+/// One side's decoded streams of one episode, before alignment: per camera the log times and RGB8 frames
+/// (`image_side` square), proprio and action vectors in the side's spaces, `z_t` when requested.
+pub(crate) struct SideStreams {
+    pub image_side: usize,
+    pub cameras: Vec<(Vec<u64>, Vec<Vec<u8>>)>,
+    pub proprio: (Vec<u64>, Vec<Vec<f32>>),
+    pub action: (Vec<u64>, Vec<Vec<f32>>),
+    pub latent: Option<(Vec<u64>, Vec<Vec<f32>>)>,
+}
+
+/// Aligns decoded streams on the policy-rate grid (shared by recorded MCAP episodes and imported datasets,
+/// so both become samples the same way).
+pub(crate) fn assemble(
+    path: PathBuf,
+    meta: EpisodeMeta,
+    side: Side,
+    config: &DatasetConfig,
+    streams: SideStreams,
+) -> Result<EpisodeData, String> {
+    let SideStreams { image_side, cameras, proprio: (p_times, proprio), action: (a_times, action), latent } = streams;
     let mut topics: Vec<String> = side.cameras().iter().map(|c| format!("cam/{}", c.name())).collect();
-    topics.push(p_topic.to_string());
-    topics.push(a_topic.to_string());
-    let mut times: Vec<&[u64]> = cam_times.iter().map(Vec::as_slice).collect();
+    topics.push(side.proprio_topic().to_string());
+    topics.push(side.action_topic().to_string());
+    if cameras.len() != side.cameras().len() {
+        return Err(format!(
+            "{} camera streams for the {} side's {}",
+            cameras.len(),
+            side.name(),
+            side.cameras().len()
+        ));
+    }
+    let mut times: Vec<&[u64]> = cameras.iter().map(|(t, _)| t.as_slice()).collect();
     times.push(&p_times);
     times.push(&a_times);
     if let Some((t, _)) = &latent {
@@ -235,8 +269,8 @@ pub(crate) fn build(
     let n_cam = side.cameras().len();
     let latent_dim = latent.as_ref().map_or(0, |(_, z)| z[0].len());
     let mut data = EpisodeData {
-        path: episode.path.clone(),
-        meta: episode.meta.clone(),
+        path,
+        meta,
         side,
         image_side,
         tick_ns: Vec::with_capacity(valid.len()),
@@ -252,7 +286,7 @@ pub(crate) fn build(
     for tick in &valid {
         data.tick_ns.push(tick.time_ns);
         for c in 0..n_cam {
-            data.images[c].push(cam_frames[c][tick.index[c]].rgb8.clone());
+            data.images[c].push(cameras[c].1[tick.index[c]].clone());
         }
         data.proprio.extend_from_slice(&proprio[tick.index[n_cam]]);
         data.action.extend_from_slice(&action[tick.index[n_cam + 1]]);

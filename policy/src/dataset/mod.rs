@@ -14,6 +14,7 @@ pub mod align;
 pub mod augment;
 mod batch;
 pub mod episode;
+pub mod lerobot;
 pub mod normalize;
 pub mod spaces;
 
@@ -56,6 +57,10 @@ pub struct DatasetConfig {
     pub val_fraction: f64,
     /// Seed of the train/validation split.
     pub split_seed: u64,
+    /// How the features of LeRobotDataset folders among the data map onto the sides; None: the layout
+    /// `falcon export lerobot` writes.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lerobot_mapping: Option<lerobot::LeRobotMapping>,
 }
 
 impl Default for DatasetConfig {
@@ -70,6 +75,7 @@ impl Default for DatasetConfig {
             crop: None,
             val_fraction: 0.1,
             split_seed: 0,
+            lerobot_mapping: None,
         }
     }
 }
@@ -215,51 +221,75 @@ pub fn episode_files(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
     Ok(files)
 }
 
+/// Episodes accepted so far while loading, and the image side and z_t width they fixed.
+struct Loading {
+    report: LoadReport,
+    episodes: Vec<EpisodeData>,
+    image_side: Option<usize>,
+    latent_dim: Option<usize>,
+}
+
+impl Loading {
+    /// Takes a built episode, or lists it as skipped with the reason.
+    fn accept(&mut self, path: PathBuf, built: Result<EpisodeData, String>) {
+        let reason = match built {
+            Ok(data) => match (data.latent.is_some(), self.latent_dim) {
+                (true, Some(l)) if l != data.latent_dim => {
+                    format!("z_t has {} values, other episodes {l}", data.latent_dim)
+                }
+                (has_latent, _) => {
+                    if has_latent {
+                        self.latent_dim = Some(data.latent_dim);
+                    }
+                    self.image_side = Some(data.image_side);
+                    self.episodes.push(data);
+                    return;
+                }
+            },
+            Err(reason) => reason,
+        };
+        tracing::warn!(file = %path.display(), %reason, "skipping episode");
+        self.report.skipped.push(SkippedFile { path, reason });
+    }
+}
+
 impl Dataset {
-    /// Loads every episode of `paths` for `side`. Fails only when the paths cannot be listed, the config is
-    /// invalid or no file is usable; skipped files are named in the report.
+    /// Loads every episode of `paths` for `side`: MCAP recordings (files, or folders of them) and LeRobotDataset
+    /// folders (mapped by `config.lerobot_mapping`). Fails only when the paths cannot be listed, the config is
+    /// invalid, a mapping does not fit its dataset or no episode is usable; skipped episodes are named in the
+    /// report.
     pub fn load(paths: &[PathBuf], side: Side, config: &DatasetConfig) -> anyhow::Result<(Dataset, LoadReport)> {
         config.validate()?;
         let started = Instant::now();
-        let files = episode_files(paths)?;
-        let mut report = LoadReport::default();
-        let mut episodes: Vec<EpisodeData> = Vec::new();
-        let mut image_side = config.image_size.map(|s| s as usize);
-        let mut latent_dim: Option<usize> = None;
-        for path in files {
-            let skip = |report: &mut LoadReport, reason: String| {
-                tracing::warn!(file = %path.display(), %reason, "skipping episode");
-                report.skipped.push(SkippedFile { path: path.clone(), reason });
-            };
-            let episode = match EpisodeReader::open(&path) {
-                Ok(e) => e,
-                Err(e) => {
-                    // The reader's message starts with the path, which the report already shows.
-                    let text = e.to_string();
-                    let prefix = format!("{}: ", path.display());
-                    skip(&mut report, text.strip_prefix(&prefix).unwrap_or(&text).to_string());
-                    continue;
+        let mut loading = Loading {
+            report: LoadReport::default(),
+            episodes: Vec::new(),
+            image_side: config.image_size.map(|s| s as usize),
+            latent_dim: None,
+        };
+        let default_mapping = lerobot::LeRobotMapping::falcon();
+        let mapping = config.lerobot_mapping.as_ref().unwrap_or(&default_mapping);
+        for source in paths {
+            if falcon_lerobot::is_lerobot_dataset(source) {
+                for (path, built) in lerobot::side_episodes(source, side, config, mapping, loading.image_side)? {
+                    loading.accept(path, built);
                 }
-            };
-            let data = match episode::build(&episode, side, config, image_side) {
-                Ok(d) => d,
-                Err(reason) => {
-                    skip(&mut report, reason);
-                    continue;
-                }
-            };
-            if data.latent.is_some() {
-                match latent_dim {
-                    Some(l) if l != data.latent_dim => {
-                        skip(&mut report, format!("z_t has {} values, other episodes {l}", data.latent_dim));
-                        continue;
-                    }
-                    _ => latent_dim = Some(data.latent_dim),
-                }
+                continue;
             }
-            image_side = Some(data.image_side);
-            episodes.push(data);
+            for path in episode_files(std::slice::from_ref(source))? {
+                let built = match EpisodeReader::open(&path) {
+                    // The reader's message starts with the path, which the report already shows.
+                    Err(e) => {
+                        let text = e.to_string();
+                        let prefix = format!("{}: ", path.display());
+                        Err(text.strip_prefix(&prefix).unwrap_or(&text).to_string())
+                    }
+                    Ok(episode) => episode::build(&episode, side, config, loading.image_side),
+                };
+                loading.accept(path, built);
+            }
         }
+        let Loading { mut report, episodes, image_side, latent_dim } = loading;
         if episodes.is_empty() {
             anyhow::bail!("no usable episode in {paths:?}\n{report}");
         }

@@ -250,3 +250,112 @@ fn split_is_by_episode_deterministic_and_disjoint() {
     assert_eq!(split_episodes(3, 0.0, 0).val.len(), 0);
     assert_eq!(split_episodes(2, 0.1, 0).val.len(), 1);
 }
+
+fn lerobot_export_of(dir: &Path, name: &str) -> (PathBuf, lerobot::ExportReport) {
+    let out = temp_dir(name).join("dataset");
+    let options = lerobot::ExportOptions {
+        dataset: config(),
+        robot_type: "falcon_test".into(),
+        instructions: [("t2".to_string(), "Close the drawer".to_string())].into(),
+    };
+    let report = lerobot::export(&[dir.to_path_buf()], &out, &options, None).unwrap();
+    (out, report)
+}
+
+#[test]
+fn an_exported_lerobot_dataset_imports_to_the_same_samples() {
+    let c = collected();
+    let (out, report) = lerobot_export_of(&c.dir, "lerobot-round-trip");
+    assert!(report.skipped.is_empty(), "{:?}", report.skipped);
+    assert_eq!(report.exported.len(), 2);
+    let info = falcon_lerobot::Info::load(&out).unwrap();
+    assert_eq!(info.fps, 10);
+    assert_eq!(info.features["observation.state"].shape, vec![18]);
+    assert_eq!(info.features["action"].shape, vec![15]);
+    assert_eq!(info.features["observation.images.head"].shape, vec![32, 32, 3]);
+    let ds = falcon_lerobot::LeRobotDataset::open(&out).unwrap();
+    assert_eq!(ds.tasks.values().collect::<Vec<_>>(), vec!["Close the drawer"]);
+
+    for side in [Side::Arm, Side::Base] {
+        let (recorded, _) = Dataset::load(std::slice::from_ref(&c.dir), side, &config()).unwrap();
+        let (imported, import_report) = Dataset::load(std::slice::from_ref(&out), side, &config()).unwrap();
+        assert!(import_report.skipped.is_empty(), "{import_report}");
+        assert_eq!(imported.episodes().len(), recorded.episodes().len(), "{}", side.name());
+        for (r, i) in recorded.episodes().iter().zip(imported.episodes()) {
+            // Both sides of the recordings tick together, so every tick is exported.
+            assert_eq!(i.ticks(), r.ticks());
+            let t0 = r.tick_ns[0];
+            assert!(r.tick_ns.iter().zip(&i.tick_ns).all(|(a, b)| a - t0 == *b));
+            assert_eq!(i.images, r.images);
+            assert_eq!(i.proprio, r.proprio);
+            assert_eq!(i.action, r.action);
+            assert_eq!(i.runs, r.runs);
+        }
+        assert_eq!(imported.len(), recorded.len());
+        assert_eq!(imported.stats(), recorded.stats());
+        let picks: Vec<usize> = (0..recorded.len()).step_by(7).collect();
+        let (b1, b2) = (
+            recorded.batch(&picks, &mut rand::rngs::StdRng::seed_from_u64(3), true),
+            imported.batch(&picks, &mut rand::rngs::StdRng::seed_from_u64(3), true),
+        );
+        assert_eq!((b1.images, b1.proprio, b1.actions), (b2.images, b2.proprio, b2.actions));
+    }
+    let _ = std::fs::remove_dir_all(out.parent().unwrap());
+}
+
+#[test]
+fn a_lerobot_mapping_selects_features_and_bad_ones_are_refused_by_field() {
+    let c = collected();
+    let (out, _) = lerobot_export_of(&c.dir, "lerobot-mapping");
+    // The arm's spaces by index, its cameras swapped, and images resized to 16 px.
+    let mut mapping = lerobot::LeRobotMapping::falcon();
+    mapping.arm.state =
+        lerobot::Selection { feature: "observation.state".into(), names: None, indices: Some((0..10).collect()) };
+    mapping.arm.cameras.insert("wrist".into(), "observation.images.body".into());
+    let text = toml::to_string(&mapping).unwrap();
+    let file = out.parent().unwrap().join("map.toml");
+    std::fs::write(&file, &text).unwrap();
+    let mapping = lerobot::LeRobotMapping::load(&file).unwrap();
+    let cfg = DatasetConfig { lerobot_mapping: Some(mapping.clone()), image_size: Some(16), crop: None, ..config() };
+    let (ds, _) = Dataset::load(std::slice::from_ref(&out), Side::Arm, &cfg).unwrap();
+    let (recorded, _) = Dataset::load(std::slice::from_ref(&c.dir), Side::Arm, &config()).unwrap();
+    assert_eq!(ds.image_side(), 16);
+    let e = &ds.episodes()[0];
+    assert_eq!(e.proprio, recorded.episodes()[0].proprio);
+    assert_eq!(e.images[0], e.images[1], "wrist now reads the body camera");
+    assert!(e.images[0].iter().all(|im| im.len() == 16 * 16 * 3));
+
+    let refused = |edit: &dyn Fn(&mut lerobot::LeRobotMapping), expect: &str| {
+        let mut m = mapping.clone();
+        edit(&mut m);
+        let cfg = DatasetConfig { lerobot_mapping: Some(m), ..config() };
+        let e = format!("{:#}", Dataset::load(std::slice::from_ref(&out), Side::Arm, &cfg).unwrap_err());
+        assert!(e.contains(expect), "expected `{expect}` in: {e}");
+    };
+    refused(&|m| m.arm.state.indices = Some(vec![0, 1]), "arm.state selects 2 values; the side needs 10");
+    refused(&|m| m.arm.state.indices = Some(vec![40; 10]), "arm.state.indices: 40 is out of range");
+    refused(
+        &|m| m.arm.action.feature = "observation.velocity".into(),
+        "arm.action.feature: the dataset has no feature `observation.velocity`",
+    );
+    refused(
+        &|m| m.arm.action.names = Some(vec!["arm.q0".into(); 10]),
+        "arm.action.names: `arm.q0` is not an element of `action`",
+    );
+    refused(
+        &|m| {
+            m.arm.cameras.remove("body");
+        },
+        "arm.cameras.body is not mapped",
+    );
+    refused(
+        &|m| {
+            m.arm.cameras.insert("body".into(), "action".into());
+        },
+        "arm.cameras.body: `action` is float32 data, not an image",
+    );
+    let bad = out.parent().unwrap().join("bad.toml");
+    std::fs::write(&bad, format!("{text}\n[extra]\nx = 1\n")).unwrap();
+    assert!(format!("{:#}", lerobot::LeRobotMapping::load(&bad).unwrap_err()).contains("extra"));
+    let _ = std::fs::remove_dir_all(out.parent().unwrap());
+}

@@ -50,6 +50,30 @@ pub struct ArmExpert {
     commanded: Option<Iso>,
     attempts: u32,
     seq: u64,
+    hesitation: Option<Hesitation>,
+    /// The stage being waited for and until when (sim seconds).
+    waiting: Option<(Stage, f32)>,
+}
+
+/// A pause before each manipulation stage, drawn per episode and stage in `[0, max_s)`. For collection:
+/// demonstrations in which the arm starts each stage late teach a base policy to wait for what it sees (the
+/// drawer open, the toy lifted) rather than for a time, and the arm policy to start from a still base.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hesitation {
+    pub max_s: f32,
+    pub seed: u64,
+}
+
+impl Hesitation {
+    /// This episode's pause before `stage`, seconds.
+    pub fn delay_s(&self, stage: Stage) -> f32 {
+        // splitmix64 of the seed and the stage: independent draws per stage, the same on every run.
+        let mut z = self.seed ^ (stage as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        self.max_s * ((z >> 40) as f32 / (1u64 << 24) as f32)
+    }
 }
 
 impl Default for ArmExpert {
@@ -86,7 +110,31 @@ impl ArmExpert {
             commanded: None,
             attempts: 0,
             seq: 0,
+            hesitation: None,
+            waiting: None,
         }
+    }
+
+    /// An expert that pauses before each manipulation stage ([`Hesitation`]).
+    pub fn hesitating(hesitation: Hesitation) -> Self {
+        Self { hesitation: Some(hesitation), ..Self::new() }
+    }
+
+    /// Whether the pause before `stage` is still running at `now`.
+    fn hesitate(&mut self, stage: Stage, now: f32) -> bool {
+        let Some(h) = self.hesitation else { return false };
+        if stage == Stage::Navigation {
+            return false;
+        }
+        let until = match self.waiting {
+            Some((s, t)) if s == stage => t,
+            _ => {
+                let t = now + h.delay_s(stage);
+                self.waiting = Some((stage, t));
+                t
+            }
+        };
+        now < until
     }
 
     fn wp(tcp: Iso, gripper: f32, dwell_s: f32) -> Waypoint {
@@ -160,6 +208,9 @@ impl ArmExpert {
         if self.current.is_none() && self.plan.is_empty() {
             if let Some(stage) = world.stage() {
                 if self.planned_for != Some(stage) {
+                    if self.hesitate(stage, now) {
+                        return None;
+                    }
                     self.attempts = 1;
                     self.plan_stage(stage, world);
                 } else if self.attempts < MAX_ATTEMPTS && stage != Stage::Navigation {
@@ -209,4 +260,30 @@ fn step_towards(from: &Iso, to: &Iso, max_step: f32) -> Iso {
         return *to;
     }
     from.lerp_slerp(to, max_step / d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hesitation_draws_differ_by_stage_and_seed_and_stay_in_range() {
+        let h = |seed| Hesitation { max_s: 2.0, seed };
+        let stages = [Stage::OpenDrawer, Stage::PickToy, Stage::PlaceToy, Stage::CloseDrawer];
+        let mut all = Vec::new();
+        for seed in 0..50 {
+            for s in stages {
+                let d = h(seed).delay_s(s);
+                assert!((0.0..2.0).contains(&d), "{d}");
+                assert_eq!(d, h(seed).delay_s(s), "the same on every call");
+                all.push(d);
+            }
+        }
+        // 200 draws spread over the range (a uniform draw puts ~50 in each quarter).
+        for q in 0..4 {
+            let n = all.iter().filter(|&&d| (d / 0.5) as usize == q).count();
+            assert!((25..=75).contains(&n), "quarter {q}: {n} of 200");
+        }
+        assert_ne!(h(1).delay_s(Stage::OpenDrawer), h(1).delay_s(Stage::PickToy));
+    }
 }
