@@ -20,8 +20,8 @@ use crate::columns::{image_column, image_type, vector_column, vector_type};
 use crate::episode::Episode;
 use crate::image::encode_png;
 use crate::info::{
-    fill_path, Feature, Info, CODEBASE_VERSION, DEFAULT_CHUNK_SIZE, DEFAULT_DATA_FILE_SIZE_IN_MB, DEFAULT_DATA_PATH,
-    DEFAULT_EPISODES_PATH, DEFAULT_VIDEO_FILE_SIZE_IN_MB, STATS_PATH, TASKS_PATH,
+    fill_path, Feature, Info, CODEBASE_VERSION, DEFAULT_CHUNK_SIZE, DEFAULT_DATA_PATH, DEFAULT_EPISODES_PATH,
+    DEFAULT_VIDEO_FILE_SIZE_IN_MB, STATS_PATH, TASKS_PATH,
 };
 use crate::stats::{self, RunningStats};
 
@@ -34,6 +34,8 @@ pub struct DatasetSpec {
     pub vectors: Vec<(String, Vec<String>)>,
     /// RGB image features: name, height, width.
     pub images: Vec<(String, u32, u32)>,
+    /// A data file is closed and the next one started once it holds this many MB (LeRobot's default: 100).
+    pub data_files_size_in_mb: usize,
 }
 
 /// One row of `meta/episodes`.
@@ -83,6 +85,7 @@ impl DatasetWriter {
             ensure!(entries.next().is_none(), "{} exists and is not empty; choose a new folder", root.display());
         }
         ensure!(spec.fps > 0, "fps must be positive");
+        ensure!(spec.data_files_size_in_mb > 0, "data_files_size_in_mb must be positive");
         let mut names: Vec<&str> = spec.vectors.iter().map(|(n, _)| n.as_str()).collect();
         names.extend(spec.images.iter().map(|(n, _, _)| n.as_str()));
         for (i, n) in names.iter().enumerate() {
@@ -120,7 +123,7 @@ impl DatasetWriter {
             total_frames: 0,
             total_tasks: 0,
             chunks_size: DEFAULT_CHUNK_SIZE,
-            data_files_size_in_mb: DEFAULT_DATA_FILE_SIZE_IN_MB,
+            data_files_size_in_mb: spec.data_files_size_in_mb,
             video_files_size_in_mb: DEFAULT_VIDEO_FILE_SIZE_IN_MB,
             fps: spec.fps,
             splits: BTreeMap::new(),
@@ -188,6 +191,11 @@ impl DatasetWriter {
         }
     }
 
+    /// The size at which a data file is closed, bytes.
+    fn data_file_limit(&self) -> usize {
+        self.info.data_files_size_in_mb * 1024 * 1024
+    }
+
     fn data_path(&self) -> PathBuf {
         self.root.join(fill_path(&self.info.data_path, self.chunk_index, self.file_index))
     }
@@ -253,7 +261,7 @@ impl DatasetWriter {
             to: from + n,
         });
         self.frames += n;
-        if writer.bytes_written() >= self.info.data_files_size_in_mb * 1024 * 1024 {
+        if writer.bytes_written() >= self.data_file_limit() {
             self.data.take().expect("opened").close()?;
             self.file_index += 1;
             if self.file_index == self.info.chunks_size {

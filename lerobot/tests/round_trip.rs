@@ -20,6 +20,7 @@ fn spec() -> DatasetSpec {
             ("action".into(), vec!["u".into(), "v".into()]),
         ],
         images: vec![("observation.images.cam".into(), 4, 6)],
+        data_files_size_in_mb: 100,
     }
 }
 
@@ -112,5 +113,47 @@ fn bad_episodes_and_folders_are_refused_by_name() {
     info.write(&root).unwrap();
     let e = format!("{:#}", LeRobotDataset::open(&root).unwrap_err());
     assert!(e.contains("codebase_version is v2.1"), "{e}");
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn large_episodes_spread_over_several_data_files_and_read_back() {
+    let root = temp_dir("rotation");
+    let spec =
+        DatasetSpec { images: vec![("observation.images.cam".into(), 256, 256)], data_files_size_in_mb: 1, ..spec() };
+    // Noise does not compress: 6 frames of 256x256 are ~1.2 MB, so each episode closes its file.
+    let noisy = |frames: usize, salt: u64| {
+        let mut ep = episode("t", frames, salt as u8);
+        let mut x = salt.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        let images = (0..frames)
+            .map(|_| {
+                let rgb = (0..256 * 256 * 3)
+                    .map(|_| {
+                        x ^= x << 13;
+                        x ^= x >> 7;
+                        x ^= x << 17;
+                        (x >> 32) as u8
+                    })
+                    .collect();
+                RgbImage::new(256, 256, rgb).unwrap()
+            })
+            .collect();
+        ep.images.insert("observation.images.cam".into(), images);
+        ep
+    };
+    let written = vec![noisy(6, 1), noisy(6, 2), noisy(2, 3)];
+    let mut writer = DatasetWriter::create(&root, spec).unwrap();
+    for ep in &written {
+        writer.write_episode(ep).unwrap();
+    }
+    let summary = writer.finish().unwrap();
+    assert_eq!(summary.data_files, 3);
+    for f in 0..3 {
+        assert!(root.join(format!("data/chunk-000/file-{f:03}.parquet")).is_file());
+    }
+    let ds = LeRobotDataset::open(&root).unwrap();
+    assert_eq!(ds.info.data_files_size_in_mb, 1);
+    let read = ds.read_episodes(&["observation.images.cam", "observation.state", "action"]).unwrap();
+    assert!(read == written, "the episodes differ after reading back from three files");
     let _ = std::fs::remove_dir_all(&root);
 }

@@ -366,6 +366,7 @@ fn spec(fps: u32, robot_type: &str, image_side: u32) -> DatasetSpec {
             (ACTION_FEATURE.into(), names(Side::action_names)),
         ],
         images: CAMERAS.iter().map(|c| (image_feature(*c), image_side, image_side)).collect(),
+        data_files_size_in_mb: falcon_lerobot::info::DEFAULT_DATA_FILE_SIZE_IN_MB,
     }
 }
 
