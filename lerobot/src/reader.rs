@@ -138,7 +138,7 @@ impl LeRobotDataset {
                 let episode = columns::numbers(column(&batch, "episode_index", &file)?)?;
                 let task = columns::numbers(column(&batch, "task_index", &file)?)?;
                 let mut values: Vec<(String, Vec<f32>, usize)> = Vec::new();
-                let mut images: Vec<(String, Vec<Result<Vec<u8>, String>>)> = Vec::new();
+                let mut images: Vec<(String, Vec<EncodedImage>)> = Vec::new();
                 for name in features {
                     let f = &self.info.features[*name];
                     let col = column(&batch, name, &file)?;
@@ -218,6 +218,9 @@ impl LeRobotDataset {
         Ok(files)
     }
 }
+
+/// A row's encoded image bytes, or the path of an image stored beside the frames.
+type EncodedImage = Result<Vec<u8>, String>;
 
 #[derive(Default)]
 struct Frame {

@@ -285,8 +285,8 @@ pub(crate) fn assemble(
     };
     for tick in &valid {
         data.tick_ns.push(tick.time_ns);
-        for c in 0..n_cam {
-            data.images[c].push(cameras[c].1[tick.index[c]].clone());
+        for (c, (out, (_, frames))) in data.images.iter_mut().zip(&cameras).enumerate() {
+            out.push(frames[tick.index[c]].clone());
         }
         data.proprio.extend_from_slice(&proprio[tick.index[n_cam]]);
         data.action.extend_from_slice(&action[tick.index[n_cam + 1]]);
