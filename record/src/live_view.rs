@@ -48,8 +48,9 @@ impl LiveView {
             let counters = counters.clone();
             subscriptions.push(node.subscribe_raw(key, move |key, bytes| match ros2::wire_to_cdr(kind, bytes) {
                 Ok((cdr, _)) => {
-                    channel.log(&cdr);
+                    // Counted before it is sent, so a client that has it also sees it counted.
                     counters.forwarded.fetch_add(1, Ordering::Relaxed);
+                    channel.log(&cdr);
                 }
                 Err(e) => {
                     let n = counters.dropped_invalid.fetch_add(1, Ordering::Relaxed) + 1;
