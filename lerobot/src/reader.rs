@@ -130,6 +130,10 @@ impl LeRobotDataset {
                 wanted.push(f);
             }
         }
+        // Numeric and image features apart, each row's values by position in these lists.
+        let (image_names, vector_names): (Vec<&str>, Vec<&str>) =
+            features.iter().partition(|name| self.info.features[**name].dtype == "image");
+        let dims: Vec<usize> = vector_names.iter().map(|n| self.info.features[*n].len()).collect();
         let mut by_episode: BTreeMap<usize, Vec<(usize, f32, usize, Frame)>> = BTreeMap::new();
         for file in self.data_files()? {
             for batch in read_batches(&file, Some(&wanted))? {
@@ -137,26 +141,22 @@ impl LeRobotDataset {
                 let frame = columns::numbers(column(&batch, "frame_index", &file)?)?;
                 let episode = columns::numbers(column(&batch, "episode_index", &file)?)?;
                 let task = columns::numbers(column(&batch, "task_index", &file)?)?;
-                let mut values: Vec<(String, Vec<f32>, usize)> = Vec::new();
-                let mut images: Vec<(String, Vec<EncodedImage>)> = Vec::new();
-                for name in features {
-                    let f = &self.info.features[*name];
+                let mut values: Vec<Vec<f32>> = Vec::with_capacity(vector_names.len());
+                for (name, &dim) in vector_names.iter().zip(&dims) {
                     let col = column(&batch, name, &file)?;
-                    if f.dtype == "image" {
-                        let bytes = columns::image_bytes(col).with_context(|| format!("feature `{name}`"))?;
-                        images.push((name.to_string(), bytes));
-                    } else {
-                        let dim = f.len();
-                        let v = columns::vectors(col, dim).with_context(|| format!("feature `{name}`"))?;
-                        values.push((name.to_string(), v, dim));
-                    }
+                    values.push(columns::vectors(col, dim).with_context(|| format!("feature `{name}`"))?);
+                }
+                let mut images: Vec<Vec<EncodedImage>> = Vec::with_capacity(image_names.len());
+                for name in &image_names {
+                    let col = column(&batch, name, &file)?;
+                    images.push(columns::image_bytes(col).with_context(|| format!("feature `{name}`"))?);
                 }
                 for row in 0..batch.num_rows() {
                     let mut fr = Frame::default();
-                    for (name, v, dim) in &values {
-                        fr.vectors.push((name.clone(), v[row * dim..(row + 1) * dim].to_vec()));
+                    for (v, &dim) in values.iter().zip(&dims) {
+                        fr.vectors.push(v[row * dim..(row + 1) * dim].to_vec());
                     }
-                    for (name, rows) in &images {
+                    for (name, rows) in image_names.iter().zip(&images) {
                         let im = match &rows[row] {
                             Ok(bytes) => image::decode(bytes),
                             Err(path) => std::fs::read(self.root.join(path))
@@ -164,7 +164,7 @@ impl LeRobotDataset {
                                 .and_then(|b| image::decode(&b)),
                         }
                         .with_context(|| format!("{}: feature `{name}` row {row}", file.display()))?;
-                        fr.images.push((name.clone(), im));
+                        fr.images.push(im);
                     }
                     by_episode.entry(episode[row] as usize).or_default().push((
                         frame[row] as usize,
@@ -187,17 +187,20 @@ impl LeRobotDataset {
                     self.episodes.iter().find(|e| e.episode_index == index).and_then(|e| e.tasks.first().cloned())
                 })
                 .unwrap_or_default();
-            let mut ep = Episode { task, ..Episode::default() };
+            let mut vectors: Vec<Vec<f32>> = vec![Vec::new(); vector_names.len()];
+            let mut frames: Vec<Vec<RgbImage>> = vec![Vec::new(); image_names.len()];
+            let mut timestamps = Vec::with_capacity(rows.len());
             for (_, t, _, fr) in rows {
-                ep.timestamps.push(t);
-                for (name, v) in fr.vectors {
-                    ep.vectors.entry(name).or_default().extend(v);
-                }
-                for (name, im) in fr.images {
-                    ep.images.entry(name).or_default().push(im);
-                }
+                timestamps.push(t);
+                vectors.iter_mut().zip(fr.vectors).for_each(|(all, v)| all.extend(v));
+                frames.iter_mut().zip(fr.images).for_each(|(all, im)| all.push(im));
             }
-            out.push(ep);
+            out.push(Episode {
+                task,
+                timestamps,
+                vectors: vector_names.iter().map(|n| n.to_string()).zip(vectors).collect(),
+                images: image_names.iter().map(|n| n.to_string()).zip(frames).collect(),
+            });
         }
         Ok(out)
     }
@@ -222,10 +225,11 @@ impl LeRobotDataset {
 /// A row's encoded image bytes, or the path of an image stored beside the frames.
 type EncodedImage = Result<Vec<u8>, String>;
 
+/// One row's values, in the order of the requested numeric and image features.
 #[derive(Default)]
 struct Frame {
-    vectors: Vec<(String, Vec<f32>)>,
-    images: Vec<(String, RgbImage)>,
+    vectors: Vec<Vec<f32>>,
+    images: Vec<RgbImage>,
 }
 
 fn sorted_dir(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {

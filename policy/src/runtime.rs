@@ -9,7 +9,7 @@ use falcon_common::msg::CameraFrame;
 use rand::{rngs::StdRng, SeedableRng};
 
 use crate::checkpoint::Checkpoint;
-use crate::dataset::augment::preprocess_eval;
+use crate::dataset::augment::{preprocess_eval, to_square_rgb8};
 use crate::dataset::Side;
 use crate::model::PolicyObs;
 
@@ -139,33 +139,9 @@ impl PolicyRuntime {
     }
 }
 
-/// `img` as a `side x side` RGB8 square: as is when it already is one, else centre-cropped to a square and
-/// resized bilinearly (cameras configured at another resolution than the recordings).
+/// `img` as a `side x side` RGB8 square ([`to_square_rgb8`]), refused when its bytes do not match its size.
 fn to_square(img: &Image, side: usize) -> anyhow::Result<Vec<u8>> {
     let (w, h) = (img.width as usize, img.height as usize);
     ensure!(w > 0 && h > 0 && img.rgb8.len() == w * h * 3, "{}x{} image with {} bytes", w, h, img.rgb8.len());
-    if w == side && h == side {
-        return Ok(img.rgb8.to_vec());
-    }
-    let s = w.min(h);
-    let (x0, y0) = ((w - s) / 2, (h - s) / 2);
-    let mut out = vec![0u8; side * side * 3];
-    let scale = s as f32 / side as f32;
-    for y in 0..side {
-        let fy = ((y as f32 + 0.5) * scale - 0.5).clamp(0.0, (s - 1) as f32);
-        let (y_lo, ty) = (fy.floor() as usize, fy.fract());
-        let y_hi = (y_lo + 1).min(s - 1);
-        for x in 0..side {
-            let fx = ((x as f32 + 0.5) * scale - 0.5).clamp(0.0, (s - 1) as f32);
-            let (x_lo, tx) = (fx.floor() as usize, fx.fract());
-            let x_hi = (x_lo + 1).min(s - 1);
-            for c in 0..3 {
-                let at = |yy: usize, xx: usize| img.rgb8[((y0 + yy) * w + x0 + xx) * 3 + c] as f32;
-                let top = at(y_lo, x_lo) * (1.0 - tx) + at(y_lo, x_hi) * tx;
-                let bottom = at(y_hi, x_lo) * (1.0 - tx) + at(y_hi, x_hi) * tx;
-                out[(y * side + x) * 3 + c] = (top * (1.0 - ty) + bottom * ty).round() as u8;
-            }
-        }
-    }
-    Ok(out)
+    Ok(to_square_rgb8(img.rgb8, w, h, side))
 }

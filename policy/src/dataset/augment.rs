@@ -16,6 +16,38 @@ pub fn crop_origin<R: Rng + ?Sized>(rng: &mut R, side: usize, crop: usize, train
     }
 }
 
+/// A `width x height` RGB8 image as a `side x side` square: a copy when it already is one, else centre-cropped
+/// to a square and resized bilinearly (pixel centres aligned). Cameras configured at another resolution than
+/// the recordings, and imported datasets, go through it.
+pub fn to_square_rgb8(rgb8: &[u8], width: usize, height: usize, side: usize) -> Vec<u8> {
+    let (w, h) = (width, height);
+    assert_eq!(rgb8.len(), w * h * 3, "image is not {w}x{h} RGB8");
+    if w == side && h == side {
+        return rgb8.to_vec();
+    }
+    let s = w.min(h);
+    let (x0, y0) = ((w - s) / 2, (h - s) / 2);
+    let mut out = vec![0u8; side * side * 3];
+    let scale = s as f32 / side as f32;
+    for y in 0..side {
+        let fy = ((y as f32 + 0.5) * scale - 0.5).clamp(0.0, (s - 1) as f32);
+        let (y_lo, ty) = (fy.floor() as usize, fy.fract());
+        let y_hi = (y_lo + 1).min(s - 1);
+        for x in 0..side {
+            let fx = ((x as f32 + 0.5) * scale - 0.5).clamp(0.0, (s - 1) as f32);
+            let (x_lo, tx) = (fx.floor() as usize, fx.fract());
+            let x_hi = (x_lo + 1).min(s - 1);
+            for c in 0..3 {
+                let at = |yy: usize, xx: usize| rgb8[((y0 + yy) * w + x0 + xx) * 3 + c] as f32;
+                let top = at(y_lo, x_lo) * (1.0 - tx) + at(y_lo, x_hi) * tx;
+                let bottom = at(y_hi, x_lo) * (1.0 - tx) + at(y_hi, x_hi) * tx;
+                out[(y * side + x) * 3 + c] = (top * (1.0 - ty) + bottom * ty).round() as u8;
+            }
+        }
+    }
+    out
+}
+
 /// Appends the `crop` x `crop` window at `origin` of a square RGB8 image to `out` as CHW f32 in [0, 1].
 pub fn crop_to_chw(rgb8: &[u8], side: usize, origin: (usize, usize), crop: usize, out: &mut Vec<f32>) {
     assert_eq!(rgb8.len(), side * side * 3, "image is not {side}x{side} RGB8");

@@ -20,6 +20,7 @@ use falcon_lerobot::{DatasetSpec, DatasetWriter, Episode, LeRobotDataset, RgbIma
 use falcon_record::{EpisodeMeta, EpisodeReader};
 use serde::{Deserialize, Serialize};
 
+use super::augment::to_square_rgb8;
 use super::episode::{self, assemble, EpisodeData, SideStreams};
 use super::spaces::Side;
 use super::{episode_files, DatasetConfig, SkippedFile};
@@ -200,38 +201,8 @@ fn frame_times_ns(timestamps: &[f32], fps: u32) -> Result<Vec<u64>, String> {
     Ok(out)
 }
 
-/// Centre-crops to a square and resizes to `side` (bilinear, pixel centres aligned), RGB8.
-pub fn square_resize(image: &RgbImage, side: usize) -> Vec<u8> {
-    let (w, h) = (image.width as usize, image.height as usize);
-    let s = w.min(h);
-    let (x0, y0) = ((w - s) / 2, (h - s) / 2);
-    if s == side {
-        let mut out = Vec::with_capacity(side * side * 3);
-        for y in 0..side {
-            let row = ((y0 + y) * w + x0) * 3;
-            out.extend_from_slice(&image.rgb[row..row + side * 3]);
-        }
-        return out;
-    }
-    let scale = s as f32 / side as f32;
-    let px = |x: usize, y: usize, c: usize| f32::from(image.rgb[((y0 + y) * w + x0 + x) * 3 + c]);
-    let mut out = Vec::with_capacity(side * side * 3);
-    for y in 0..side {
-        let fy = ((y as f32 + 0.5) * scale - 0.5).clamp(0.0, (s - 1) as f32);
-        let (y1, ty) = (fy.floor() as usize, fy.fract());
-        let y2 = (y1 + 1).min(s - 1);
-        for x in 0..side {
-            let fx = ((x as f32 + 0.5) * scale - 0.5).clamp(0.0, (s - 1) as f32);
-            let (x1, tx) = (fx.floor() as usize, fx.fract());
-            let x2 = (x1 + 1).min(s - 1);
-            for c in 0..3 {
-                let top = px(x1, y1, c) * (1.0 - tx) + px(x2, y1, c) * tx;
-                let bottom = px(x1, y2, c) * (1.0 - tx) + px(x2, y2, c) * tx;
-                out.push((top * (1.0 - ty) + bottom * ty).round().clamp(0.0, 255.0) as u8);
-            }
-        }
-    }
-    out
+fn square(image: &RgbImage, side: usize) -> Vec<u8> {
+    to_square_rgb8(&image.rgb, image.width as usize, image.height as usize, side)
 }
 
 /// `root`'s episodes for `side`, each aligned like a recording (`Err`: why that episode is skipped). Fails
@@ -270,7 +241,7 @@ pub(crate) fn side_episodes(
             let cameras = r
                 .cameras
                 .iter()
-                .map(|f| (times.clone(), ep.images[f].iter().map(|im| square_resize(im, px)).collect()))
+                .map(|f| (times.clone(), ep.images[f].iter().map(|im| square(im, px)).collect()))
                 .collect();
             let pick = |(feature, idx): &(String, Vec<usize>)| -> Vec<Vec<f32>> {
                 (0..ep.frames())
@@ -463,11 +434,11 @@ mod tests {
         // 4x2: the centre 2x2 is columns 1..3.
         let rgb: Vec<u8> = (0..4 * 2).flat_map(|p| [p as u8 * 10, 0, 0]).collect();
         let im = RgbImage::new(4, 2, rgb).unwrap();
-        let out = square_resize(&im, 2);
+        let out = square(&im, 2);
         assert_eq!(out.chunks(3).map(|p| p[0]).collect::<Vec<_>>(), vec![10, 20, 50, 60]);
         // Halving averages 2x2 blocks of a flat image exactly.
         let flat = RgbImage::new(4, 4, vec![77; 48]).unwrap();
-        assert!(square_resize(&flat, 2).iter().all(|&v| v == 77));
+        assert!(square(&flat, 2).iter().all(|&v| v == 77));
     }
 
     #[test]
