@@ -59,7 +59,7 @@ impl Side for ArmSide {
         ArmTeleop::new(config.limits.arm.gripper)
     }
 
-    fn outputs(node: &Node) -> anyhow::Result<Self::Outputs> {
+    fn outputs(node: &Node, _config: &FalconConfig) -> anyhow::Result<Self::Outputs> {
         Ok((node.publisher(node.keys().arm_target())?, node.publisher(node.keys().arm_joint_cmd())?))
     }
 

@@ -1,5 +1,6 @@
 //! The base side's definition for the agent runtime (paper Sec. IV-B): head + body cameras, the base state,
-//! `a_quad` actions, commands to the low-level locomotion controller at 50 Hz.
+//! `a_quad` actions, commands to the low-level locomotion controller at 50 Hz (the robot's, or the learned one
+//! on the agent's own thread when `llc.policy` is configured).
 
 use std::path::PathBuf;
 
@@ -8,6 +9,7 @@ use falcon_common::config::FalconConfig;
 use falcon_common::msg::{BaseCommand, BaseState, Camera, CommandSource};
 use falcon_common::transport::{Node, Publisher};
 use falcon_common::{Keys, Role};
+use falcon_llc::legs::LegThread;
 use falcon_policy::dataset::spaces::base_proprio;
 
 use crate::driver::BaseDriver;
@@ -16,13 +18,21 @@ use crate::BaseAction;
 
 pub struct BaseSide;
 
+/// Where the base side's commands go: `a_quad` on the wire (the robot's own locomotion controller, the
+/// simulator, recorders) and, with `llc.policy` configured, the learned leg controller running as the agent's
+/// low-level driver on its own thread, which publishes the leg joint commands.
+pub struct BaseOutputs {
+    pub a_quad: Publisher<BaseCommand>,
+    pub legs: Option<LegThread>,
+}
+
 impl Side for BaseSide {
     type State = BaseState;
     type Action = BaseAction;
     type Command = BaseCommand;
     type Driver = BaseDriver;
     type Teleop = BaseTeleop;
-    type Outputs = Publisher<BaseCommand>;
+    type Outputs = BaseOutputs;
 
     const NAME: &'static str = "base";
     const PROGRAM: &'static str = "falcon-agent-base";
@@ -56,12 +66,19 @@ impl Side for BaseSide {
         BaseTeleop::new(config.limits.base.clone())
     }
 
-    fn outputs(node: &Node) -> anyhow::Result<Publisher<BaseCommand>> {
-        node.publisher(node.keys().base_cmd())
+    fn outputs(node: &Node, config: &FalconConfig) -> anyhow::Result<BaseOutputs> {
+        let legs = match &config.llc.policy {
+            Some(dir) => Some(LegThread::spawn(node, config, dir)?),
+            None => None,
+        };
+        Ok(BaseOutputs { a_quad: node.publisher(node.keys().base_cmd())?, legs })
     }
 
-    fn publish(outputs: &Publisher<BaseCommand>, command: &BaseCommand) -> anyhow::Result<()> {
-        outputs.put(command)
+    fn publish(outputs: &BaseOutputs, command: &BaseCommand) -> anyhow::Result<()> {
+        if let Some(legs) = &outputs.legs {
+            legs.send(command);
+        }
+        outputs.a_quad.put(command)
     }
 
     fn operator_key(keys: &Keys) -> String {

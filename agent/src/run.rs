@@ -25,7 +25,7 @@ pub fn run<S: Side>(rt: Runtime, driver: Driver<S>) -> anyhow::Result<()> {
     let node = &rt.node;
     let clock = node.clock().clone();
     let inputs = AgentInputs::<S::State>::subscribe(node, &S::CAMERAS, &rt.config.cameras, S::state_key(node.keys()))?;
-    let outputs = S::outputs(node)?;
+    let outputs = S::outputs(node, &rt.config)?;
     // A policy-driven side listens for an operator who may take it over; a replaced one has none but itself.
     let (control, mut session, operator) = match driver {
         Driver::Policy(policy) => {

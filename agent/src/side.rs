@@ -43,7 +43,8 @@ pub trait Side: Sized + 'static {
     fn configured_policy(config: &FalconConfig) -> Option<PathBuf>;
     fn driver(config: &FalconConfig) -> anyhow::Result<Self::Driver>;
     fn teleop(config: &FalconConfig) -> Self::Teleop;
-    fn outputs(node: &Node) -> anyhow::Result<Self::Outputs>;
+    /// The side's publishers (and, for the base with a leg controller configured, its leg-controller thread).
+    fn outputs(node: &Node, config: &FalconConfig) -> anyhow::Result<Self::Outputs>;
     /// Where this side's operator sends [`falcon_common::msg::OperatorInput`], and where the side reports its
     /// [`falcon_common::msg::SideStatus`].
     fn operator_key(keys: &Keys) -> String;

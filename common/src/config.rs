@@ -38,6 +38,8 @@ pub struct FalconConfig {
     pub agent_base: AgentSection,
     /// Where each camera's frames come from (default: the native FALCON keys).
     pub cameras: CameraSources,
+    /// The learned low-level locomotion controller (legs).
+    pub llc: LlcSection,
 }
 
 impl Default for FalconConfig {
@@ -53,6 +55,7 @@ impl Default for FalconConfig {
             agent_arm: AgentSection::default(),
             agent_base: AgentSection::default(),
             cameras: CameraSources::default(),
+            llc: LlcSection::default(),
         }
     }
 }
@@ -244,6 +247,98 @@ pub struct AgentSection {
     pub policy: Option<PathBuf>,
     /// Robot description (URDF) for this agent's kinematics; default: the embedded simulator robot.
     pub urdf: Option<PathBuf>,
+}
+
+/// The low-level locomotion controller (paper Sec. IV-C): its rates, the PD gains and joint offsets its actions
+/// are relative to, and its protections. A checkpoint records the gains, offsets and action scale it was
+/// trained with; the controller refuses to run it with others.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LlcSection {
+    /// Actor checkpoint directory (`llc.json` + `model.safetensors`); default: the one shipped under `llc/`.
+    pub policy: Option<PathBuf>,
+    /// Policy rate, Hz (paper: 50).
+    pub policy_hz: f64,
+    /// Joint command rate, Hz (paper: 200); a whole multiple of `policy_hz`: each policy output is linearly
+    /// interpolated over `joint_hz / policy_hz` joint cycles.
+    pub joint_hz: f64,
+    /// PD gains of the joint position targets, N m/rad and N m s/rad (the embedded robot, with the arm on its
+    /// back, stands level at 80 / 2 in the legged simulation and tips onto its nose at 20 / 0.5).
+    pub kp: f32,
+    pub kd: f32,
+    /// Radians of joint offset per unit of policy action.
+    pub action_scale: f32,
+    /// Policy actions are clipped to +-this before scaling.
+    pub action_clip: f32,
+    /// Joint offsets a zero action holds, in `LEG_JOINT_NAMES` order; default: the robot model's standing pose.
+    pub default_joint_offsets: Option<[f32; 12]>,
+    /// The body counts as fallen once its tilt from upright (from the projected gravity) passes this, degrees;
+    /// the controller then goes to damping mode (zero stiffness, `damping_kd`) until it is reset.
+    pub fall_tilt_deg: f32,
+    pub damping_kd: f32,
+    /// An `a_quad` older than this is replaced by standing still at the nominal height (watchdog).
+    pub command_timeout_ms: u64,
+}
+
+impl Default for LlcSection {
+    fn default() -> Self {
+        Self {
+            policy: None,
+            policy_hz: 50.0,
+            joint_hz: 200.0,
+            kp: 80.0,
+            kd: 2.0,
+            action_scale: 0.25,
+            action_clip: 4.0,
+            default_joint_offsets: None,
+            fall_tilt_deg: 60.0,
+            damping_kd: 2.0,
+            command_timeout_ms: 250,
+        }
+    }
+}
+
+impl LlcSection {
+    /// Joint cycles per policy step.
+    pub fn substeps(&self) -> usize {
+        (self.joint_hz / self.policy_hz).round() as usize
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        for (field, hz) in [("llc.policy_hz", self.policy_hz), ("llc.joint_hz", self.joint_hz)] {
+            if !(hz.is_finite() && hz > 0.0 && hz <= 10_000.0) {
+                return Err(invalid(field, format!("{hz} outside (0, 10000]")));
+            }
+        }
+        let ratio = self.joint_hz / self.policy_hz;
+        if ratio < 1.0 || (ratio - ratio.round()).abs() > 1e-9 {
+            return Err(invalid(
+                "llc.joint_hz",
+                format!("{} Hz is not a whole multiple of llc.policy_hz", self.joint_hz),
+            ));
+        }
+        for (field, v) in [
+            ("llc.kp", self.kp),
+            ("llc.kd", self.kd),
+            ("llc.damping_kd", self.damping_kd),
+            ("llc.action_scale", self.action_scale),
+            ("llc.action_clip", self.action_clip),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(invalid(field, format!("{v} must be finite and non-negative")));
+            }
+        }
+        if !(self.fall_tilt_deg.is_finite() && self.fall_tilt_deg > 0.0 && self.fall_tilt_deg < 180.0) {
+            return Err(invalid("llc.fall_tilt_deg", format!("{} outside (0, 180)", self.fall_tilt_deg)));
+        }
+        if self.default_joint_offsets.is_some_and(|q| q.iter().any(|v| !v.is_finite())) {
+            return Err(invalid("llc.default_joint_offsets", "must be finite"));
+        }
+        if self.command_timeout_ms == 0 || self.command_timeout_ms > 60_000 {
+            return Err(invalid("llc.command_timeout_ms", format!("{} outside 1..=60000", self.command_timeout_ms)));
+        }
+        Ok(())
+    }
 }
 
 /// Per-camera frame sources, `[cameras.wrist]`, `[cameras.body]`, `[cameras.head]` (docs/ros2-cameras.md).
@@ -450,6 +545,7 @@ impl FalconConfig {
             return Err(invalid("coordinator.task", "must name a task"));
         }
         self.cameras.validate()?;
+        self.llc.validate()?;
         Ok(())
     }
 }
@@ -477,6 +573,27 @@ mod tests {
         assert!(err.to_string().contains("limits.base.vx"), "{err}");
         let err = FalconConfig::parse("[rates]\nlatent_hz = 2.0\n", Path::new("x.toml")).unwrap_err();
         assert!(err.to_string().contains("rates.latent_hz"), "{err}");
+    }
+
+    #[test]
+    fn llc_rates_must_divide_and_its_gains_be_sane() {
+        let llc = FalconConfig::default().llc;
+        assert_eq!(llc.substeps(), 4, "paper: 50 Hz policy, 200 Hz joints");
+        for (text, field) in [
+            ("[llc]\njoint_hz = 210.0\n", "llc.joint_hz"),
+            ("[llc]\npolicy_hz = 300.0\n", "llc.joint_hz"),
+            ("[llc]\nkp = -1.0\n", "llc.kp"),
+            ("[llc]\nfall_tilt_deg = 0.0\n", "llc.fall_tilt_deg"),
+            ("[llc]\ncommand_timeout_ms = 0\n", "llc.command_timeout_ms"),
+            ("[llc]\ndefault_joint_offsets = [0.0, 0.8]\n", "default_joint_offsets"),
+        ] {
+            let err = FalconConfig::parse(text, Path::new("x.toml")).unwrap_err();
+            assert!(err.to_string().contains(field), "{text}: {err}");
+        }
+        let offsets =
+            "[llc]\ndefault_joint_offsets = [0.0, 0.8, -1.5, 0.0, 0.8, -1.5, 0.0, 0.8, -1.5, 0.0, 0.8, -1.5]\n";
+        let c = FalconConfig::parse(offsets, Path::new("x.toml")).unwrap();
+        assert_eq!(c.llc.default_joint_offsets.unwrap()[2], -1.5);
     }
 
     #[test]

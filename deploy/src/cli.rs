@@ -30,6 +30,14 @@ pub enum Command {
     Router,
     /// Show every running program: what it reads and writes, drops, safety state.
     Status,
+    /// Run the learned low-level locomotion controller on its own (for legs driven from another computer than
+    /// the base agent): reads `a_quad` and the base state, publishes leg joint commands at `llc.joint_hz`.
+    Llc {
+        /// Controller checkpoint directory (`llc.json` + `model.safetensors`); default: `llc.policy` in the
+        /// config.
+        #[arg(long)]
+        policy: Option<PathBuf>,
+    },
     /// Engage the emergency stop on every driver (or --release it).
     Estop {
         #[arg(long)]
@@ -75,6 +83,11 @@ pub enum Command {
         /// labels (DART): demonstrations that include recoveries from off-nominal poses.
         #[arg(long)]
         perturb_base: bool,
+        /// Execute the arm expert's end-effector targets with correlated position noise (a few millimetres)
+        /// while recording its clean targets as the labels (DART for the arm): demonstrations that steer back
+        /// onto the handle and the toy from the small misses a policy makes.
+        #[arg(long)]
+        perturb_arm: bool,
         /// The base expert parks at a pose drawn per episode around its parking pose: lateral offset within
         /// +-SPREAD m, forward +-SPREAD/2 m, yaw +-SPREAD rad (at most 0.1, inside the Navigation box), so the
         /// arm's demonstrations reach from the spread of stops a base policy makes. 0: always the same pose.
@@ -155,6 +168,7 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
     match args.command {
         Command::Router => crate::tools::router(config),
         Command::Status => crate::tools::status(config),
+        Command::Llc { policy } => llc(config, policy),
         Command::Estop { release, reason } => crate::tools::estop(config, release, &reason),
         Command::Record { out } => record(config, &out),
         Command::View { host, port } => view(config, &host, port),
@@ -166,6 +180,7 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
             seed,
             image_size,
             perturb_base,
+            perturb_arm,
             park_spread,
             arm_hesitation,
         } => {
@@ -177,6 +192,7 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
             falcon_sim::experts::base::park_for(seed, park_spread)?;
             let operators = falcon_sim::episode::Operators {
                 base_perturbation: perturb_base.then(Default::default),
+                arm_perturbation: perturb_arm.then(Default::default),
                 park_spread,
                 arm_hesitation_s: arm_hesitation,
                 ..Default::default()
@@ -207,6 +223,18 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
         Command::Certs(a) => crate::certs::run(&a),
         Command::Credentials(a) => crate::credentials::run(&a),
     }
+}
+
+/// Runs the leg controller until SIGINT/SIGTERM.
+fn llc(config: FalconConfig, policy: Option<PathBuf>) -> anyhow::Result<()> {
+    let Some(checkpoint) = policy.or_else(|| config.llc.policy.clone()) else {
+        anyhow::bail!("no controller checkpoint: give --policy DIR or `llc.policy` in the config");
+    };
+    // The legs belong to the base side: the controller speaks with the base agent's identity.
+    let rt = Runtime::start(config, Role::AgentBase, Shutdown::install()?)?;
+    let summary = falcon_llc::legs::run_standalone(rt, &checkpoint)?;
+    println!("falcon llc: {summary}");
+    Ok(())
 }
 
 /// Runs the episode recorder until SIGINT/SIGTERM, then prints what it recorded.

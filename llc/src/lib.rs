@@ -1,8 +1,20 @@
-//! The low-level locomotion controller's interface (paper Sec. IV-C): the observation
-//! `s_LLC = [q, q_dot, g, omega, a_quad]`, the desired projected gravity for a commanded roll/pitch, and the
-//! orientation-tracking term. The PPO-trained controller implements [`LocomotionController`].
+//! The learned low-level locomotion controller (paper Sec. IV-C): the observation
+//! `s_LLC = [q, q_dot, g, omega, a_quad]` (optionally followed by the previous action), the desired projected
+//! gravity for a commanded roll/pitch and the orientation-tracking term, the actor network and its checkpoint
+//! ([`actor`]), and the 50/200 Hz runtime with its protections ([`controller`]).
 
-use falcon_common::msg::{BaseCommand, BaseState, LegJointCommand, LEG_JOINTS};
+pub mod actor;
+pub mod controller;
+pub mod legs;
+
+use std::path::Path;
+
+use anyhow::ensure;
+use falcon_common::config::FalconConfig;
+use falcon_common::msg::{BaseCommand, BaseState, LEG_JOINTS};
+
+pub use actor::{Actor, ActorCheckpoint, ActorSpec, TrainedWith};
+pub use controller::{LlcController, LocomotionPolicy, Mode};
 
 /// Length of `s_LLC`: 12 joint positions, 12 velocities, gravity (3), angular velocity (3), `a_quad` (5).
 pub const OBS_DIM: usize = 2 * LEG_JOINTS + 3 + 3 + 5;
@@ -55,10 +67,66 @@ impl JointTargets {
     }
 }
 
-/// A controller that turns `s_LLC` into leg joint targets at its own rate (typically 50 Hz).
-pub trait LocomotionController: Send {
-    fn name(&self) -> String;
-    fn step(&mut self, observation: &[f32; OBS_DIM]) -> anyhow::Result<LegJointCommand>;
+/// The joint offsets a zero action holds: the config's, else the robot model's standing pose.
+pub fn joint_offsets(config: &FalconConfig, robot: &falcon_robot::RobotModel) -> [f32; LEG_JOINTS] {
+    config.llc.default_joint_offsets.unwrap_or_else(|| robot.standing_legs())
+}
+
+/// What the config's `[llc]` section makes of actions, as a checkpoint records it.
+pub fn deployed_settings(config: &FalconConfig, robot: &falcon_robot::RobotModel) -> TrainedWith {
+    let l = &config.llc;
+    TrainedWith {
+        policy_hz: l.policy_hz,
+        kp: l.kp,
+        kd: l.kd,
+        action_scale: l.action_scale,
+        action_clip: l.action_clip,
+        default_joint_offsets: joint_offsets(config, robot),
+    }
+}
+
+/// Refuses to run a checkpoint under settings other than those it was trained with, naming the field and both
+/// values: the same action means another motion under other gains, offsets, scale or rate.
+pub fn check_trained_with(trained: &TrainedWith, deployed: &TrainedWith) -> anyhow::Result<()> {
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-6 * a.abs().max(b.abs()).max(1.0);
+    for (field, t, d) in [
+        ("llc.policy_hz", trained.policy_hz, deployed.policy_hz),
+        ("llc.kp", trained.kp as f64, deployed.kp as f64),
+        ("llc.kd", trained.kd as f64, deployed.kd as f64),
+        ("llc.action_scale", trained.action_scale as f64, deployed.action_scale as f64),
+        ("llc.action_clip", trained.action_clip as f64, deployed.action_clip as f64),
+    ] {
+        ensure!(close(t, d), "`{field}` is {d} here, but the controller checkpoint was trained with {t}");
+    }
+    for i in 0..LEG_JOINTS {
+        let (t, d) = (trained.default_joint_offsets[i], deployed.default_joint_offsets[i]);
+        ensure!(
+            close(t as f64, d as f64),
+            "`llc.default_joint_offsets` joint {} ({}) is {d} here, but the controller checkpoint was trained with {t}",
+            i,
+            falcon_robot::LEG_JOINT_NAMES[i]
+        );
+    }
+    Ok(())
+}
+
+/// The controller for `config` running the checkpoint in `dir`, checked against the config's settings.
+pub fn load_controller(
+    config: &FalconConfig,
+    robot: &falcon_robot::RobotModel,
+    dir: &Path,
+) -> anyhow::Result<LlcController> {
+    let checkpoint = ActorCheckpoint::load(dir)?;
+    let deployed = deployed_settings(config, robot);
+    check_trained_with(&checkpoint.meta.trained_with, &deployed)
+        .map_err(|e| anyhow::anyhow!("controller checkpoint {}: {e}", dir.display()))?;
+    Ok(LlcController::new(
+        config.llc.clone(),
+        deployed.default_joint_offsets,
+        robot.leg_joint_limits(),
+        config.limits.base.nominal_height,
+        Box::new(checkpoint.actor),
+    ))
 }
 
 #[cfg(test)]

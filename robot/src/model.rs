@@ -203,6 +203,15 @@ impl RobotModel {
         self.trunk_to_arm_base
     }
 
+    /// `[lower, upper]` of each leg joint from the description, in `LEG_JOINT_NAMES` order (unbounded where
+    /// the description gives no limit).
+    pub fn leg_joint_limits(&self) -> [[f32; 2]; LEG_JOINTS] {
+        std::array::from_fn(|i| match self.leg_nodes[i].joint().limits.as_ref() {
+            Some(l) => [l.min, l.max],
+            None => [f32::NEG_INFINITY, f32::INFINITY],
+        })
+    }
+
     /// Leg joints (FL, FR, RL, RR x hip, thigh, calf) standing with the trunk centre `STANDING_HEIGHT` above
     /// the floor, feet under the hips.
     pub fn standing_legs(&self) -> [f32; LEG_JOINTS] {

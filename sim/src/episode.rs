@@ -7,7 +7,9 @@ use falcon_common::msg::{ArmJointCommand, ArmTarget, StageResult};
 use falcon_common::safety::SafetyState;
 use falcon_robot::{ArmAction, ArmDriver, ArmKinematics, JointDriver};
 
-use crate::experts::{ArmExpert, BaseExpert, BasePerturbation, Operator, OperatorProfile, Perturber};
+use crate::experts::{
+    ArmExpert, ArmPerturbation, ArmPerturber, BaseExpert, BasePerturbation, Operator, OperatorProfile, Perturber,
+};
 use crate::sim::{EpisodeSpec, SimWorld, DT};
 
 /// Control rates of the in-process loop, as multiples of the 100 Hz world step.
@@ -116,6 +118,9 @@ pub struct Operators {
     pub arm: Option<OperatorProfile>,
     /// Perturbed execution of the base side (DART); observers still see the expert's clean command.
     pub base_perturbation: Option<BasePerturbation>,
+    /// Perturbed execution of the arm side's end-effector targets (DART); observers still see the expert's
+    /// clean target.
+    pub arm_perturbation: Option<ArmPerturbation>,
     /// The base expert parks at a pose drawn per episode within this spread (m; 0: always at `PARK`).
     pub park_spread: f32,
     /// The arm expert pauses up to this long before each manipulation stage, drawn per episode and stage
@@ -134,6 +139,7 @@ pub fn run_with_operators(
     let mut base_operator = operators.base.map(|p| Operator::<5>::new(p, spec.seed ^ 0xBA5E));
     let mut arm_operator = operators.arm.map(|p| Operator::<8>::new(p, spec.seed ^ 0xA2A));
     let mut perturber = operators.base_perturbation.map(|p| Perturber::new(p, spec.seed));
+    let mut arm_perturber = operators.arm_perturbation.map(|p| ArmPerturber::new(p, spec.seed));
     let mut executed = [0.0, 0.0, 0.0, 0.0, 0.30];
     let mut base = BaseExpert::parking_at(crate::experts::base::park_for(spec.seed, operators.park_spread)?);
     let mut arm = if operators.arm_hesitation_s > 0.0 {
@@ -172,7 +178,11 @@ pub fn run_with_operators(
             };
             if let Some(mut target) = operated {
                 target.stamp_ns = stamp_ns;
-                arm_side.set_goal(&target);
+                let mut executed = target;
+                if let Some(p) = arm_perturber.as_mut() {
+                    executed.pose.position = p.perturb(target.pose.position, DT * POLICY_EVERY as f32);
+                }
+                arm_side.set_goal(&executed);
                 arm_goal = Some(target);
             }
         }

@@ -10,4 +10,4 @@ pub mod perturbation;
 pub use arm::ArmExpert;
 pub use base::BaseExpert;
 pub use operator::{Operator, OperatorProfile};
-pub use perturbation::{BasePerturbation, Perturber};
+pub use perturbation::{ArmPerturbation, ArmPerturber, BasePerturbation, Perturber};
