@@ -96,32 +96,28 @@ fn a_perturbed_arm_expert_records_clean_targets_and_still_succeeds() {
     use falcon_sim::experts::ArmPerturbation;
     let config = FalconConfig::default();
     let perturbed = Operators { arm_perturbation: Some(ArmPerturbation::default()), ..Operators::default() };
-    // Per tick: the recorded label's position and where the tool centre point is.
-    let trace = |ops: Operators, seed: u64| {
-        let mut log: Vec<([f32; 3], [f32; 3])> = Vec::new();
+    // On every tick with a recorded label: how far the driver's set-point (which converges on the executed
+    // target) is from the label, metres.
+    let label_gaps = |ops: Operators, seed: u64| {
+        let mut gaps: Vec<f32> = Vec::new();
         let mut observe = |tick: &falcon_sim::episode::Tick| {
-            if let Some(goal) = tick.arm_goal {
-                let tcp = tick.world.ee_to_world().translation.vector;
-                log.push((goal.pose.position, [tcp.x, tcp.y, tcp.z]));
+            if let (Some(goal), Some(set)) = (tick.arm_goal, tick.arm_setpoint) {
+                let d: f32 = (0..3).map(|k| (goal.pose.position[k] - set.pose.position[k]).powi(2)).sum();
+                gaps.push(d.sqrt());
             }
             Ok(())
         };
         let report = run_with_operators(&spec("t1", seed), &config, ops, Some(&mut observe)).unwrap();
-        (report, log)
+        gaps.sort_by(f32::total_cmp);
+        (report, gaps[gaps.len() / 2])
     };
     for seed in 0..2 {
-        let (plain, clean_log) = trace(Operators::default(), seed);
-        let (r, log) = trace(perturbed, seed);
+        let (plain, clean_gap) = label_gaps(Operators::default(), seed);
+        let (r, gap) = label_gaps(perturbed, seed);
         assert!(plain.success && r.success, "seed {seed}: plain {plain:?}, perturbed {r:?}");
-        // The executed path left the clean one by millimetres...
-        let n = log.len().min(clean_log.len());
-        let apart = (0..n)
-            .map(|i| (0..3).map(|k| (log[i].1[k] - clean_log[i].1[k]).powi(2)).sum::<f32>().sqrt())
-            .fold(0.0, f32::max);
-        assert!(apart > 0.003, "seed {seed}: the perturbed tool stayed within {apart} m of the clean one");
-        // ...while the labels are the expert's own waypoints: held waypoints repeat exactly, as without noise.
-        let repeats = |l: &[([f32; 3], [f32; 3])]| l.windows(2).filter(|w| w[0].0 == w[1].0).count() as f32;
-        let (a, b) = (repeats(&log) / log.len() as f32, repeats(&clean_log) / clean_log.len() as f32);
-        assert!(a > 0.3 && b > 0.3, "seed {seed}: repeated labels {a} perturbed, {b} clean");
+        // The arm executes noisy targets while the labels stay the expert's: the set-point sits millimetres off
+        // the label (were the labels the executed targets, the set-point would settle on them as it does
+        // without noise; seeds 0 and 1: 9.0 and 9.3 mm, against 0.0 and 0.1 mm without noise).
+        assert!(gap > clean_gap + 0.002, "seed {seed}: median label gap {gap} m perturbed, {clean_gap} m clean");
     }
 }
