@@ -66,7 +66,7 @@ impl Randomization {
 
     /// This episode's draw.
     pub fn sample(&self, seed: u64) -> EpisodeParams {
-        let mut rng = StdRng::seed_from_u64(seed ^ 0x1E66_ED);
+        let mut rng = StdRng::seed_from_u64(seed ^ 0x001E_66ED);
         let mut within = |[lo, hi]: [f32; 2]| if hi > lo { rng.random_range(lo..=hi) } else { lo };
         let friction = within(self.friction);
         let payload_scale = within(self.payload_scale);

@@ -55,7 +55,8 @@ fn rewrite(dir: &std::path::Path, edit: impl FnOnce(&mut std::collections::HashM
 
 #[test]
 fn missing_misshapen_and_extra_tensors_are_refused_by_name() {
-    let cases: [(&str, Box<dyn FnOnce(&mut std::collections::HashMap<String, Tensor>)>); 3] = [
+    type Edit = Box<dyn FnOnce(&mut std::collections::HashMap<String, Tensor>)>;
+    let cases: [(&str, Edit); 3] = [
         ("`layers.1.bias` is missing", Box::new(|t| drop(t.remove("layers.1.bias")))),
         (
             "`layers.0.weight` has shape [32, 40]",
