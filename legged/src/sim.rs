@@ -68,7 +68,8 @@ pub struct PdTargets {
 pub struct LeggedSim {
     world: PhysicsWorld,
     trunk: RigidBodyHandle,
-    links: Vec<RigidBodyHandle>,
+    /// (multibody, link) of each leg joint's child, looked up once: the set only changes while joints are added.
+    links: Vec<(MultibodyIndex, usize)>,
     feet: [ColliderHandle; 4],
     ground: ColliderHandle,
     model: LeggedModel,
@@ -154,10 +155,17 @@ impl LeggedSim {
             joint.data.set_local_axis1(to_glam_vec(&(j.origin.rotation * j.axis)));
             world.insert_multibody_joint(handles[j.parent], handles[i + 1], joint);
         }
+        let links = handles[1..]
+            .iter()
+            .map(|&h| {
+                let link = world.multibody_joints.rigid_body_link(h).expect("leg links are multibody links");
+                (link.multibody, link.id)
+            })
+            .collect();
         let mut sim = Self {
             world,
             trunk: handles[0],
-            links: handles[1..].to_vec(),
+            links,
             feet,
             ground,
             model,
@@ -179,9 +187,7 @@ impl LeggedSim {
     }
 
     fn link_id(&self, joint: usize) -> (MultibodyIndex, usize) {
-        let link =
-            self.world.multibody_joints.rigid_body_link(self.links[joint]).expect("leg links are multibody links");
-        (link.multibody, link.id)
+        self.links[joint]
     }
 
     /// Puts the joints at `q` (zero velocity) and the bodies where that puts them.
