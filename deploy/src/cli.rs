@@ -130,6 +130,10 @@ pub enum Command {
     /// The demo: simulator, arm agent and base agent as separate processes over Zenoh with the shipped
     /// checkpoints, Task 1 and Task 2 from the center region, stage-wise results.
     Demo(crate::demo::DemoArgs),
+    /// Train the learned leg controller with PPO on the legged simulation (through the deployed controller).
+    TrainLlc(crate::llc_cmds::TrainLlcArgs),
+    /// Tracking errors and falls of a leg controller checkpoint on the legged simulation, as deployed.
+    EvalLlc(crate::llc_cmds::EvalLlcArgs),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(Bench),
@@ -155,6 +159,9 @@ pub enum Bench {
     /// Fused CPU kernels vs composed candle ops (and PyTorch if installed), per op and for the policy
     /// training step and the CLIP ViT-B/32 forward, with per-op profiles.
     Kernels(crate::bench_kernels::KernelBenchArgs),
+    /// The legged simulation's speed, PPO environment steps per second, and the leg controller loop's jitter
+    /// at 200 and 50 Hz with every core loaded.
+    Llc(crate::llc_cmds::LlcBenchArgs),
 }
 
 pub fn main() -> ExitCode {
@@ -215,6 +222,9 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
         Command::SetActionSteps(a) => crate::action_steps::set_action_steps(&a),
         Command::PretrainClip(a) => crate::clip_cmds::pretrain_clip(&a),
         Command::ClipPhaseAccuracy(a) => crate::clip_cmds::clip_phase_accuracy(&a),
+        Command::TrainLlc(a) => crate::llc_cmds::train_llc(&a, &config),
+        Command::EvalLlc(a) => crate::llc_cmds::eval_llc(&a, &config),
+        Command::Bench(Bench::Llc(a)) => crate::llc_cmds::bench_llc(&a, &config),
         Command::Bench(Bench::Latency(a)) => crate::bench_latency::run(&a),
         Command::Bench(Bench::Policy(a)) => crate::bench_policy::run(&a),
         Command::Bench(Bench::Kernels(a)) => crate::bench_kernels::run(&a),

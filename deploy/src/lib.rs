@@ -15,6 +15,7 @@ pub mod demo_watch;
 pub mod experiment_cmd;
 pub mod export_cmd;
 pub mod hitl_cmd;
+pub mod llc_cmds;
 pub mod machine;
 pub mod policy_cmds;
 pub mod roles;

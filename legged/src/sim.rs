@@ -31,6 +31,10 @@ pub struct LegState {
     pub qd: [f32; LEG_JOINTS],
     /// Which feet touch the ground (FL, FR, RL, RR).
     pub foot_contact: [bool; 4],
+    /// Whether the trunk (or the arm on it) touches the ground: a fall.
+    pub trunk_contact: bool,
+    /// Leg colliders other than the feet (hips, thighs, shins) touching the ground.
+    pub leg_contacts: u32,
 }
 
 impl LegState {
@@ -71,6 +75,9 @@ pub struct LeggedSim {
     /// (multibody, link) of each leg joint's child, looked up once: the set only changes while joints are added.
     links: Vec<(MultibodyIndex, usize)>,
     feet: [ColliderHandle; 4],
+    /// The trunk's colliders and the legs' non-foot ones (contacts a gait should not make).
+    trunk_colliders: Vec<ColliderHandle>,
+    leg_colliders: Vec<ColliderHandle>,
     ground: ColliderHandle,
     model: LeggedModel,
     params: EpisodeParams,
@@ -102,6 +109,7 @@ impl LeggedSim {
         }
         let mut handles = Vec::new();
         let mut feet = Vec::new();
+        let (mut trunk_colliders, mut leg_colliders) = (Vec::new(), Vec::new());
         for (b, body) in model.bodies.iter().enumerate() {
             let mut inertial = body.inertial;
             if b == 0 {
@@ -114,7 +122,11 @@ impl LeggedSim {
                 inertial.mass,
                 crate::convert::to_glam_mat(&inertial.inertia),
             );
-            let rb = RigidBodyBuilder::dynamic().pose(to_glam_iso(&poses[b])).additional_mass_properties(mprops);
+            // Never asleep: a sleeping robot would ignore new joint targets (and a benchmark would time nothing).
+            let rb = RigidBodyBuilder::dynamic()
+                .pose(to_glam_iso(&poses[b]))
+                .additional_mass_properties(mprops)
+                .can_sleep(false);
             let handle = world.insert_body(rb);
             for c in &body.collisions {
                 let builder = match c.shape {
@@ -135,6 +147,10 @@ impl LeggedSim {
                 let ch = world.insert_collider(collider, Some(handle));
                 if c.foot {
                     feet.push(ch);
+                } else if b == 0 {
+                    trunk_colliders.push(ch);
+                } else {
+                    leg_colliders.push(ch);
                 }
             }
             handles.push(handle);
@@ -167,6 +183,8 @@ impl LeggedSim {
             trunk: handles[0],
             links,
             feet,
+            trunk_colliders,
+            leg_colliders,
             ground,
             model,
             params,
@@ -248,8 +266,8 @@ impl LeggedSim {
             qd[i] = velocities[link.assembly_id()];
         }
         let np = &self.world.narrow_phase;
-        let foot_contact =
-            self.feet.map(|f| np.contact_pair(f, self.ground).is_some_and(|p| p.has_any_active_contact()));
+        let touches = |c: &ColliderHandle| np.contact_pair(*c, self.ground).is_some_and(|p| p.has_any_active_contact());
+        let foot_contact = self.feet.map(|f| touches(&f));
         LegState {
             position: to_na_vec(&pose.translation),
             orientation: rot,
@@ -259,6 +277,8 @@ impl LeggedSim {
             q,
             qd,
             foot_contact,
+            trunk_contact: self.trunk_colliders.iter().any(touches),
+            leg_contacts: self.leg_colliders.iter().filter(|c| touches(c)).count() as u32,
         }
     }
 }

@@ -19,7 +19,8 @@ pub const WEIGHTS_FILE: &str = "model.safetensors";
 const FORMAT: &str = "falcon-llc-actor";
 /// Normalised observations are clipped to +-this (a far outlier must not saturate the network).
 pub const OBS_CLIP: f32 = 10.0;
-const NORM_EPS: f64 = 1e-8;
+/// Added to the variance before its square root (the trainer normalises the same way).
+pub const NORM_EPS: f64 = 1e-8;
 
 /// What the actor reads and how big it is.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -450,7 +450,8 @@ impl SimWorld {
         }
     }
 
-    fn grasp_is_handle(&self) -> bool {
+    /// Whether the gripper holds the top drawer's handle.
+    pub fn grasp_is_handle(&self) -> bool {
         matches!(self.grasp, Grasp::Handle { .. })
     }
 

@@ -35,6 +35,8 @@ struct Waypoint {
 
 /// Slow final approach to a grasp, m/s.
 const APPROACH_SPEED: f32 = 0.06;
+/// Tool pitch of the pick approach, degrees down.
+const PICK_PITCH_DEG: f32 = 20.0;
 /// Attempts per stage before the expert gives up (a missed grasp is retried from the start of the plan).
 const MAX_ATTEMPTS: u32 = 3;
 
@@ -165,19 +167,27 @@ impl ArmExpert {
                 plan.push(Self::wp(at(pulled, h.y, h.z, g), OPEN, 0.6));
             }
             Stage::PickToy => {
-                // A horizontal approach from the front: the toy sits at the edge of the arm's reach.
-                let r = pitched(0.0);
-                plan.push(Self::wp(at(toy.x - 0.09, toy.y, toy.z + 0.02, r), OPEN, 0.0));
-                plan.push(Self::slow(at(toy.x, toy.y, toy.z + 0.01, r), OPEN, 0.0));
-                plan.push(Self::wp(at(toy.x, toy.y, toy.z + 0.01, r), CLOSED, 0.6));
+                // From the front, pitched down: the toy sits at the edge of the arm's reach, just behind the
+                // cabinet's front edge. Pitching the tool raises the gripper body above that edge (2.5-3 cm
+                // clearance against 1.2 cm level), so a policy a centimetre low still clears it.
+                let r = pitched(PICK_PITCH_DEG);
+                let axis = r * Vector3::x();
+                let grasp = Vector3::new(toy.x, toy.y, toy.z + 0.02);
+                let pre = grasp - 0.08 * axis;
+                plan.push(Self::wp(at(pre.x, pre.y, pre.z, r), OPEN, 0.0));
+                plan.push(Self::slow(at(grasp.x, grasp.y, grasp.z, r), OPEN, 0.0));
+                plan.push(Self::wp(at(grasp.x, grasp.y, grasp.z, r), CLOSED, 0.6));
                 plan.push(Self::wp(at(toy.x - 0.03, toy.y, toy.z + 0.09, r), CLOSED, 0.0));
             }
             Stage::PlaceToy => {
+                // Let go above the drawer, over the middle of the gap between its front and the cabinet: the
+                // toy drops in, and the wrist never goes down past the drawer's edges (a partly opened drawer
+                // leaves a narrow gap).
                 let r = pitched(45.0);
-                let x = (d.front_x() + 0.11).min(cabinet::FRONT_X - 0.04);
-                plan.push(Self::wp(at(x - 0.02, 0.0, d.z_max + 0.10, r), CLOSED, 0.0));
-                plan.push(Self::wp(at(x, 0.0, d.z_max - 0.02, r), CLOSED, 0.0));
-                plan.push(Self::wp(at(x, 0.0, d.z_max - 0.02, r), OPEN, 0.5));
+                let x = (0.5 * (d.front_x() + cabinet::FRONT_X)).clamp(d.front_x() + 0.05, cabinet::FRONT_X - 0.04);
+                plan.push(Self::wp(at(x - 0.02, 0.0, d.z_max + 0.12, r), CLOSED, 0.0));
+                plan.push(Self::wp(at(x, 0.0, d.z_max + 0.045, r), CLOSED, 0.0));
+                plan.push(Self::wp(at(x, 0.0, d.z_max + 0.045, r), OPEN, 0.5));
                 plan.push(Self::wp(at(x - 0.04, 0.0, d.z_max + 0.12, r), OPEN, 0.0));
             }
             Stage::CloseDrawer => {

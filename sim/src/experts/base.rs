@@ -64,10 +64,12 @@ impl BaseExpert {
         };
         if stage != Some(Stage::Navigation) {
             // Pose-assisted manipulation: step in to reach the toy on the cabinet top (the open drawer is
-            // above the trunk, so the body fits under it).
+            // above the trunk, so the body fits under it), but only once the hand has let go of the handle:
+            // the drawer counts as open before the pull ends, and a body walking in would push the held
+            // drawer back shut.
             let park = self.park;
             let target_x = match stage {
-                Some(Stage::PickToy) => park[0] + 0.07,
+                Some(Stage::PickToy) if !world.grasp_is_handle() => park[0] + 0.07,
                 _ => park[0],
             };
             return station_keep(p, [target_x, park[1], park[2]], pitch, height, 0.15);
