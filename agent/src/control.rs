@@ -26,7 +26,8 @@ pub enum Control<S: Side> {
 }
 
 enum Controller<S: Side> {
-    Policy { runner: PolicyRunner<Observation<S::State>, S::Action>, ticker: PolicyTicker },
+    // Boxed: the runner is large and the teleop variant small.
+    Policy { runner: Box<PolicyRunner<Observation<S::State>, S::Action>>, ticker: PolicyTicker },
     Teleop(S::Teleop),
 }
 
@@ -62,7 +63,7 @@ impl<S: Side> SideControl<S> {
                 tracing::info!(side = S::NAME, policy = %policy.name(), hash = %policy.checkpoint_hash(),
                     needs_latent = policy.needs_latent(), "side driven by its policy");
                 Controller::Policy {
-                    runner: PolicyRunner::spawn(policy, inference),
+                    runner: Box::new(PolicyRunner::spawn(policy, inference)),
                     ticker: PolicyTicker::new(config.rates.policy_hz),
                 }
             }

@@ -293,7 +293,10 @@ mod tests {
         }
     }
 
-    fn runner(inference: Inference) -> (PolicyRunner<u64, u64>, std::sync::Arc<std::sync::Mutex<Vec<Vec<u64>>>>) {
+    /// The windows each inference saw, shared with the test.
+    type Windows = std::sync::Arc<std::sync::Mutex<Vec<Vec<u64>>>>;
+
+    fn runner(inference: Inference) -> (PolicyRunner<u64, u64>, Windows) {
         let windows = std::sync::Arc::default();
         let policy = Echo { horizon: 2, windows: std::sync::Arc::clone(&windows) };
         (PolicyRunner::spawn(Box::new(policy), inference), windows)

@@ -161,7 +161,7 @@ pub fn run(
         llc.set_command(command, now_ns);
         let out = llc.tick(&sim.state().to_base_state(cycle, now_ns), now_ns);
         sim.step(PdTargets { q: out.positions, kp: out.kp, kd: out.kd });
-        if cycle % substeps as u64 == 0 {
+        if cycle.is_multiple_of(substeps as u64) {
             policy_starts.push(start);
             policy_cycle_us.push(start.elapsed().as_micros() as u32);
         }
@@ -176,7 +176,7 @@ pub fn run(
         .windows(2)
         .map(|w| {
             let d = w[1] - w[0];
-            (if d > nominal { d - nominal } else { nominal - d }).as_micros() as u32
+            d.abs_diff(nominal).as_micros() as u32
         })
         .collect();
     let median = |v: &mut Vec<u64>| {

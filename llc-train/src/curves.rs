@@ -99,7 +99,7 @@ impl CurveLog {
             &dir.join("reward.png"),
             "leg controller PPO: return per episode",
             "episode return",
-            &[("episode return", it(|r| r.episode_return), BLUE.into())],
+            &[("episode return", it(|r| r.episode_return), BLUE)],
         )?;
         line_png(
             &dir.join("tracking.png"),
@@ -143,12 +143,10 @@ fn parse(text: &str) -> Vec<IterationLog> {
         .collect()
 }
 
-fn line_png(
-    path: &Path,
-    title: &str,
-    y_desc: &str,
-    series: &[(&str, Vec<(f64, f64)>, RGBColor)],
-) -> anyhow::Result<()> {
+/// A labelled line: its name, `(x, y)` points and colour.
+type Line<'a> = (&'a str, Vec<(f64, f64)>, RGBColor);
+
+fn line_png(path: &Path, title: &str, y_desc: &str, series: &[Line]) -> anyhow::Result<()> {
     let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("{e}");
     let all: Vec<(f64, f64)> = series.iter().flat_map(|s| s.1.iter().copied()).filter(|p| p.1.is_finite()).collect();
     anyhow::ensure!(!all.is_empty(), "nothing to plot");

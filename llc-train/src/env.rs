@@ -282,13 +282,13 @@ impl LocomotionEnv {
             }
             self.sim.step(PdTargets { q: cmd.positions, kp: cmd.kp, kd: cmd.kd });
             self.state = self.sim.state();
-            for f in 0..4 {
-                let touching = self.state.foot_contact[f];
-                if touching && !self.contact[f] {
-                    landed[f] = landed[f].max(self.air_time[f]);
+            let feet = landed.iter_mut().zip(self.air_time.iter_mut()).zip(self.contact.iter_mut());
+            for (((landed, air), contact), &touching) in feet.zip(&self.state.foot_contact) {
+                if touching && !*contact {
+                    *landed = landed.max(*air);
                 }
-                self.air_time[f] = if touching { 0.0 } else { self.air_time[f] + dt };
-                self.contact[f] = touching;
+                *air = if touching { 0.0 } else { *air + dt };
+                *contact = touching;
             }
         }
         {
@@ -335,7 +335,7 @@ impl LocomotionEnv {
         self.steps += 1;
         self.episode_return += reward;
         let resample = (self.config.commands.resample_s * self.policy_hz()).round().max(1.0) as u32;
-        if self.steps % resample == 0 {
+        if self.steps.is_multiple_of(resample) {
             self.command = self.config.commands.sample(&mut self.rng);
         }
         let truncated = !fell && self.steps as f32 >= self.config.episode_s * self.policy_hz();

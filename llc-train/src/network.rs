@@ -116,7 +116,7 @@ impl ActorCritic {
 /// `clamp((x - mean) / sqrt(var + eps), +-OBS_CLIP)` over rows, as [`falcon_llc::Actor`] normalises.
 pub fn normalize(rows: &[f32], norm: &RunningNorm) -> anyhow::Result<Tensor> {
     let d = norm.dim();
-    anyhow::ensure!(rows.len() % d == 0, "rows of {d}");
+    anyhow::ensure!(rows.len().is_multiple_of(d), "rows of {d}");
     let out: Vec<f32> = rows
         .chunks(d)
         .flat_map(|row| {

@@ -80,7 +80,7 @@ fn ppo_trains_writes_a_deployable_checkpoint_and_resumes() {
     assert_eq!(csv.lines().count(), 1 + 3, "one row per iteration, none repeated: {csv}");
 
     options.settings.seed = 4;
-    let err = falcon_llc_train::train(&config, &options).err().expect("other settings are refused").to_string();
+    let err = falcon_llc_train::train(&config, &options).expect_err("other settings are refused").to_string();
     assert!(err.contains("other settings"), "{err}");
 
     let report = falcon_llc_train::evaluate::evaluate(&config, dir.path(), 1, 1.5, &Randomization::none(), 0).unwrap();

@@ -297,7 +297,7 @@ impl PolicyConfig {
                 format!("{} must be in 1..={}", self.num_inference_steps, self.num_train_timesteps),
             ));
         }
-        if !(self.clip_sample_range > 0.0) {
+        if self.clip_sample_range.is_nan() || self.clip_sample_range <= 0.0 {
             return Err(bad("clip_sample_range", "must be > 0"));
         }
         let e = &self.ema;
@@ -307,10 +307,10 @@ impl PolicyConfig {
         if !(0.0..=e.max_decay).contains(&e.min_decay) {
             return Err(bad("ema.min_decay", "must be in [0, ema.max_decay]"));
         }
-        if !(e.inv_gamma > 0.0) {
+        if e.inv_gamma.is_nan() || e.inv_gamma <= 0.0 {
             return Err(bad("ema.inv_gamma", "must be > 0"));
         }
-        if !(e.power >= 0.0) {
+        if e.power.is_nan() || e.power < 0.0 {
             return Err(bad("ema.power", "must be >= 0"));
         }
         Ok(())
