@@ -148,16 +148,7 @@ pub fn run(
         rate.wait();
         let start = Instant::now();
         let now_ns = t0.elapsed().as_nanos() as u64;
-        let command = BaseCommand {
-            seq: cycle,
-            stamp_ns: now_ns,
-            source: CommandSource::Policy,
-            vx: 0.0,
-            vy: 0.0,
-            wz: 0.0,
-            pitch: 0.0,
-            height: 0.28,
-        };
+        let command = BaseCommand::from_array(cycle, now_ns, CommandSource::Policy, [0.0, 0.0, 0.0, 0.0, 0.28]);
         llc.set_command(command, now_ns);
         let out = llc.tick(&sim.state().to_base_state(cycle, now_ns), now_ns);
         sim.step(PdTargets { q: out.positions, kp: out.kp, kd: out.kd });

@@ -231,9 +231,8 @@ impl LocomotionEnv {
     }
 
     fn base_command(&self) -> BaseCommand {
-        let [vx, vy, wz, pitch, height] = self.command;
         let stamp_ns = (self.sim.time_s as f64 * 1e9) as u64;
-        BaseCommand { seq: self.steps as u64, stamp_ns, source: CommandSource::Policy, vx, vy, wz, pitch, height }
+        BaseCommand::from_array(self.steps as u64, stamp_ns, CommandSource::Policy, self.command)
     }
 
     /// The actor's observation now: `s_LLC` and the previous action, as the controller builds it.
@@ -246,6 +245,11 @@ impl LocomotionEnv {
     /// The critic's observation: the actor's and the privileged values.
     pub fn observe_critic(&self, out: &mut Vec<f32>) {
         self.observe(out);
+        self.observe_privileged(out);
+    }
+
+    /// The [`CRITIC_EXTRA`] values the critic reads after the actor's observation.
+    pub fn observe_privileged(&self, out: &mut Vec<f32>) {
         let s = &self.state;
         let p = self.sim.params();
         out.extend_from_slice(s.linear_velocity.as_slice());

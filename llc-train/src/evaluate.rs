@@ -94,16 +94,7 @@ pub fn evaluate(
             for c in 0..cycles {
                 let now_ns = (sim.time_s as f64 * 1e9) as u64;
                 if c % 10 == 0 {
-                    let cmd = BaseCommand {
-                        seq: c as u64,
-                        stamp_ns: now_ns,
-                        source: CommandSource::Policy,
-                        vx,
-                        vy,
-                        wz,
-                        pitch,
-                        height,
-                    };
+                    let cmd = BaseCommand::from_array(c as u64, now_ns, CommandSource::Policy, *command);
                     controller.set_command(cmd, now_ns);
                 }
                 let state = sim.state();

@@ -247,13 +247,11 @@ mod tests {
         let d = spec.obs_dim();
         let net = ActorCritic::new(&spec, d, 0.5).unwrap();
         let obs = vec![0.1f32; d];
-        let mean0: Vec<f32> = net
-            .mean(&Tensor::from_slice(&obs, (1, d), &Device::Cpu).unwrap())
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1()
-            .unwrap();
+        let mean_at = |obs: &[f32]| -> Vec<f32> {
+            let x = Tensor::from_slice(obs, (1, d), &Device::Cpu).unwrap();
+            net.mean(&x).unwrap().flatten_all().unwrap().to_vec1().unwrap()
+        };
+        let mean0 = mean_at(&obs);
         let good: Vec<f32> = mean0.iter().map(|m| m + 0.5).collect();
         let bad: Vec<f32> = mean0.iter().map(|m| m - 0.5).collect();
         let n = 64;
@@ -281,13 +279,7 @@ mod tests {
         let config = PpoConfig { learning_rate: 1e-3, entropy_coef: 0.0, ..Default::default() };
         let mut ppo = Ppo::new(config, &net).unwrap();
         let stats = ppo.update(&net, &batch, &mut StdRng::seed_from_u64(0)).unwrap();
-        let mean1: Vec<f32> = net
-            .mean(&Tensor::from_slice(&obs, (1, d), &Device::Cpu).unwrap())
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1()
-            .unwrap();
+        let mean1 = mean_at(&obs);
         let moved: f32 = mean1.iter().zip(&mean0).map(|(a, b)| a - b).sum::<f32>() / LEG_JOINTS as f32;
         assert!(moved > 0.01, "the mean moved {moved} towards the good action");
         assert!(stats.kl > 0.0 && stats.kl.is_finite(), "{stats:?}");

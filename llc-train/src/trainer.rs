@@ -84,7 +84,7 @@ pub fn train(config: &FalconConfig, options: &TrainLlcOptions) -> anyhow::Result
     let mut norm = RunningNorm::new(spec.obs_dim());
     let mut critic_norm = RunningNorm::new(spec.obs_dim() + crate::env::CRITIC_EXTRA);
     let (mut start, mut env_steps, mut elapsed0) = (0usize, 0u64, 0.0f64);
-    let mut ppo = Ppo::new(s.ppo.clone(), &net)?;
+    let mut learning_rate = s.ppo.learning_rate;
     if options.resume {
         let st = load_state(&options.out.join(STATE_DIR), &mut net)?;
         anyhow::ensure!(
@@ -97,9 +97,10 @@ pub fn train(config: &FalconConfig, options: &TrainLlcOptions) -> anyhow::Result
         elapsed0 = st.elapsed_s;
         norm = st.norm;
         critic_norm = st.critic_norm;
-        ppo = Ppo::new(s.ppo.clone(), &net)?;
-        ppo.set_learning_rate(st.learning_rate);
+        learning_rate = st.learning_rate;
     }
+    let mut ppo = Ppo::new(s.ppo.clone(), &net)?;
+    ppo.set_learning_rate(learning_rate);
     // Environments restart from fresh episodes on resume (seeded by where the run resumes).
     let mut venv =
         VecEnv::new(s.envs, options.threads, &s.env, &config.llc, &robot, s.seed.wrapping_add(start as u64))?;

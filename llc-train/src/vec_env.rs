@@ -52,8 +52,10 @@ impl VecEnv {
     pub fn observe(&self) -> (Vec<f32>, Vec<f32>) {
         let (mut actor, mut critic) = (Vec::new(), Vec::new());
         for env in &self.envs {
+            let start = actor.len();
             env.observe(&mut actor);
-            env.observe_critic(&mut critic);
+            critic.extend_from_slice(&actor[start..]);
+            env.observe_privileged(&mut critic);
         }
         (actor, critic)
     }

@@ -300,17 +300,8 @@ impl<'k> EpisodeRecorder<'k> {
             put(writer, &self.keys.base_state(), t, &world.base_state(self.state_seq, t))?;
             self.state_seq += 1;
         }
-        if let Some([vx, vy, wz, pitch, height]) = tick.base_cmd {
-            let cmd = BaseCommand {
-                seq: self.base_seq,
-                stamp_ns: t,
-                source: CommandSource::Policy,
-                vx,
-                vy,
-                wz,
-                pitch,
-                height,
-            };
+        if let Some(a_quad) = tick.base_cmd {
+            let cmd = BaseCommand::from_array(self.base_seq, t, CommandSource::Policy, a_quad);
             put(writer, &self.keys.base_cmd(), t, &cmd)?;
             self.base_seq += 1;
         }

@@ -31,6 +31,12 @@ pub struct BaseCommand {
 }
 
 impl BaseCommand {
+    /// The command for `a_quad = [vx, vy, wz, pitch, height]`.
+    pub fn from_array(seq: u64, stamp_ns: u64, source: CommandSource, a_quad: [f32; 5]) -> Self {
+        let [vx, vy, wz, pitch, height] = a_quad;
+        Self { seq, stamp_ns, source, vx, vy, wz, pitch, height }
+    }
+
     pub fn as_array(&self) -> [f32; 5] {
         [self.vx, self.vy, self.wz, self.pitch, self.height]
     }
