@@ -92,10 +92,12 @@ pub struct TrajectorySample {
     pub gripper: f32,
     /// How far the top drawer is open (m).
     pub drawer: f32,
+    /// Toy centre x, y, z (m): whether a pick missed and by how much.
+    pub toy: [f32; 3],
 }
 
 impl TrajectorySample {
-    pub const CSV_HEADER: &'static str = "time_s,base_x,base_y,base_yaw,tcp_x,tcp_y,tcp_z,gripper,drawer";
+    pub const CSV_HEADER: &'static str = "time_s,base_x,base_y,base_yaw,tcp_x,tcp_y,tcp_z,gripper,drawer,toy_x,toy_y,toy_z";
 
     fn of(world: &SimWorld) -> Self {
         let b = world.base_pose();
@@ -106,14 +108,16 @@ impl TrajectorySample {
             tcp: [tcp.x, tcp.y, tcp.z],
             gripper: world.gripper_opening(),
             drawer: world.cabinet.top().opening,
+            toy: [world.toy.position.x, world.toy.position.y, world.toy.position.z],
         }
     }
 
     pub fn csv_row(&self) -> String {
         let [bx, by, yaw] = self.base;
         let [x, y, z] = self.tcp;
+        let [tx, ty, tz] = self.toy;
         format!(
-            "{:.2},{bx:.4},{by:.4},{yaw:.4},{x:.4},{y:.4},{z:.4},{:.4},{:.4}",
+            "{:.2},{bx:.4},{by:.4},{yaw:.4},{x:.4},{y:.4},{z:.4},{:.4},{:.4},{tx:.4},{ty:.4},{tz:.4}",
             self.time_s, self.gripper, self.drawer
         )
     }

@@ -343,7 +343,7 @@ impl SimWorld {
                             * Iso::translation(self.toy.position.x, self.toy.position.y, self.toy.position.z);
                         self.toy.state = ToyState::Held { in_ee };
                         self.grasp = Grasp::Toy;
-                    } else if (tcp - self.cabinet.top().handle()).norm() <= GRASP_RADIUS {
+                    } else if (tcp - self.cabinet.top().handle_nearest(&tcp)).norm() <= GRASP_RADIUS {
                         self.grasp = Grasp::Handle { offset_x: tcp.x - self.cabinet.top().handle().x };
                     }
                 }
@@ -356,8 +356,8 @@ impl SimWorld {
                 }
             }
             Grasp::Handle { offset_x } => {
-                let handle = self.cabinet.top().handle();
-                let off_axis = ((tcp.y - handle.y).powi(2) + (tcp.z - handle.z).powi(2)).sqrt();
+                let on_bar = self.cabinet.top().handle_nearest(&tcp);
+                let off_axis = ((tcp.y - on_bar.y).powi(2) + (tcp.z - on_bar.z).powi(2)).sqrt();
                 if self.gripper_target > OPEN_ABOVE || off_axis > 0.06 {
                     self.grasp = Grasp::Free;
                 } else {
@@ -370,7 +370,7 @@ impl SimWorld {
         }
     }
 
-    /// A closed gripper pressing on the top drawer's front face from outside pushes the drawer in.
+    /// A gripper (open or closed) pressing on the top drawer's front face from outside pushes the drawer in.
     fn push_drawer(&mut self, tcp: &Point3<f32>) -> bool {
         let d = *self.cabinet.top();
         let on_face = tcp.y.abs() <= cabinet::HALF_WIDTH - 0.02 && tcp.z >= d.z_min && tcp.z <= d.z_max;

@@ -37,6 +37,9 @@ struct Waypoint {
 const APPROACH_SPEED: f32 = 0.06;
 /// Tool pitch of the pick approach, degrees down.
 const PICK_PITCH_DEG: f32 = 20.0;
+/// Tool pitch and dwell of the look at the cabinet top before the pick, degrees down and seconds.
+const LOOK_PITCH_DEG: f32 = 30.0;
+const LOOK_DWELL_S: f32 = 0.4;
 /// Attempts per stage before the expert gives up (a missed grasp is retried from the start of the plan).
 const MAX_ATTEMPTS: u32 = 3;
 
@@ -170,21 +173,30 @@ impl ArmExpert {
                 // From the front, pitched down: the toy sits at the edge of the arm's reach, just behind the
                 // cabinet's front edge. Pitching the tool raises the gripper body above that edge (2.5-3 cm
                 // clearance against 1.2 cm level), so a policy a centimetre low still clears it.
+                // First a look from above the cabinet's front edge, the same pose wherever the toy is: from the
+                // ready pose the wrist camera sees the cabinet top edge-on (the toy a few pixels on the
+                // horizon), from here the whole area the toy may sit in, so where to go next is in the picture.
+                let look = pitched(LOOK_PITCH_DEG);
+                plan.push(Self::wp(at(cabinet::FRONT_X - 0.12, 0.0, world.cabinet.top_z() + 0.16, look), OPEN, LOOK_DWELL_S));
                 let r = pitched(PICK_PITCH_DEG);
                 let axis = r * Vector3::x();
                 let grasp = Vector3::new(toy.x, toy.y, toy.z + 0.02);
                 let pre = grasp - 0.08 * axis;
-                plan.push(Self::wp(at(pre.x, pre.y, pre.z, r), OPEN, 0.0));
+                // Down onto the pre-grasp from above: a joint-space move straight from the look dips the
+                // fingers towards the cabinet's front edge.
+                plan.push(Self::wp(at(pre.x, pre.y, pre.z + 0.04, r), OPEN, 0.0));
+                plan.push(Self::slow(at(pre.x, pre.y, pre.z, r), OPEN, 0.0));
                 plan.push(Self::slow(at(grasp.x, grasp.y, grasp.z, r), OPEN, 0.0));
                 plan.push(Self::wp(at(grasp.x, grasp.y, grasp.z, r), CLOSED, 0.6));
                 plan.push(Self::wp(at(toy.x - 0.03, toy.y, toy.z + 0.09, r), CLOSED, 0.0));
             }
             Stage::PlaceToy => {
-                // Let go above the drawer, over the middle of the gap between its front and the cabinet: the
-                // toy drops in, and the wrist never goes down past the drawer's edges (a partly opened drawer
-                // leaves a narrow gap).
+                // Let go above the drawer, 6 cm in front of the cabinet: the toy drops into the gap between
+                // the drawer's front and the cabinet, and the wrist never goes down past the drawer's edges.
+                // One spot for every opening from 8 cm up, so a policy whose pull fell short still hits the
+                // gap it left (over the middle of the gap, it learnt the middle of a full opening).
                 let r = pitched(45.0);
-                let x = (0.5 * (d.front_x() + cabinet::FRONT_X)).clamp(d.front_x() + 0.05, cabinet::FRONT_X - 0.04);
+                let x = (cabinet::FRONT_X - 0.06).clamp(d.front_x() + 0.03, cabinet::FRONT_X - 0.04);
                 plan.push(Self::wp(at(x - 0.02, 0.0, d.z_max + 0.12, r), CLOSED, 0.0));
                 plan.push(Self::wp(at(x, 0.0, d.z_max + 0.045, r), CLOSED, 0.0));
                 plan.push(Self::wp(at(x, 0.0, d.z_max + 0.045, r), OPEN, 0.5));

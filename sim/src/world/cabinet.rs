@@ -45,6 +45,14 @@ impl Drawer {
         Point3::new(self.front_x() - HANDLE_OUT, 0.0, (self.z_min + self.z_max) / 2.0)
     }
 
+    /// The point of the handle bar's grasp line nearest `p`: fingers closing anywhere along the 12 cm bar
+    /// (a finger's width inside its ends) hold it, not only at its centre.
+    pub fn handle_nearest(&self, p: &Point3<f32>) -> Point3<f32> {
+        let h = self.handle();
+        let reach = HANDLE_HALF_WIDTH - 0.01;
+        Point3::new(h.x, p.y.clamp(h.y - reach, h.y + reach), h.z)
+    }
+
     /// Box of the drawer's interior (where a placed toy rests), moving with the drawer.
     pub fn interior(&self) -> Obb {
         let x0 = self.front_x() + PANEL;
@@ -133,5 +141,22 @@ impl Cabinet {
     /// Whether a point is over the cabinet top (for where a released object lands).
     pub fn over_top(&self, p: &Point3<f32>) -> bool {
         p.x >= FRONT_X && p.x <= FRONT_X + DEPTH && p.y.abs() <= HALF_WIDTH
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_handle_is_held_along_its_bar_not_only_at_its_centre() {
+        let d = *Cabinet::new(0.1).top();
+        let h = d.handle();
+        let along = Point3::new(h.x, h.y - 0.04, h.z);
+        assert_eq!(d.handle_nearest(&along), along, "4 cm along the 12 cm bar is on it");
+        let past_end = Point3::new(h.x + 0.01, h.y + 0.09, h.z + 0.02);
+        let n = d.handle_nearest(&past_end);
+        assert_eq!((n.x, n.y, n.z), (h.x, h.y + HANDLE_HALF_WIDTH - 0.01, h.z), "clamped inside the bar's end");
+        assert!((past_end - n).norm() > 0.035, "3 cm past the end is off the bar");
     }
 }
