@@ -22,10 +22,23 @@ pub struct PpoConfig {
     pub epochs: usize,
     pub minibatches: usize,
     pub learning_rate: f64,
-    /// Target KL per update: the learning rate is divided by 1.5 above twice it and multiplied below half.
+    /// How the learning rate moves: `adaptive` (rsl_rl's KL schedule) or `fixed`.
+    pub schedule: LrSchedule,
+    /// Target KL per minibatch under `adaptive`: the learning rate is divided by 1.5 above twice it and
+    /// multiplied below half.
     pub desired_kl: f64,
     pub max_grad_norm: f32,
     pub init_std: f32,
+}
+
+/// The learning-rate schedule. Adaptive keeps each minibatch's KL near `desired_kl`; with this actor (Adam
+/// moves every weight by about the learning rate, so the output moves with the fan-in) it settled at its
+/// 1e-5 floor in the first runs, so `fixed` is there to train at a chosen rate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LrSchedule {
+    Adaptive,
+    Fixed,
 }
 
 impl Default for PpoConfig {
@@ -39,6 +52,7 @@ impl Default for PpoConfig {
             epochs: 5,
             minibatches: 4,
             learning_rate: 1e-3,
+            schedule: LrSchedule::Adaptive,
             desired_kl: 0.01,
             max_grad_norm: 1.0,
             init_std: 1.0,
@@ -189,10 +203,12 @@ impl Ppo {
                 let mut grads = loss.backward()?;
                 clip_grad_norm(&mut grads, &self.vars, self.config.max_grad_norm)?;
                 self.optimizer.step(&grads)?;
-                if kl as f64 > 2.0 * self.config.desired_kl {
-                    self.set_learning_rate((self.learning_rate / 1.5).max(1e-5));
-                } else if (kl as f64) < self.config.desired_kl / 2.0 && kl > 0.0 {
-                    self.set_learning_rate((self.learning_rate * 1.5).min(1e-2));
+                if self.config.schedule == LrSchedule::Adaptive {
+                    if kl as f64 > 2.0 * self.config.desired_kl {
+                        self.set_learning_rate((self.learning_rate / 1.5).max(1e-5));
+                    } else if (kl as f64) < self.config.desired_kl / 2.0 && kl > 0.0 {
+                        self.set_learning_rate((self.learning_rate * 1.5).min(1e-2));
+                    }
                 }
                 stats.surrogate += surrogate.to_scalar::<f32>()?;
                 stats.value_loss += vl.to_scalar::<f32>()?;
@@ -277,12 +293,17 @@ mod tests {
             batch.advantages.push(if i % 2 == 0 { 1.0 } else { -1.0 });
         }
         let config = PpoConfig { learning_rate: 1e-3, entropy_coef: 0.0, ..Default::default() };
-        let mut ppo = Ppo::new(config, &net).unwrap();
+        let mut ppo = Ppo::new(config.clone(), &net).unwrap();
         let stats = ppo.update(&net, &batch, &mut StdRng::seed_from_u64(0)).unwrap();
         let mean1 = mean_at(&obs);
         let moved: f32 = mean1.iter().zip(&mean0).map(|(a, b)| a - b).sum::<f32>() / LEG_JOINTS as f32;
         assert!(moved > 0.01, "the mean moved {moved} towards the good action");
         assert!(stats.kl > 0.0 && stats.kl.is_finite(), "{stats:?}");
+        assert_ne!(stats.learning_rate, 1e-3, "the adaptive schedule moved the rate by the KL");
+        // The fixed schedule trains at the configured rate, whatever the KL.
+        let fixed = PpoConfig { schedule: LrSchedule::Fixed, ..config };
+        let stats = Ppo::new(fixed, &net).unwrap().update(&net, &batch, &mut StdRng::seed_from_u64(0)).unwrap();
+        assert_eq!(stats.learning_rate, 1e-3, "{stats:?}");
     }
 
     #[test]
