@@ -40,6 +40,8 @@ pub struct FalconConfig {
     pub cameras: CameraSources,
     /// The learned low-level locomotion controller (legs).
     pub llc: LlcSection,
+    /// The simulator (the embedded default robot).
+    pub sim: SimSection,
 }
 
 impl Default for FalconConfig {
@@ -56,6 +58,7 @@ impl Default for FalconConfig {
             agent_base: AgentSection::default(),
             cameras: CameraSources::default(),
             llc: LlcSection::default(),
+            sim: SimSection::default(),
         }
     }
 }
@@ -247,6 +250,23 @@ pub struct AgentSection {
     pub policy: Option<PathBuf>,
     /// Robot description (URDF) for this agent's kinematics; default: the embedded simulator robot.
     pub urdf: Option<PathBuf>,
+}
+
+/// How the simulated base follows `a_quad`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SimBase {
+    /// A model of an LLC's measured tracking: first-order lag, per-episode scale and bias errors, drift.
+    #[default]
+    Tracking,
+    /// The legged simulation (12 PD-driven joints on rapier3d) driven by the learned controller `llc.policy`.
+    Legged,
+}
+
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimSection {
+    pub base: SimBase,
 }
 
 /// The low-level locomotion controller (paper Sec. IV-C): its rates, the PD gains and joint offsets its actions
@@ -546,6 +566,9 @@ impl FalconConfig {
         }
         self.cameras.validate()?;
         self.llc.validate()?;
+        if self.sim.base == SimBase::Legged && self.llc.policy.is_none() {
+            return Err(invalid("sim.base", "`legged` drives the simulated legs with `llc.policy`, which is not set"));
+        }
         Ok(())
     }
 }

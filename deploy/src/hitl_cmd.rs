@@ -128,6 +128,8 @@ pub fn run(args: &EvalHitlArgs, config: &FalconConfig) -> anyhow::Result<()> {
                 phase_plot: None,
                 trace: None,
                 jobs: args.jobs,
+                sim_base: None,
+                llc_policy: None,
             };
             let table: StageTable = evaluate(&eval, config)?;
             let score = SubsystemScore::of(&table.stages, &table.reports);

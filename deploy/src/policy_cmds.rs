@@ -10,7 +10,7 @@ use falcon_agent::diffusion::DiffusionPolicy;
 use falcon_agent::Side as AgentSide;
 use falcon_agent_arm::ArmSide;
 use falcon_agent_base::BaseSide;
-use falcon_common::config::FalconConfig;
+use falcon_common::config::{FalconConfig, SimBase};
 use falcon_eval::operator::OperatedSide;
 use falcon_eval::{run_episode, SideBy, StageTable, TakeoverPlan};
 use falcon_policy::dataset::lerobot::LeRobotMapping;
@@ -177,9 +177,19 @@ pub struct EvalPolicyArgs {
     /// Episodes run in parallel (default: one per core); the table does not depend on it.
     #[arg(long)]
     pub jobs: Option<usize>,
+    /// How the simulated base follows `a_quad` (overrides `sim.base`): `tracking` or `legged` (the legged
+    /// simulation driven by the learned controller `llc.policy`).
+    #[arg(long, value_parser = falcon_sim::cli::parse_sim_base)]
+    pub sim_base: Option<SimBase>,
+    /// The controller checkpoint the legged base runs (overrides `llc.policy`).
+    #[arg(long)]
+    pub llc_policy: Option<PathBuf>,
 }
 
 pub fn eval_policy(args: &EvalPolicyArgs, config: &FalconConfig) -> anyhow::Result<()> {
+    let mut config = config.clone();
+    falcon_sim::cli::apply_sim_base(&mut config, args.sim_base, args.llc_policy.clone())?;
+    let config = &config;
     let table = evaluate(args, config)?;
     print!("{table}");
     if args.markdown {

@@ -421,7 +421,7 @@ pub fn run_episode_from(
     let base_every = steps_per_tick(BaseSide::driver_hz(config), "rates.base_cmd_hz")?;
     let arm_every = steps_per_tick(ArmSide::driver_hz(config), "rates.arm_driver_hz")?;
     let expert_arm_every = steps_per_tick(config.rates.policy_hz, "rates.policy_hz")?;
-    let mut world = SimWorld::new(spec, config.limits.base.clone())?;
+    let mut world = SimWorld::from_config(spec, config)?;
     let mut rig = RigRenderer::new(image_size);
     let mut inbox = Inbox::default();
     let (mut base_expert, mut arm_expert) = (BaseExpert::new(), ArmExpert::new());

@@ -1,7 +1,7 @@
 //! Base motion. The paper's base is a velocity- and pose-controllable platform behind an RL low-level
 //! controller, driven open loop; here [`TrackingBase`] models that controller's tracking: first-order lag,
-//! per-episode velocity scale and bias errors, noise, heading drift and command limits. It is the only
-//! [`BaseDynamics`]: there is no physics-based (legged) base simulation.
+//! per-episode velocity scale and bias errors, noise, heading drift and command limits (`sim.base =
+//! "tracking"`, the default). [`crate::legged_base::LeggedBase`] is the physics-based one.
 
 use rand::rngs::StdRng;
 use rand::Rng;
@@ -38,6 +38,10 @@ pub trait BaseDynamics: Send {
     fn angular_velocity(&self) -> [f32; 3];
     /// Leg joint positions and velocities (for the state message and rendering).
     fn legs(&self) -> ([f32; 12], [f32; 12]);
+    /// Why the base can no longer go on (a fall), if it cannot: the episode ends with it.
+    fn fault(&self) -> Option<String> {
+        None
+    }
 }
 
 /// Tracking errors of one episode, drawn at reset.

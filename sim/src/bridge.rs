@@ -442,7 +442,7 @@ impl<'n> Bridge<'n> {
                 region: self.options.region.clone(),
                 seed: self.options.seed + i,
             };
-            let mut world = SimWorld::new(&spec, self.config.limits.base.clone())?;
+            let mut world = SimWorld::from_config(&spec, &self.config)?;
             let mut scene = self.options.cameras.then(|| WorldScene::new(&world));
             self.put_episode(EpisodeControl::Reset {
                 episode_id,

@@ -11,6 +11,7 @@ use crate::sim::{EpisodeSpec, SimWorld};
 use crate::task::TaskDef;
 use clap::{Parser, Subcommand};
 use falcon_common::cli::{config_or_print, exit_status, init_logging, CommonArgs};
+use falcon_common::config::{FalconConfig, SimBase};
 use falcon_common::msg::Camera;
 
 #[derive(Parser)]
@@ -22,8 +23,40 @@ use falcon_common::msg::Camera;
 struct Args {
     #[command(flatten)]
     common: CommonArgs,
+    /// How the simulated base follows `a_quad` (overrides `sim.base`): `tracking` (a model of an LLC's
+    /// tracking) or `legged` (the legged simulation driven by the learned controller `llc.policy`).
+    #[arg(long, value_parser = parse_sim_base)]
+    base: Option<SimBase>,
+    /// The controller checkpoint the legged base runs (overrides `llc.policy`).
+    #[arg(long)]
+    llc_policy: Option<PathBuf>,
     #[command(subcommand)]
     command: Command,
+}
+
+/// `tracking` or `legged`, for a `--base`-style flag.
+pub fn parse_sim_base(s: &str) -> Result<SimBase, String> {
+    match s {
+        "tracking" => Ok(SimBase::Tracking),
+        "legged" => Ok(SimBase::Legged),
+        other => Err(format!("unknown base model `{other}` (tracking, legged)")),
+    }
+}
+
+/// Applies a base-model choice and controller checkpoint from the command line to `config`, and checks it.
+pub fn apply_sim_base(
+    config: &mut FalconConfig,
+    base: Option<SimBase>,
+    llc_policy: Option<PathBuf>,
+) -> anyhow::Result<()> {
+    if let Some(base) = base {
+        config.sim.base = base;
+    }
+    if let Some(dir) = llc_policy {
+        config.llc.policy = Some(dir);
+    }
+    config.validate()?;
+    Ok(())
 }
 
 #[derive(Subcommand)]
@@ -130,12 +163,13 @@ where
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
-    let Some(config) = config_or_print(&args.common)? else { return Ok(()) };
+    let Some(mut config) = config_or_print(&args.common)? else { return Ok(()) };
+    apply_sim_base(&mut config, args.base, args.llc_policy.clone())?;
     match args.command {
         Command::Cameras { task, region, seed, size, out } => {
             std::fs::create_dir_all(&out)?;
             let spec = EpisodeSpec { task: TaskDef::load(&task)?, region, seed };
-            let world = SimWorld::new(&spec, config.limits.base.clone())?;
+            let world = SimWorld::from_config(&spec, &config)?;
             let mut scene = WorldScene::new(&world);
             for camera in Camera::ALL {
                 let frame = scene.render(&world, camera, size, 0, 0);

@@ -135,7 +135,7 @@ pub fn run_with_operators(
     operators: Operators,
     mut observer: Option<Observer>,
 ) -> anyhow::Result<EpisodeReport> {
-    let mut world = SimWorld::new(spec, config.limits.base.clone())?;
+    let mut world = SimWorld::from_config(spec, config)?;
     let mut base_operator = operators.base.map(|p| Operator::<5>::new(p, spec.seed ^ 0xBA5E));
     let mut arm_operator = operators.arm.map(|p| Operator::<8>::new(p, spec.seed ^ 0xA2A));
     let mut perturber = operators.base_perturbation.map(|p| Perturber::new(p, spec.seed));

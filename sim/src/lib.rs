@@ -10,6 +10,7 @@ pub mod collect;
 pub mod episode;
 pub mod experts;
 pub mod geom;
+pub mod legged_base;
 pub mod phase_truth;
 pub mod picture;
 pub mod render;

@@ -6,12 +6,13 @@ use nalgebra::{Point3, Translation3, UnitQuaternion, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-use falcon_common::config::BaseLimits;
+use falcon_common::config::{BaseLimits, FalconConfig, SimBase};
 use falcon_common::msg::{ArmState, BaseState, StageResult, ARM_JOINTS};
 use falcon_robot::{pose_to_iso, ArmKinematics};
 
 use crate::base::{BaseDynamics, BasePose, TrackingBase};
 use crate::geom::{Iso, Obb};
+use crate::legged_base::LeggedBase;
 use crate::stages::{self, Stage, StageFacts};
 use crate::task::TaskDef;
 use crate::world::{cabinet, toy, Cabinet, Toy, ToyState};
@@ -88,10 +89,28 @@ pub struct SimWorld {
 pub const ARM_HOME: [f32; ARM_JOINTS] = [0.0, -0.35, 0.9, 0.0, -0.55, 0.0];
 
 impl SimWorld {
+    /// The world with the tracking base model (`sim.base = "tracking"`) under `limits`.
     pub fn new(spec: &EpisodeSpec, limits: BaseLimits) -> anyhow::Result<SimWorld> {
         let robot = RobotModel::embedded()?;
-        let kinematics = ArmKinematics::embedded()?;
         let base = Box::new(TrackingBase::new(limits, robot.standing_legs()));
+        Self::with_base(spec, robot, base)
+    }
+
+    /// The world with the base model `config.sim.base` chose: the tracking model, or the legged simulation
+    /// driven by the learned controller `llc.policy`.
+    pub fn from_config(spec: &EpisodeSpec, config: &FalconConfig) -> anyhow::Result<SimWorld> {
+        match config.sim.base {
+            SimBase::Tracking => Self::new(spec, config.limits.base.clone()),
+            SimBase::Legged => {
+                let robot = RobotModel::embedded()?;
+                let base = Box::new(LeggedBase::from_config(config, &robot)?);
+                Self::with_base(spec, robot, base)
+            }
+        }
+    }
+
+    fn with_base(spec: &EpisodeSpec, robot: RobotModel, base: Box<dyn BaseDynamics>) -> anyhow::Result<SimWorld> {
+        let kinematics = ArmKinematics::embedded()?;
         let mut world = SimWorld {
             task: spec.task.clone(),
             spec_region: spec.region.clone(),
@@ -314,6 +333,12 @@ impl SimWorld {
         let a_quad = if a_quad.iter().all(|v| v.is_finite()) { a_quad } else { [0.0, 0.0, 0.0, 0.0, 0.30] };
         self.last_base_command = a_quad;
         self.base.step(a_quad, DT, &mut self.rng);
+        if let Some(why) = self.base.fault() {
+            self.time_s += DT;
+            self.steps += 1;
+            self.fail(why);
+            return;
+        }
         let max_dq = JOINT_SPEED * DT;
         for i in 0..ARM_JOINTS {
             self.arm_q[i] += (self.arm_target[i] - self.arm_q[i]).clamp(-max_dq, max_dq);
