@@ -1,7 +1,8 @@
 //! The legged base (`sim.base = "legged"`): `a_quad` goes to the learned low-level controller, exactly as on the
 //! robot, and the controller's 200 Hz joint targets drive the legged simulation (rapier3d, 12 PD joints on flat
 //! ground). The trunk pose the arm rides on, the velocities and the leg joints all come from that physics;
-//! a fall (the controller in damping mode, or the trunk on the ground) ends the episode.
+//! a fall (the controller in damping mode, or the trunk on the ground) ends the episode. The world's
+//! [`BasePose`] has no roll: the arm and cameras ride on the trunk's position, yaw and pitch.
 
 use rand::rngs::StdRng;
 
