@@ -97,7 +97,8 @@ pub struct TrajectorySample {
 }
 
 impl TrajectorySample {
-    pub const CSV_HEADER: &'static str = "time_s,base_x,base_y,base_yaw,tcp_x,tcp_y,tcp_z,gripper,drawer,toy_x,toy_y,toy_z";
+    pub const CSV_HEADER: &'static str =
+        "time_s,base_x,base_y,base_yaw,tcp_x,tcp_y,tcp_z,gripper,drawer,toy_x,toy_y,toy_z";
 
     fn of(world: &SimWorld) -> Self {
         let b = world.base_pose();

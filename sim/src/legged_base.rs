@@ -37,11 +37,7 @@ impl LeggedBase {
         Self::new(controller, standing, config.limits.base.clone())
     }
 
-    pub fn new(
-        controller: LlcController,
-        standing: [f32; LEG_JOINTS],
-        limits: BaseLimits,
-    ) -> anyhow::Result<Self> {
+    pub fn new(controller: LlcController, standing: [f32; LEG_JOINTS], limits: BaseLimits) -> anyhow::Result<Self> {
         let model = LeggedModel::embedded()?;
         let sim = LeggedSim::new(model.clone(), Isometry3::identity(), standing, EpisodeParams::nominal());
         let state = sim.state();
@@ -107,7 +103,9 @@ impl BaseDynamics for LeggedBase {
         if let Mode::Damping { .. } = self.controller.mode() {
             return Some(format!("the legged base fell: the controller is in damping mode (tilt {tilt:.0} deg)"));
         }
-        self.state.trunk_contact.then(|| format!("the legged base fell: its trunk is on the ground (tilt {tilt:.0} deg)"))
+        self.state
+            .trunk_contact
+            .then(|| format!("the legged base fell: its trunk is on the ground (tilt {tilt:.0} deg)"))
     }
 }
 

@@ -177,7 +177,11 @@ impl ArmExpert {
                 // ready pose the wrist camera sees the cabinet top edge-on (the toy a few pixels on the
                 // horizon), from here the whole area the toy may sit in, so where to go next is in the picture.
                 let look = pitched(LOOK_PITCH_DEG);
-                plan.push(Self::wp(at(cabinet::FRONT_X - 0.12, 0.0, world.cabinet.top_z() + 0.16, look), OPEN, LOOK_DWELL_S));
+                plan.push(Self::wp(
+                    at(cabinet::FRONT_X - 0.12, 0.0, world.cabinet.top_z() + 0.16, look),
+                    OPEN,
+                    LOOK_DWELL_S,
+                ));
                 let r = pitched(PICK_PITCH_DEG);
                 let axis = r * Vector3::x();
                 let grasp = Vector3::new(toy.x, toy.y, toy.z + 0.02);
