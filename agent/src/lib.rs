@@ -4,6 +4,8 @@
 //! In-process evaluation ticks the same [`SideControl`], so a score measures what deploys. The coordinator
 //! does not link this crate.
 
+pub mod centralized;
+pub mod centralized_diffusion;
 pub mod chunk;
 pub mod cli;
 pub mod control;
@@ -23,6 +25,6 @@ pub mod teleop;
 pub use control::{Control, SideControl, TickOutcome};
 pub use observation::Observation;
 pub use perception::{Driving, Perception, Received};
-pub use policy::Policy;
+pub use policy::{Policy, TickObserver};
 pub use runner::{Inference, PolicyRunner, PolicyStep, PolicyTicker};
 pub use side::{Side, SideDriver, TeleopMapping};

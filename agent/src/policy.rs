@@ -20,4 +20,18 @@ pub trait Policy<O, A>: Send {
     /// A new episode: restart whatever the policy carries from one inference to the next (a sampler's noise
     /// stream), so the episode plays as it would in a freshly started agent.
     fn new_episode(&mut self) {}
+    /// A policy that must see every policy tick's observation, not only the windows it is asked to plan from
+    /// (one half of a centralized policy, which plans both sides from both sides' latest observations),
+    /// returns its observer here; the runner takes it once, at spawn, and calls it on its own thread, in
+    /// order with its ticks.
+    fn take_observer(&mut self) -> Option<Box<dyn TickObserver<O>>> {
+        None
+    }
+}
+
+/// Sees a side's observations as its runner takes them (on the runner's thread, synchronously), and its resets.
+pub trait TickObserver<O>: Send {
+    fn observe(&mut self, observation: &O);
+    /// The runner forgot its history (a stop, or a new episode when `new_episode`).
+    fn reset(&mut self, new_episode: bool);
 }

@@ -6,7 +6,7 @@ use std::sync::mpsc;
 use std::time::Instant;
 
 use crate::chunk::ChunkQueue;
-use crate::policy::Policy;
+use crate::policy::{Policy, TickObserver};
 
 /// What the policy thread is asked to do, in order.
 enum Job<O> {
@@ -72,6 +72,8 @@ pub struct PolicyRunner<O, A> {
     /// Bumped on reset: a chunk planned before the reset is discarded when it arrives.
     epoch: u64,
     needs_latent: bool,
+    /// The policy's observer of every tick, if it has one ([`Policy::take_observer`]).
+    observer: Option<Box<dyn TickObserver<O>>>,
     pub last_inference_ms: f64,
     pub inferences: u64,
     pub failures: u64,
@@ -84,6 +86,7 @@ impl<O: Clone + Send + 'static, A: Clone + Send + 'static> PolicyRunner<O, A> {
         let obs_horizon = policy.obs_horizon().max(1);
         let n_execute = policy.n_execute();
         let needs_latent = policy.needs_latent();
+        let observer = policy.take_observer();
         std::thread::Builder::new()
             .name("policy".into())
             .spawn(move || {
@@ -114,6 +117,7 @@ impl<O: Clone + Send + 'static, A: Clone + Send + 'static> PolicyRunner<O, A> {
             in_flight: false,
             epoch: 0,
             needs_latent,
+            observer,
             last_inference_ms: 0.0,
             inferences: 0,
             failures: 0,
@@ -128,6 +132,9 @@ impl<O: Clone + Send + 'static, A: Clone + Send + 'static> PolicyRunner<O, A> {
     /// Advances to policy tick `tick` with the observation taken now; returns the action for this tick, if any.
     /// The window starts padded with the first observation, as the training data pads episode starts.
     pub fn tick(&mut self, tick: u64, obs: O) -> Option<A> {
+        if let Some(observer) = self.observer.as_mut() {
+            observer.observe(&obs);
+        }
         while self.window.len() + 1 < self.obs_horizon {
             self.window.push_back(obs.clone());
         }
@@ -198,15 +205,22 @@ impl<O: Clone + Send + 'static, A: Clone + Send + 'static> PolicyRunner<O, A> {
 
     /// Forgets the queued chunk and history (after a safe-stop or an episode reset), so stale plans never run.
     pub fn reset(&mut self) {
+        self.forget(false);
+    }
+
+    fn forget(&mut self, new_episode: bool) {
         self.queue.clear();
         self.window.clear();
         self.epoch += 1;
+        if let Some(observer) = self.observer.as_mut() {
+            observer.reset(new_episode);
+        }
     }
 
     /// A new episode: [`reset`](Self::reset), and the policy restarts its own state before its next inference,
     /// so the episode plays as in a freshly spawned runner.
     pub fn new_episode(&mut self) {
-        self.reset();
+        self.forget(true);
         // A send fails only when the policy thread is gone; the next inference request reports that.
         let _ = self.requests.send(Job::NewEpisode);
     }

@@ -107,6 +107,9 @@ pub enum Command {
     /// Joint training of both policies and the coordinator (L_diff_arm + L_diff_quad + delta L_coord):
     /// writes the coordinator, arm and base checkpoints of one task.
     Train(crate::train_cmd::TrainArgs),
+    /// Train the centralized diffusion policy baseline (the paper's CDP): one policy over all three cameras and
+    /// both sides' states that predicts the joint arm + base action (progress bar, loss CSV and PNG, resumable).
+    TrainCdp(crate::train_cdp_cmd::TrainCdpArgs),
     /// Replay recorded episodes through a trained run's coordinator as training saw them and as the running
     /// coordinator computes them, and print how far apart the two z_t are.
     CheckLatents(crate::check_latents::CheckLatentsArgs),
@@ -214,6 +217,7 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
         Command::Export(f) => crate::export_cmd::run(&f),
         Command::TrainPolicy(a) => crate::policy_cmds::train_policy(&a),
         Command::Train(a) => crate::train_cmd::run(&a),
+        Command::TrainCdp(a) => crate::train_cdp_cmd::run(&a),
         Command::CheckLatents(a) => crate::check_latents::run(&a),
         Command::EvalPolicy(a) => crate::policy_cmds::eval_policy(&a, &config),
         Command::Eval(a) => crate::experiment_cmd::run(&a, &config),

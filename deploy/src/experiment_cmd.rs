@@ -18,7 +18,7 @@ pub struct EvalArgs {
     /// t1, t2 or a task file.
     #[arg(long)]
     pub task: String,
-    /// Methods, comma-separated (columns in this order): falcon, falcon-no-cl, falcon-no-phase-cl, no-zt,
+    /// Methods, comma-separated (columns in this order): cdp, no-zt, falcon-no-phase-cl, falcon-no-cl, falcon,
     /// expert. Default: every one.
     #[arg(long, value_delimiter = ',')]
     pub method: Vec<String>,
@@ -73,6 +73,10 @@ pub fn run(args: &EvalArgs, config: &FalconConfig) -> anyhow::Result<()> {
     anyhow::ensure!(
         !(args.distributed && methods.iter().any(|m| m.method == Method::Expert)),
         "--distributed runs the agent programs; the `expert` method has none (run it in-process)"
+    );
+    anyhow::ensure!(
+        !(args.distributed && methods.iter().any(|m| m.method == Method::Cdp)),
+        "--distributed runs each side's agent program; the centralized `cdp` method runs in-process only in this build"
     );
     let experiment = Experiment { task, methods, protocol, execution };
     let default_out = match execution {

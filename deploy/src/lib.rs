@@ -22,5 +22,6 @@ pub mod roles;
 pub mod security;
 pub mod store_f16;
 pub mod tools;
+pub mod train_cdp_cmd;
 pub mod train_cmd;
 pub mod up;

@@ -1,6 +1,7 @@
 //! The diffusion policy shared by the arm agent, the base agent and the baselines: model, datasets from
 //! recorded episodes, checkpoints, training, and the runtime the agents call.
 
+pub mod centralized;
 pub mod checkpoint;
 pub mod dataset;
 pub mod model;

@@ -161,6 +161,94 @@ pub fn seeded_init(varmap: &VarMap, seed: u64) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Where a run of [`train_source`] takes its batches from and how it stores its checkpoint: one side's dataset
+/// ([`train`]), or both sides' datasets paired tick by tick (the centralized baseline, `falcon train-cdp`).
+pub trait TrainSource {
+    /// Names the run in the progress bar, the log and the loss plot.
+    fn label(&self) -> String;
+    /// The model to train (validated).
+    fn policy_config(&self) -> &PolicyConfig;
+    fn train_indices(&self) -> Vec<usize>;
+    fn val_indices(&self) -> Vec<usize>;
+    /// The samples `picks`, with random crops drawn from `rng` when `train`.
+    fn batch(&self, picks: &[usize], rng: &mut StdRng, train: bool, device: &Device) -> anyhow::Result<PolicyBatch>;
+    fn episodes(&self) -> usize;
+    /// Writes the checkpoint of `weights` (the EMA's) to `out` with `record`; returns its content hash.
+    fn save(&self, out: &Path, weights: &HashMap<String, Tensor>, record: TrainingRecord) -> anyhow::Result<String>;
+}
+
+/// How a run goes, whatever it trains.
+#[derive(Debug, Clone)]
+pub struct RunSettings {
+    pub out: PathBuf,
+    pub train: TrainConfig,
+    pub resume: bool,
+    /// End this run after this many total steps (a budgeted or interrupted run; `--resume` continues it).
+    pub stop_after: Option<usize>,
+    pub progress: bool,
+    /// Recorded in the checkpoint.
+    pub command: String,
+}
+
+/// What a run of [`train_source`] reports.
+#[derive(Debug, Clone)]
+pub struct RunSummary {
+    pub hash: String,
+    pub steps: usize,
+    pub train_loss: f32,
+    pub val_loss: Option<f32>,
+    pub train_s: f64,
+    pub samples_per_s: f64,
+    pub params: usize,
+}
+
+/// One side's dataset as a [`TrainSource`].
+struct SideSource<'a> {
+    side: Side,
+    dataset: &'a Dataset,
+    config: PolicyConfig,
+}
+
+impl TrainSource for SideSource<'_> {
+    fn label(&self) -> String {
+        self.side.name().to_string()
+    }
+
+    fn policy_config(&self) -> &PolicyConfig {
+        &self.config
+    }
+
+    fn train_indices(&self) -> Vec<usize> {
+        self.dataset.train_indices()
+    }
+
+    fn val_indices(&self) -> Vec<usize> {
+        self.dataset.val_indices()
+    }
+
+    fn batch(&self, picks: &[usize], rng: &mut StdRng, train: bool, device: &Device) -> anyhow::Result<PolicyBatch> {
+        Ok(to_policy_batch(&self.dataset.batch(picks, rng, train), device)?)
+    }
+
+    fn episodes(&self) -> usize {
+        self.dataset.episodes().len()
+    }
+
+    fn save(&self, out: &Path, weights: &HashMap<String, Tensor>, training: TrainingRecord) -> anyhow::Result<String> {
+        let meta = CheckpointMeta {
+            format: crate::checkpoint::CHECKPOINT_FORMAT,
+            side: self.side,
+            policy: self.config.clone(),
+            dataset: self.dataset.config.clone(),
+            stats: self.dataset.stats().clone(),
+            training,
+            coordinator_hash: None,
+            weights_sha256: String::new(),
+        };
+        Checkpoint::save(out, meta, weights)
+    }
+}
+
 /// One row of `loss.csv`.
 #[derive(Debug, Clone, Copy)]
 struct LossRow {
@@ -180,10 +268,39 @@ fn step_rng(seed: u64, step: usize) -> StdRng {
 /// Train one policy; see the module docs.
 pub fn train(job: &TrainJob) -> anyhow::Result<TrainSummary> {
     job.train.validate()?;
-    let device = Device::Cpu;
     let (dataset, load) = Dataset::load(&job.data, job.side, &job.dataset)?;
     ensure!(!dataset.train_indices().is_empty(), "no training samples in {:?}", job.data);
-    let cfg = policy_config_for(job.side, &dataset, &job.model);
+    let config = policy_config_for(job.side, &dataset, &job.model);
+    let source = SideSource { side: job.side, dataset: &dataset, config };
+    let settings = RunSettings {
+        out: job.out.clone(),
+        train: job.train.clone(),
+        resume: job.resume,
+        stop_after: job.stop_after,
+        progress: job.progress,
+        command: job.command.clone(),
+    };
+    let s = train_source(&settings, &source)?;
+    Ok(TrainSummary {
+        hash: s.hash,
+        steps: s.steps,
+        train_loss: s.train_loss,
+        val_loss: s.val_loss,
+        train_s: s.train_s,
+        samples_per_s: s.samples_per_s,
+        params: s.params,
+        load,
+    })
+}
+
+/// Trains the model of `source` as the module docs describe: seeded initialisation, per-step seeded batches,
+/// AdamW with warm-up and cosine decay, EMA weights in the checkpoint, validation, resume.
+pub fn train_source(job: &RunSettings, source: &dyn TrainSource) -> anyhow::Result<RunSummary> {
+    job.train.validate()?;
+    let device = Device::Cpu;
+    let train_idx = source.train_indices();
+    ensure!(!train_idx.is_empty(), "no training samples for the {} policy", source.label());
+    let cfg = source.policy_config().clone();
     cfg.validate()?;
     std::fs::create_dir_all(&job.out).with_context(|| format!("cannot create {}", job.out.display()))?;
     let (varmap, model) = DiffusionPolicy::init(&cfg, &device)?;
@@ -209,19 +326,34 @@ pub fn train(job: &TrainJob) -> anyhow::Result<TrainSummary> {
             tracing::info!(step = start_step, "resuming");
         }
     }
-    let train_idx = dataset.train_indices();
-    let val_idx = dataset.val_indices();
-    let bar = progress_bar(job, start_step);
+    let val_idx = source.val_indices();
+    let label = source.label();
+    let bar = job.progress.then(|| step_progress_bar(&label, job.train.steps, start_step));
     let t0 = Instant::now();
     let elapsed_before = rows.last().map_or(0.0, |r: &LossRow| r.elapsed_s);
     let mut window = Vec::new();
     let mut last_val = rows.iter().rev().find_map(|r| r.val);
     let end = job.stop_after.map_or(job.train.steps, |s| s.min(job.train.steps));
+    let save = |rows: &[LossRow], steps: usize, val: Option<f32>, train_s: f64, ema: &Ema| {
+        let record = TrainingRecord {
+            command: job.command.clone(),
+            seed: job.train.seed,
+            steps,
+            batch_size: job.train.batch_size,
+            episodes: source.episodes(),
+            train_samples: train_idx.len(),
+            train_loss: rows.last().map_or(f32::NAN, |r| r.train),
+            val_loss: val,
+            train_s,
+            fused_kernels: falcon_kernels::mode().is_fused(),
+        };
+        source.save(&job.out, &ema.tensors(), record)
+    };
     for step in start_step..end {
         let mut rng = step_rng(job.train.seed, step);
         let picks: Vec<usize> =
             (0..job.train.batch_size).map(|_| train_idx[rng.random_range(0..train_idx.len())]).collect();
-        let batch = to_policy_batch(&dataset.batch(&picks, &mut rng, true), &device)?;
+        let batch = source.batch(&picks, &mut rng, true, &device)?;
         let loss = model.compute_loss(&batch, &mut rng)?;
         let loss_value = loss.to_scalar::<f32>()?;
         ensure!(loss_value.is_finite(), "loss became {loss_value} at step {step}");
@@ -231,7 +363,7 @@ pub fn train(job: &TrainJob) -> anyhow::Result<TrainSummary> {
         window.push(loss_value);
         let done = step + 1;
         if (done % job.train.val_every == 0 || done == job.train.steps) && !val_idx.is_empty() {
-            last_val = Some(val_loss(&ema, &cfg, &dataset, &val_idx, job, &device)?);
+            last_val = Some(val_loss(&ema, &cfg, source, &val_idx, &job.train, &device)?);
         }
         if done % 10 == 0 || done == job.train.steps {
             let train = window.iter().sum::<f32>() / window.len().max(1) as f32;
@@ -243,7 +375,7 @@ pub fn train(job: &TrainJob) -> anyhow::Result<TrainSummary> {
             }
             if done % 100 == 0 {
                 // For runs whose stderr is not a terminal (the bar is hidden there).
-                tracing::info!(side = job.side.name(), step = done, of = job.train.steps, loss = train, val = ?last_val, "training");
+                tracing::info!(policy = %label, step = done, of = job.train.steps, loss = train, val = ?last_val, "training");
             }
         }
         if let Some(b) = &bar {
@@ -252,16 +384,7 @@ pub fn train(job: &TrainJob) -> anyhow::Result<TrainSummary> {
         if done % job.train.checkpoint_every == 0 && done != end {
             write_csv(&job.out.join("loss.csv"), &rows)?;
             TrainState::save(&job.out, done, job.train.seed, &cfg, &varmap, &opt, &ema)?;
-            save_checkpoint(
-                job,
-                &cfg,
-                &dataset,
-                &ema,
-                &rows,
-                done,
-                last_val,
-                elapsed_before + t0.elapsed().as_secs_f64(),
-            )?;
+            save(&rows, done, last_val, elapsed_before + t0.elapsed().as_secs_f64(), &ema)?;
         }
     }
     if let Some(b) = &bar {
@@ -273,11 +396,11 @@ pub fn train(job: &TrainJob) -> anyhow::Result<TrainSummary> {
         TrainState::save(&job.out, end, job.train.seed, &cfg, &varmap, &opt, &ema)?;
     }
     if !rows.is_empty() {
-        plot_losses(&job.out.join("loss.png"), job.side, &rows)?;
+        plot_losses(&job.out.join("loss.png"), &label, &rows)?;
     }
-    let hash = save_checkpoint(job, &cfg, &dataset, &ema, &rows, end, last_val, train_s)?;
+    let hash = save(&rows, end, last_val, train_s, &ema)?;
     let run_steps = end.saturating_sub(start_step);
-    Ok(TrainSummary {
+    Ok(RunSummary {
         hash,
         steps: end,
         train_loss: rows.last().map_or(f32::NAN, |r| r.train),
@@ -285,12 +408,7 @@ pub fn train(job: &TrainJob) -> anyhow::Result<TrainSummary> {
         train_s,
         samples_per_s: (run_steps * job.train.batch_size) as f64 / t0.elapsed().as_secs_f64().max(1e-9),
         params,
-        load,
     })
-}
-
-fn progress_bar(job: &TrainJob, start: usize) -> Option<indicatif::ProgressBar> {
-    job.progress.then(|| step_progress_bar(job.side.name(), job.train.steps, start))
 }
 
 /// The training bar every trainer shows: `train <label>`, steps done of `steps`, rate, eta and a message.
@@ -310,56 +428,20 @@ pub fn step_progress_bar(label: &str, steps: usize, start: usize) -> indicatif::
 fn val_loss(
     ema: &Ema,
     cfg: &PolicyConfig,
-    dataset: &Dataset,
+    source: &dyn TrainSource,
     val_idx: &[usize],
-    job: &TrainJob,
+    train: &TrainConfig,
     device: &Device,
 ) -> anyhow::Result<f32> {
     let model = DiffusionPolicy::new(ema.var_builder(DType::F32, device), cfg)?;
     let mut total = 0.0;
-    for k in 0..job.train.val_batches {
+    for k in 0..train.val_batches {
         let mut rng = StdRng::seed_from_u64(0x7a1 + k as u64);
-        let picks: Vec<usize> =
-            (0..job.train.batch_size).map(|_| val_idx[rng.random_range(0..val_idx.len())]).collect();
-        let batch = to_policy_batch(&dataset.batch(&picks, &mut rng, false), device)?;
+        let picks: Vec<usize> = (0..train.batch_size).map(|_| val_idx[rng.random_range(0..val_idx.len())]).collect();
+        let batch = source.batch(&picks, &mut rng, false, device)?;
         total += model.compute_loss(&batch, &mut rng)?.to_scalar::<f32>()?;
     }
-    Ok(total / job.train.val_batches.max(1) as f32)
-}
-
-#[allow(clippy::too_many_arguments)]
-fn save_checkpoint(
-    job: &TrainJob,
-    cfg: &PolicyConfig,
-    dataset: &Dataset,
-    ema: &Ema,
-    rows: &[LossRow],
-    steps: usize,
-    val: Option<f32>,
-    train_s: f64,
-) -> anyhow::Result<String> {
-    let meta = CheckpointMeta {
-        format: crate::checkpoint::CHECKPOINT_FORMAT,
-        side: job.side,
-        policy: cfg.clone(),
-        dataset: dataset.config.clone(),
-        stats: dataset.stats().clone(),
-        training: TrainingRecord {
-            command: job.command.clone(),
-            seed: job.train.seed,
-            steps,
-            batch_size: job.train.batch_size,
-            episodes: dataset.episodes().len(),
-            train_samples: dataset.train_indices().len(),
-            train_loss: rows.last().map_or(f32::NAN, |r| r.train),
-            val_loss: val,
-            train_s,
-            fused_kernels: falcon_kernels::mode().is_fused(),
-        },
-        coordinator_hash: None,
-        weights_sha256: String::new(),
-    };
-    Checkpoint::save(&job.out, meta, &ema.tensors())
+    Ok(total / train.val_batches.max(1) as f32)
 }
 
 /// What `--resume` needs: raw weights, optimiser moments, EMA and the step.
@@ -476,15 +558,15 @@ fn read_csv(path: &Path, step: usize) -> Vec<LossRow> {
 pub fn replot(dir: &Path, side: Side) -> anyhow::Result<()> {
     let rows = read_csv(&dir.join("loss.csv"), usize::MAX);
     anyhow::ensure!(!rows.is_empty(), "{} has no loss rows", dir.join("loss.csv").display());
-    plot_losses(&dir.join("loss.png"), side, &rows)
+    plot_losses(&dir.join("loss.png"), side.name(), &rows)
 }
 
-fn plot_losses(path: &Path, side: Side, rows: &[LossRow]) -> anyhow::Result<()> {
+fn plot_losses(path: &Path, label: &str, rows: &[LossRow]) -> anyhow::Result<()> {
     let train = rows.iter().map(|r| (r.step as f64, r.train as f64)).collect();
     let val = rows.iter().filter_map(|r| r.val.map(|v| (r.step as f64, v as f64))).collect();
     loss_png(
         path,
-        &format!("{} policy: training loss", side.name()),
+        &format!("{label} policy: training loss"),
         &[
             Series { label: "train", points: train, color: plotters::style::RGBColor(30, 90, 200) },
             Series { label: "validation (EMA)", points: val, color: plotters::style::RGBColor(220, 90, 30) },

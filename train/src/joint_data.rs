@@ -59,21 +59,20 @@ fn proprio_row(arm: &[f32], base: &[f32]) -> Vec<f32> {
     arm.iter().chain(base).copied().collect()
 }
 
-impl JointData {
-    /// Loads both sides from `paths` and `arm_only`; every episode must be usable for both (the two datasets
-    /// then list the same files in the same order and split them the same way). Episodes of `arm_only` train
-    /// the arm's diffusion loss, the adapter and the contrastive loss but not the base's diffusion loss (a
-    /// base demonstrated stopping where no camera shows why teaches the base to stop anywhere, while the arm
-    /// learns to reach from there). `clip` and `head` compute the fixed inputs.
-    pub fn load(
-        paths: &[PathBuf],
-        arm_only: &[PathBuf],
-        arm_config: &DatasetConfig,
-        base_config: &DatasetConfig,
-        clip: &FrozenClip,
-        head: &PhaseHead,
-        progress: bool,
-    ) -> anyhow::Result<(Self, LoadReport)> {
+/// Both sides' datasets of the same episodes, their samples paired tick by tick.
+pub struct Paired {
+    pub arm: Dataset,
+    pub base: Dataset,
+    pub samples: Vec<JointSample>,
+    /// For each arm-episode tick, the base episode's tick at the same log time (None where the base was stale).
+    pub base_tick: Vec<Vec<Option<usize>>>,
+    pub report: LoadReport,
+}
+
+impl Paired {
+    /// Loads both sides from `all`; every episode must be usable for both (the two datasets then list the same
+    /// files in the same order and split them the same way).
+    pub fn load(all: &[PathBuf], arm_config: &DatasetConfig, base_config: &DatasetConfig) -> anyhow::Result<Self> {
         ensure!(
             arm_config.rate_hz == base_config.rate_hz
                 && arm_config.obs_horizon == base_config.obs_horizon
@@ -82,16 +81,15 @@ impl JointData {
                 && arm_config.split_seed == base_config.split_seed,
             "the arm and base datasets must share the rate, horizons and split (only crops may differ)"
         );
-        let all: Vec<PathBuf> = paths.iter().chain(arm_only).cloned().collect();
-        let (arm, report) = Dataset::load(&all, Side::Arm, arm_config)?;
-        let (base, base_report) = Dataset::load(&all, Side::Base, base_config)?;
+        let (arm, report) = Dataset::load(all, Side::Arm, arm_config)?;
+        let (base, base_report) = Dataset::load(all, Side::Base, base_config)?;
         let arm_files: Vec<&PathBuf> = arm.episodes().iter().map(|e| &e.path).collect();
         let base_files: Vec<&PathBuf> = base.episodes().iter().map(|e| &e.path).collect();
         if arm_files != base_files {
             let only =
                 |a: &[&PathBuf], b: &[&PathBuf]| a.iter().find(|p| !b.contains(p)).map(|p| p.display().to_string());
             bail!(
-                "joint training needs every episode for both sides; arm-only: {:?}, base-only: {:?}\n{report}{base_report}",
+                "training both sides together needs every episode for both; arm-only: {:?}, base-only: {:?}\n{report}{base_report}",
                 only(&arm_files, &base_files),
                 only(&base_files, &arm_files)
             );
@@ -118,6 +116,34 @@ impl JointData {
             })
             .collect();
         ensure!(!samples.is_empty(), "no tick is valid for both sides in {all:?}");
+        Ok(Self { arm, base, samples, base_tick, report })
+    }
+
+    /// Joint sample indices whose episode is one of `episodes`.
+    pub fn indices_in(&self, episodes: &[usize]) -> Vec<usize> {
+        (0..self.samples.len())
+            .filter(|&i| episodes.contains(&self.arm.samples()[self.samples[i].arm].episode))
+            .collect()
+    }
+}
+
+impl JointData {
+    /// Loads both sides from `paths` and `arm_only`; every episode must be usable for both (the two datasets
+    /// then list the same files in the same order and split them the same way). Episodes of `arm_only` train
+    /// the arm's diffusion loss, the adapter and the contrastive loss but not the base's diffusion loss (a
+    /// base demonstrated stopping where no camera shows why teaches the base to stop anywhere, while the arm
+    /// learns to reach from there). `clip` and `head` compute the fixed inputs.
+    pub fn load(
+        paths: &[PathBuf],
+        arm_only: &[PathBuf],
+        arm_config: &DatasetConfig,
+        base_config: &DatasetConfig,
+        clip: &FrozenClip,
+        head: &PhaseHead,
+        progress: bool,
+    ) -> anyhow::Result<(Self, LoadReport)> {
+        let all: Vec<PathBuf> = paths.iter().chain(arm_only).cloned().collect();
+        let Paired { arm, base, samples, base_tick, report } = Paired::load(&all, arm_config, base_config)?;
         let trains_base: Vec<bool> =
             arm.episodes().iter().map(|e| !arm_only.iter().any(|dir| e.path.starts_with(dir))).collect();
         ensure!(trains_base.iter().any(|&b| b), "every episode is arm-only: the base would learn from none");

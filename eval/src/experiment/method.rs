@@ -11,6 +11,10 @@ use sha2::{Digest, Sha256};
 /// side drivers ([`crate::run_episode`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum Method {
+    /// CDP: one centralized diffusion policy over all three cameras and both sides' proprioception that
+    /// predicts the joint arm + base action (`falcon train-cdp`); one program drives both sides, each side's
+    /// runtime and driver executing its half of the joint plan ([`falcon_agent::centralized`]).
+    Cdp,
     /// FALCON: both decoupled policies conditioned on the coordinator's `z_t` (phase head and contrastive loss).
     Falcon,
     /// FALCON trained without the coordination-aware contrastive loss (`falcon train --no-contrastive`).
@@ -26,15 +30,16 @@ pub enum Method {
 
 /// The paper's baselines this build cannot run yet, named so a request for one says so instead of failing as
 /// a typo.
-const NOT_YET: [&str; 3] = ["cdp", "act", "latent-tom"];
+const NOT_YET: [&str; 2] = ["act", "latent-tom"];
 
 impl Method {
     /// Every method this build runs, in the table's column order.
-    pub const ALL: [Method; 5] =
-        [Method::NoZt, Method::FalconNoPhaseCl, Method::FalconNoCl, Method::Falcon, Method::Expert];
+    pub const ALL: [Method; 6] =
+        [Method::Cdp, Method::NoZt, Method::FalconNoPhaseCl, Method::FalconNoCl, Method::Falcon, Method::Expert];
 
     pub fn name(self) -> &'static str {
         match self {
+            Method::Cdp => "cdp",
             Method::Falcon => "falcon",
             Method::FalconNoCl => "falcon-no-cl",
             Method::FalconNoPhaseCl => "falcon-no-phase-cl",
@@ -46,6 +51,7 @@ impl Method {
     /// The column header, as the paper names the method.
     pub fn label(self) -> &'static str {
         match self {
+            Method::Cdp => "CDP (centralized)",
             Method::Falcon => "FALCON",
             Method::FalconNoCl => "FALCON w/o CL",
             Method::FalconNoPhaseCl => "FALCON w/o Phase & CL",
@@ -77,7 +83,9 @@ impl Method {
     pub fn dir(self, models: &Path, task: &str) -> PathBuf {
         match self {
             Method::Falcon => models.join(task),
-            Method::FalconNoCl | Method::FalconNoPhaseCl | Method::NoZt => models.join(self.name()).join(task),
+            Method::Cdp | Method::FalconNoCl | Method::FalconNoPhaseCl | Method::NoZt => {
+                models.join(self.name()).join(task)
+            }
             Method::Expert => PathBuf::new(),
         }
     }
@@ -99,6 +107,22 @@ impl Method {
                 "falcon train-policy --side arm {data} --out {0}/arm; falcon train-policy --side base {data} --out {0}/base",
                 dir.display()
             ),
+            Method::Cdp => {
+                let words: Vec<&str> = falcon.split_whitespace().collect();
+                let values = |flag: &str| -> Vec<&str> {
+                    let Some(i) = words.iter().position(|w| *w == flag) else { return Vec::new() };
+                    words[i + 1..].iter().take_while(|w| !w.starts_with("--")).copied().collect()
+                };
+                // FALCON's episodes (its arm-only ones train both sides here: one policy), budget and seed.
+                let episodes: Vec<&str> = values("--data").into_iter().chain(values("--arm-only-data")).collect();
+                let mut command = format!("falcon train-cdp --data {} --out {}", episodes.join(" "), dir.display());
+                for flag in ["--steps", "--seed", "--arm-crop", "--base-crop"] {
+                    if let Some(v) = values(flag).first() {
+                        command.push_str(&format!(" {flag} {v}"));
+                    }
+                }
+                command
+            }
             Method::Expert => String::new(),
         }
     }
@@ -126,6 +150,8 @@ pub struct MethodCheckpoints {
     pub arm: Option<PathBuf>,
     pub base: Option<PathBuf>,
     pub coordinator: Option<PathBuf>,
+    /// The centralized checkpoint driving both sides (CDP).
+    pub centralized: Option<PathBuf>,
     /// Camera side the policies were trained on (96 for the experts, as `falcon collect` renders by default).
     pub image_size: u32,
     /// (checkpoint, first 16 hex digits of its content hash: the SHA-256 of its `policy.json` or
@@ -141,11 +167,15 @@ impl MethodCheckpoints {
                 arm: None,
                 base: None,
                 coordinator: None,
+                centralized: None,
                 image_size: 96,
                 hashes: vec![("expert".into(), "scripted".into())],
             });
         }
         let dir = method.dir(models, task);
+        if method == Method::Cdp {
+            return Self::centralized(method, models, task, &dir);
+        }
         let mut parts = vec!["arm", "base"];
         if method.uses_coordinator() {
             parts.push("coordinator");
@@ -180,8 +210,34 @@ impl MethodCheckpoints {
             arm: Some(dir.join("arm")),
             base: Some(dir.join("base")),
             coordinator: method.uses_coordinator().then(|| dir.join("coordinator")),
+            centralized: None,
             image_size: arm_side,
             hashes,
+        })
+    }
+
+    /// A centralized method: one checkpoint in `dir` for both sides.
+    fn centralized(method: Method, models: &Path, task: &str, dir: &Path) -> anyhow::Result<Self> {
+        let meta_file = dir.join(falcon_policy::centralized::CENTRALIZED_META_FILE);
+        anyhow::ensure!(
+            meta_file.is_file(),
+            "method `{}` has no checkpoint in {}; train it with: {}",
+            method.name(),
+            dir.display(),
+            method.train_command(models, task, dir)
+        );
+        let meta: falcon_policy::centralized::CentralizedMeta = serde_json::from_slice(&std::fs::read(&meta_file)?)
+            .with_context(|| format!("{} is not a centralized policy checkpoint", meta_file.display()))?;
+        let camera =
+            meta.policy.cameras.first().with_context(|| format!("{}: the policy has no camera", dir.display()))?;
+        Ok(Self {
+            method,
+            arm: None,
+            base: None,
+            coordinator: None,
+            centralized: Some(dir.to_path_buf()),
+            image_size: camera.image_side as u32,
+            hashes: vec![("centralized".into(), content_hash(&meta_file)?)],
         })
     }
 
@@ -218,7 +274,7 @@ mod tests {
         for m in Method::ALL {
             assert_eq!(Method::parse(m.name()).unwrap(), m);
         }
-        let err = Method::parse("cdp").unwrap_err().to_string();
+        let err = Method::parse("act").unwrap_err().to_string();
         assert!(err.contains("not implemented"), "{err}");
         let err = Method::parse("falcom").unwrap_err().to_string();
         assert!(err.starts_with("unknown method `falcom`"), "{err}");

@@ -121,6 +121,19 @@ impl Experiment {
         let spec = EpisodeSpec { task: self.task.clone(), region: trial.region.clone(), seed: trial.seed };
         let run = match trial.method {
             Method::Expert => run_episode(&spec, config, ck.image_size, SideBy::Expert, SideBy::Expert, None)?,
+            Method::Cdp => {
+                let dir = ck.centralized.as_ref().expect("a centralized method has its checkpoint");
+                let joint = falcon_agent::centralized_diffusion::CentralizedDiffusion::load(dir)?;
+                let (arm, base) = falcon_agent::centralized::split::<ArmSide, BaseSide>(Box::new(joint))?;
+                run_episode(
+                    &spec,
+                    config,
+                    ck.image_size,
+                    SideBy::Policy(Box::new(base)),
+                    SideBy::Policy(Box::new(arm)),
+                    None,
+                )?
+            }
             _ => {
                 let path = |p: &Option<PathBuf>| p.clone().expect("a policy method has both sides' checkpoints");
                 let base = SideBy::Policy(Box::new(DiffusionPolicy::<BaseSide>::load(&path(&ck.base))?));

@@ -1,0 +1,277 @@
+//! The centralized diffusion policy (the paper's CDP baseline): one diffusion policy over all three cameras and
+//! both sides' proprioception that predicts the joint arm + base action. A checkpoint is a directory with
+//! `centralized.json` (model and dataset configs, both sides' normalisation statistics, training record, SHA-256
+//! of the weights) and `model.safetensors`; its content hash is the SHA-256 of `centralized.json`.
+//!
+//! Layouts: cameras `[wrist, body, head]` (the arm's two, then the base's own); proprio `[arm (10), base (8)]`;
+//! action `[arm (10), base (5)]` (see [`crate::dataset::spaces`]).
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, ensure, Context};
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarBuilder;
+use falcon_common::msg::Camera;
+use rand::{rngs::StdRng, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint::{check_tensors, serialize_tensors, sha256_hex, write_atomic, TrainingRecord, WEIGHTS_FILE};
+use crate::dataset::augment::{preprocess_eval, to_square_rgb8};
+use crate::dataset::{DatasetConfig, Normalizers, Side};
+use crate::model::{DiffusionPolicy, PolicyConfig, PolicyObs};
+use crate::runtime::Image;
+
+pub const CENTRALIZED_FORMAT: u32 = 1;
+pub const CENTRALIZED_META_FILE: &str = "centralized.json";
+/// The cameras, in the order the model takes them.
+pub const CAMERAS: [Camera; 3] = [Camera::Wrist, Camera::Body, Camera::Head];
+
+/// Joint proprio and action sizes.
+pub fn proprio_dim() -> usize {
+    Side::Arm.proprio_dim() + Side::Base.proprio_dim()
+}
+
+pub fn action_dim() -> usize {
+    Side::Arm.action_dim() + Side::Base.action_dim()
+}
+
+/// `centralized.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CentralizedMeta {
+    pub format: u32,
+    pub policy: PolicyConfig,
+    pub dataset: DatasetConfig,
+    /// Normalisation of the arm's and the base's parts of the proprio and action vectors.
+    pub arm_stats: Normalizers,
+    pub base_stats: Normalizers,
+    pub training: TrainingRecord,
+    /// SHA-256 of `model.safetensors`, hex.
+    pub weights_sha256: String,
+}
+
+impl CentralizedMeta {
+    /// Every cross-field rule; errors name the field.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        ensure!(
+            self.format == CENTRALIZED_FORMAT,
+            "`format`: {} is not supported (this build reads {CENTRALIZED_FORMAT})",
+            self.format
+        );
+        self.policy.validate()?;
+        for (field, stats, side) in
+            [("arm_stats", &self.arm_stats, Side::Arm), ("base_stats", &self.base_stats, Side::Base)]
+        {
+            ensure!(stats.side == side, "`{field}.side` is {:?}, not {side:?}", stats.side);
+            ensure!(
+                stats.proprio.dim() == side.proprio_dim() && stats.action.dim() == side.action_dim(),
+                "`{field}` has {} proprio and {} action dimensions, the {} side {} and {}",
+                stats.proprio.dim(),
+                stats.action.dim(),
+                side.name(),
+                side.proprio_dim(),
+                side.action_dim()
+            );
+        }
+        ensure!(
+            self.policy.action_dim == action_dim(),
+            "`policy.action_dim` is {}, the joint action has {}",
+            self.policy.action_dim,
+            action_dim()
+        );
+        ensure!(
+            self.policy.proprio_dim == proprio_dim(),
+            "`policy.proprio_dim` is {}, the joint proprioception has {}",
+            self.policy.proprio_dim,
+            proprio_dim()
+        );
+        let expected: Vec<&str> = CAMERAS.iter().map(|c| c.name()).collect();
+        let got: Vec<&str> = self.policy.cameras.iter().map(|c| c.name.as_str()).collect();
+        ensure!(got == expected, "`policy.cameras` are {got:?}, a centralized policy takes {expected:?}");
+        ensure!(
+            self.policy.latent_dim == 0,
+            "`policy.latent_dim` is {}: a centralized policy takes no z_t",
+            self.policy.latent_dim
+        );
+        ensure!(
+            self.policy.obs_horizon == self.dataset.obs_horizon
+                && self.policy.pred_horizon == self.dataset.pred_horizon,
+            "`dataset.obs_horizon`/`pred_horizon` ({}/{}) differ from the policy's ({}/{})",
+            self.dataset.obs_horizon,
+            self.dataset.pred_horizon,
+            self.policy.obs_horizon,
+            self.policy.pred_horizon
+        );
+        ensure!(
+            self.weights_sha256.len() == 64 && self.weights_sha256.chars().all(|c| c.is_ascii_hexdigit()),
+            "`weights_sha256` is not a SHA-256 hex digest"
+        );
+        Ok(())
+    }
+
+    /// `dir`'s `centralized.json`, checked, and its bytes.
+    fn read(dir: &Path) -> anyhow::Result<(Self, Vec<u8>)> {
+        let path = dir.join(CENTRALIZED_META_FILE);
+        let bytes = std::fs::read(&path).with_context(|| {
+            format!("cannot read {} (is {} a centralized policy checkpoint?)", path.display(), dir.display())
+        })?;
+        let meta: Self = serde_json::from_slice(&bytes)
+            .with_context(|| format!("{} is not a valid centralized policy checkpoint", path.display()))?;
+        meta.validate().with_context(|| format!("{} refused", path.display()))?;
+        Ok((meta, bytes))
+    }
+}
+
+/// A loaded centralized checkpoint.
+pub struct CentralizedCheckpoint {
+    pub dir: PathBuf,
+    pub meta: CentralizedMeta,
+    /// SHA-256 of `centralized.json`, hex.
+    pub hash: String,
+    pub model: DiffusionPolicy,
+}
+
+impl CentralizedCheckpoint {
+    /// Load and verify `dir`: a changed weights file, a wrong config or a missing or mis-shaped tensor is refused
+    /// by name.
+    pub fn load(dir: &Path, device: &Device) -> anyhow::Result<Self> {
+        let (meta, meta_bytes) = CentralizedMeta::read(dir)?;
+        let weights_path = dir.join(WEIGHTS_FILE);
+        let weights =
+            std::fs::read(&weights_path).with_context(|| format!("cannot read {}", weights_path.display()))?;
+        let digest = sha256_hex(&weights);
+        if digest != meta.weights_sha256 {
+            bail!(
+                "{} does not match `weights_sha256` in {CENTRALIZED_META_FILE} ({} vs {}): the file was changed or is corrupt",
+                weights_path.display(),
+                &digest[..12],
+                &meta.weights_sha256[..12]
+            );
+        }
+        let tensors = candle_core::safetensors::load_buffer(&weights, device)
+            .with_context(|| format!("{} is not a safetensors file", weights_path.display()))?;
+        let (expected, _) = DiffusionPolicy::init(&meta.policy, device)?;
+        check_tensors(&expected, &tensors)
+            .with_context(|| format!("{} does not fit `policy` in {CENTRALIZED_META_FILE}", weights_path.display()))?;
+        let model = DiffusionPolicy::new(VarBuilder::from_tensors(tensors, DType::F32, device), &meta.policy)?;
+        Ok(Self { dir: dir.to_path_buf(), hash: sha256_hex(&meta_bytes), meta, model })
+    }
+
+    /// Writes `weights` and `meta` (its `weights_sha256` filled in) to `dir`, each file atomically. Returns the
+    /// content hash.
+    pub fn save(dir: &Path, mut meta: CentralizedMeta, weights: &HashMap<String, Tensor>) -> anyhow::Result<String> {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let bytes = serialize_tensors(weights)?;
+        meta.weights_sha256 = sha256_hex(&bytes);
+        meta.format = CENTRALIZED_FORMAT;
+        meta.validate()?;
+        let json = serde_json::to_vec_pretty(&meta)?;
+        write_atomic(&dir.join(WEIGHTS_FILE), &bytes)?;
+        write_atomic(&dir.join(CENTRALIZED_META_FILE), &json)?;
+        Ok(sha256_hex(&json))
+    }
+}
+
+/// One observation step of both sides: an image per camera of [`CAMERAS`] and each side's proprio vector, in
+/// physical units.
+#[derive(Debug, Clone)]
+pub struct JointObs<'a> {
+    pub images: [Image<'a>; 3],
+    pub arm_proprio: &'a [f32],
+    pub base_proprio: &'a [f32],
+}
+
+/// Both sides' actions, physical units, from the newest step of a window to the end of the predicted horizon.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointRows {
+    pub arm: Vec<Vec<f32>>,
+    pub base: Vec<Vec<f32>>,
+}
+
+/// Seed of the DDIM sampler's noise: fixed, so a seeded episode replays exactly.
+const NOISE_SEED: u64 = 0;
+
+/// What the centralized program runs.
+pub struct CentralizedRuntime {
+    pub checkpoint: CentralizedCheckpoint,
+    device: Device,
+    rng: StdRng,
+}
+
+impl CentralizedRuntime {
+    pub fn load(dir: &Path) -> anyhow::Result<Self> {
+        let checkpoint = CentralizedCheckpoint::load(dir, &Device::Cpu)?;
+        Ok(Self { checkpoint, device: Device::Cpu, rng: StdRng::seed_from_u64(NOISE_SEED) })
+    }
+
+    pub fn restart_noise(&mut self) {
+        self.rng = StdRng::seed_from_u64(NOISE_SEED);
+    }
+
+    pub fn hash(&self) -> &str {
+        &self.checkpoint.hash
+    }
+
+    pub fn obs_horizon(&self) -> usize {
+        self.checkpoint.meta.policy.obs_horizon
+    }
+
+    pub fn n_action_steps(&self) -> usize {
+        self.checkpoint.meta.policy.n_action_steps
+    }
+
+    /// Samples a chunk from `window` (`obs_horizon` steps) and returns each side's rows from the newest step on.
+    pub fn plan(&mut self, window: &[JointObs]) -> anyhow::Result<JointRows> {
+        let meta = &self.checkpoint.meta;
+        let cfg = &meta.policy;
+        let to = cfg.obs_horizon;
+        ensure!(window.len() == to, "the policy needs {to} observation steps, got {}", window.len());
+        let mut images = Vec::with_capacity(CAMERAS.len());
+        for (c, cam) in cfg.cameras.iter().enumerate() {
+            let mut flat = Vec::with_capacity(to * 3 * cam.crop_side * cam.crop_side);
+            for step in window {
+                let img = &step.images[c];
+                let (w, h) = (img.width as usize, img.height as usize);
+                ensure!(
+                    w > 0 && h > 0 && img.rgb8.len() == w * h * 3,
+                    "`{}` image: {w}x{h} with {} bytes",
+                    cam.name,
+                    img.rgb8.len()
+                );
+                let square = to_square_rgb8(img.rgb8, w, h, cam.image_side);
+                flat.extend(preprocess_eval(&square, cam.image_side, cam.crop_side));
+            }
+            images.push(Tensor::from_vec(flat, (1, to, 3, cam.crop_side, cam.crop_side), &self.device)?);
+        }
+        let (arm_p, base_p) = (Side::Arm.proprio_dim(), Side::Base.proprio_dim());
+        let mut proprio = Vec::with_capacity(to * cfg.proprio_dim);
+        for step in window {
+            ensure!(
+                step.arm_proprio.len() == arm_p && step.base_proprio.len() == base_p,
+                "proprio has {} arm and {} base values, not {arm_p} and {base_p}",
+                step.arm_proprio.len(),
+                step.base_proprio.len()
+            );
+            let (mut a, mut b) = (step.arm_proprio.to_vec(), step.base_proprio.to_vec());
+            meta.arm_stats.proprio.normalize(&mut a);
+            meta.base_stats.proprio.normalize(&mut b);
+            proprio.extend(a);
+            proprio.extend(b);
+        }
+        let proprio = Tensor::from_vec(proprio, (1, to, cfg.proprio_dim), &self.device)?;
+        let obs = PolicyObs { images, proprio, latent: None };
+        let chunk = self.checkpoint.model.sample(&obs, &mut self.rng)?;
+        let rows: Vec<Vec<f32>> = chunk.narrow(1, to - 1, cfg.pred_horizon - (to - 1))?.squeeze(0)?.to_vec2()?;
+        let arm_a = Side::Arm.action_dim();
+        let (mut arm, mut base) = (Vec::with_capacity(rows.len()), Vec::with_capacity(rows.len()));
+        for row in rows {
+            let (mut a, mut b) = (row[..arm_a].to_vec(), row[arm_a..].to_vec());
+            meta.arm_stats.action.unnormalize(&mut a);
+            meta.base_stats.action.unnormalize(&mut b);
+            arm.push(a);
+            base.push(b);
+        }
+        Ok(JointRows { arm, base })
+    }
+}

@@ -1,0 +1,117 @@
+//! `falcon train-cdp` on two short recorded episodes: a checkpoint that only the centralized loader takes, with
+//! both sides' statistics and all three cameras; a resumed run ends where an uninterrupted one does; a changed
+//! config is refused naming the field; the runtime plans both sides' rows from one joint window.
+
+use std::path::{Path, PathBuf};
+
+use candle_core::Device;
+use falcon_common::config::FalconConfig;
+use falcon_policy::centralized::{CentralizedCheckpoint, CentralizedRuntime, JointObs, CENTRALIZED_META_FILE};
+use falcon_policy::checkpoint::Checkpoint;
+use falcon_policy::dataset::{DatasetConfig, Side};
+use falcon_policy::runtime::Image;
+use falcon_policy::train::{RunSettings, TrainConfig};
+use falcon_sim::task::TaskDef;
+use falcon_train::centralized::{train_centralized, CentralizedJob};
+
+struct Fixture {
+    dir: PathBuf,
+}
+
+impl Fixture {
+    fn new(name: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("falcon-cdp-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut task = TaskDef::load("t2").unwrap();
+        task.time_limit_s = 2.0;
+        falcon_sim::collect::collect(&task, "center", 2, 0, &dir.join("episodes"), 32, &FalconConfig::default())
+            .unwrap();
+        Self { dir }
+    }
+
+    fn job(&self, out: &str, steps: usize) -> CentralizedJob {
+        let dataset = DatasetConfig { val_fraction: 0.5, ..DatasetConfig::default() };
+        CentralizedJob {
+            data: vec![self.dir.join("episodes")],
+            run: RunSettings {
+                out: self.dir.join(out),
+                train: TrainConfig {
+                    steps,
+                    batch_size: 4,
+                    warmup_steps: 1,
+                    val_every: 2,
+                    val_batches: 1,
+                    checkpoint_every: 2,
+                    ..TrainConfig::default()
+                },
+                resume: false,
+                stop_after: None,
+                progress: false,
+                command: "train/tests/centralized.rs".into(),
+            },
+            arm_dataset: dataset.clone(),
+            base_dataset: dataset,
+            policy: falcon_policy::model::tiny_config(),
+        }
+    }
+}
+
+impl Drop for Fixture {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+fn weights(dir: &Path) -> Vec<u8> {
+    std::fs::read(dir.join("model.safetensors")).unwrap()
+}
+
+#[test]
+fn one_checkpoint_for_both_sides_that_resumes_exactly_and_refuses_a_changed_config() {
+    let f = Fixture::new("train");
+    let (summary, _) = train_centralized(&f.job("whole", 4)).unwrap();
+    assert_eq!(summary.steps, 4);
+    assert!(summary.train_loss.is_finite() && summary.val_loss.is_some_and(f32::is_finite));
+    let out = f.dir.join("whole");
+    assert!(out.join("loss.png").is_file() && out.join("loss.csv").is_file());
+    let ck = CentralizedCheckpoint::load(&out, &Device::Cpu).unwrap();
+    assert_eq!(ck.hash, summary.hash);
+    let cameras: Vec<&str> = ck.meta.policy.cameras.iter().map(|c| c.name.as_str()).collect();
+    assert_eq!(cameras, ["wrist", "body", "head"]);
+    assert_eq!((ck.meta.policy.proprio_dim, ck.meta.policy.action_dim), (18, 15));
+    assert_eq!((ck.meta.arm_stats.side, ck.meta.base_stats.side), (Side::Arm, Side::Base));
+    // A side's loader refuses it.
+    let err = Checkpoint::load(&out, &Device::Cpu).err().unwrap().to_string();
+    assert!(err.contains("policy checkpoint"), "{err}");
+
+    // Interrupted at step 2 and resumed: the same weights as the uninterrupted run.
+    let mut first = f.job("parts", 4);
+    first.run.stop_after = Some(2);
+    train_centralized(&first).unwrap();
+    let mut rest = f.job("parts", 4);
+    rest.run.resume = true;
+    assert_eq!(train_centralized(&rest).unwrap().0.steps, 4);
+    assert!(weights(&out) == weights(&f.dir.join("parts")), "the resumed run differs");
+
+    // Both sides' rows from one window of all three cameras and both states.
+    let mut runtime = CentralizedRuntime::load(&out).unwrap();
+    let pixels = vec![90u8; 32 * 32 * 3];
+    let image = Image { width: 32, height: 32, rgb8: &pixels };
+    let (arm, base) = (vec![0.1f32; 10], vec![0.0f32; 8]);
+    let step = JointObs { images: [image, image, image], arm_proprio: &arm, base_proprio: &base };
+    let rows = runtime.plan(&[step.clone(), step.clone()]).unwrap();
+    let cfg = &runtime.checkpoint.meta.policy;
+    assert_eq!(rows.arm.len(), cfg.pred_horizon - cfg.obs_horizon + 1);
+    assert_eq!(rows.base.len(), rows.arm.len());
+    assert!(rows.arm.iter().all(|r| r.len() == 10) && rows.base.iter().all(|r| r.len() == 5));
+    runtime.restart_noise();
+    assert_eq!(runtime.plan(&[step.clone(), step]).unwrap(), rows, "seeded noise: the same plan again");
+
+    // A checkpoint whose config no longer fits the joint spaces is refused by field.
+    let meta_path = out.join(CENTRALIZED_META_FILE);
+    let mut meta: serde_json::Value = serde_json::from_slice(&std::fs::read(&meta_path).unwrap()).unwrap();
+    meta["policy"]["action_dim"] = serde_json::json!(10);
+    std::fs::write(&meta_path, serde_json::to_vec(&meta).unwrap()).unwrap();
+    let err = format!("{:#}", CentralizedCheckpoint::load(&out, &Device::Cpu).err().unwrap());
+    assert!(err.contains("`policy.action_dim`"), "{err}");
+}
