@@ -85,15 +85,20 @@ pub fn lerobot_mapping(path: Option<&std::path::Path>) -> anyhow::Result<Option<
     path.map(LeRobotMapping::load).transpose()
 }
 
-pub fn train_policy(args: &TrainPolicyArgs) -> anyhow::Result<()> {
-    let _kernels = falcon_kernels::Mode::from_fused(!args.no_fused).enter(); // this thread trains
-    let model = match &args.model {
+/// The model sizes in the JSON file at `path` (a `PolicyConfig`), or the shipped CPU configuration.
+pub fn model_config(path: Option<&std::path::Path>) -> anyhow::Result<PolicyConfig> {
+    Ok(match path {
         Some(path) => PolicyConfig::from_json(
             &std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?,
         )
         .with_context(|| format!("{} refused", path.display()))?,
         None => falcon_policy::model::shipped_config(),
-    };
+    })
+}
+
+pub fn train_policy(args: &TrainPolicyArgs) -> anyhow::Result<()> {
+    let _kernels = falcon_kernels::Mode::from_fused(!args.no_fused).enter(); // this thread trains
+    let model = model_config(args.model.as_deref())?;
     let job = TrainJob {
         side: args.side.into(),
         data: args.data.clone(),

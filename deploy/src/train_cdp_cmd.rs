@@ -21,6 +21,10 @@ pub struct TrainCdpArgs {
     /// Output directory (the checkpoint, loss.csv, loss.png, train_state/).
     #[arg(long)]
     pub out: PathBuf,
+    /// Model sizes as JSON (a `PolicyConfig`; dims, cameras and horizons are filled from the data), e.g. a
+    /// wider U-Net for the 15-dimensional joint action. Default: the shipped CPU configuration.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
     #[arg(long, default_value_t = 2000)]
     pub steps: usize,
     #[arg(long, default_value_t = TrainConfig::default().batch_size)]
@@ -63,7 +67,7 @@ pub fn run(args: &TrainCdpArgs) -> anyhow::Result<()> {
         },
         arm_dataset: dataset(args.arm_crop),
         base_dataset: dataset(args.base_crop),
-        policy: falcon_policy::model::shipped_config(),
+        policy: crate::policy_cmds::model_config(args.model.as_deref())?,
     };
     let (s, load) = train_centralized(&job)?;
     print!("{load}");
