@@ -17,10 +17,10 @@ use rand::{rngs::StdRng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use crate::checkpoint::{check_tensors, serialize_tensors, sha256_hex, write_atomic, TrainingRecord, WEIGHTS_FILE};
-use crate::dataset::augment::{preprocess_eval, to_square_rgb8};
+use crate::dataset::augment::preprocess_eval;
 use crate::dataset::{DatasetConfig, Normalizers, Side};
 use crate::model::{DiffusionPolicy, PolicyConfig, PolicyObs};
-use crate::runtime::Image;
+use crate::runtime::{to_square, Image};
 
 pub const CENTRALIZED_FORMAT: u32 = 1;
 pub const CENTRALIZED_META_FILE: &str = "centralized.json";
@@ -231,15 +231,8 @@ impl CentralizedRuntime {
         for (c, cam) in cfg.cameras.iter().enumerate() {
             let mut flat = Vec::with_capacity(to * 3 * cam.crop_side * cam.crop_side);
             for step in window {
-                let img = &step.images[c];
-                let (w, h) = (img.width as usize, img.height as usize);
-                ensure!(
-                    w > 0 && h > 0 && img.rgb8.len() == w * h * 3,
-                    "`{}` image: {w}x{h} with {} bytes",
-                    cam.name,
-                    img.rgb8.len()
-                );
-                let square = to_square_rgb8(img.rgb8, w, h, cam.image_side);
+                let square =
+                    to_square(&step.images[c], cam.image_side).with_context(|| format!("`{}` image", cam.name))?;
                 flat.extend(preprocess_eval(&square, cam.image_side, cam.crop_side));
             }
             images.push(Tensor::from_vec(flat, (1, to, 3, cam.crop_side, cam.crop_side), &self.device)?);

@@ -140,7 +140,7 @@ impl PolicyRuntime {
 }
 
 /// `img` as a `side x side` RGB8 square ([`to_square_rgb8`]), refused when its bytes do not match its size.
-fn to_square(img: &Image, side: usize) -> anyhow::Result<Vec<u8>> {
+pub(crate) fn to_square(img: &Image, side: usize) -> anyhow::Result<Vec<u8>> {
     let (w, h) = (img.width as usize, img.height as usize);
     ensure!(w > 0 && h > 0 && img.rgb8.len() == w * h * 3, "{}x{} image with {} bytes", w, h, img.rgb8.len());
     Ok(to_square_rgb8(img.rgb8, w, h, side))
