@@ -9,14 +9,13 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, ensure, Context};
-use candle_core::{DType, Device, Tensor};
-use candle_nn::VarBuilder;
+use anyhow::{ensure, Context};
+use candle_core::{Device, Tensor};
 use falcon_common::msg::Camera;
 use rand::{rngs::StdRng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::{check_tensors, serialize_tensors, sha256_hex, write_atomic, TrainingRecord, WEIGHTS_FILE};
+use crate::checkpoint::{load_model, serialize_tensors, sha256_hex, write_atomic, TrainingRecord, WEIGHTS_FILE};
 use crate::dataset::augment::preprocess_eval;
 use crate::dataset::{DatasetConfig, Normalizers, Side};
 use crate::model::{DiffusionPolicy, PolicyConfig, PolicyObs};
@@ -137,24 +136,7 @@ impl CentralizedCheckpoint {
     /// by name.
     pub fn load(dir: &Path, device: &Device) -> anyhow::Result<Self> {
         let (meta, meta_bytes) = CentralizedMeta::read(dir)?;
-        let weights_path = dir.join(WEIGHTS_FILE);
-        let weights =
-            std::fs::read(&weights_path).with_context(|| format!("cannot read {}", weights_path.display()))?;
-        let digest = sha256_hex(&weights);
-        if digest != meta.weights_sha256 {
-            bail!(
-                "{} does not match `weights_sha256` in {CENTRALIZED_META_FILE} ({} vs {}): the file was changed or is corrupt",
-                weights_path.display(),
-                &digest[..12],
-                &meta.weights_sha256[..12]
-            );
-        }
-        let tensors = candle_core::safetensors::load_buffer(&weights, device)
-            .with_context(|| format!("{} is not a safetensors file", weights_path.display()))?;
-        let (expected, _) = DiffusionPolicy::init(&meta.policy, device)?;
-        check_tensors(&expected, &tensors)
-            .with_context(|| format!("{} does not fit `policy` in {CENTRALIZED_META_FILE}", weights_path.display()))?;
-        let model = DiffusionPolicy::new(VarBuilder::from_tensors(tensors, DType::F32, device), &meta.policy)?;
+        let model = load_model(dir, CENTRALIZED_META_FILE, &meta.weights_sha256, &meta.policy, device)?;
         Ok(Self { dir: dir.to_path_buf(), hash: sha256_hex(&meta_bytes), meta, model })
     }
 

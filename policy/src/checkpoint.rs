@@ -144,23 +144,7 @@ impl Checkpoint {
     /// Load and verify `dir`.
     pub fn load(dir: &Path, device: &Device) -> anyhow::Result<Checkpoint> {
         let (meta, meta_bytes) = CheckpointMeta::read_with_bytes(dir)?;
-        let weights_path = dir.join(WEIGHTS_FILE);
-        let weights =
-            std::fs::read(&weights_path).with_context(|| format!("cannot read {}", weights_path.display()))?;
-        let digest = sha256_hex(&weights);
-        if digest != meta.weights_sha256 {
-            bail!(
-                "{} does not match `weights_sha256` in {} ({} vs {}): the file was changed or is corrupt",
-                weights_path.display(),
-                META_FILE,
-                &digest[..12],
-                &meta.weights_sha256[..12.min(meta.weights_sha256.len())]
-            );
-        }
-        let tensors = candle_core::safetensors::load_buffer(&weights, device)
-            .with_context(|| format!("{} is not a safetensors file", weights_path.display()))?;
-        let model = build_checked(&meta.policy, tensors, device)
-            .with_context(|| format!("{} does not fit `policy` in {}", weights_path.display(), META_FILE))?;
+        let model = load_model(dir, META_FILE, &meta.weights_sha256, &meta.policy, device)?;
         Ok(Checkpoint { dir: dir.to_path_buf(), hash: sha256_hex(&meta_bytes), meta, model })
     }
 
@@ -177,6 +161,32 @@ impl Checkpoint {
         write_atomic(&dir.join(META_FILE), &json)?;
         Ok(sha256_hex(&json))
     }
+}
+
+/// The model of `cfg` from `dir`'s weights file, refused when the file's SHA-256 is not `weights_sha256` (as
+/// recorded in `meta_file`) or a tensor is missing, extra or mis-shaped.
+pub(crate) fn load_model(
+    dir: &Path,
+    meta_file: &str,
+    weights_sha256: &str,
+    cfg: &PolicyConfig,
+    device: &Device,
+) -> anyhow::Result<DiffusionPolicy> {
+    let weights_path = dir.join(WEIGHTS_FILE);
+    let weights = std::fs::read(&weights_path).with_context(|| format!("cannot read {}", weights_path.display()))?;
+    let digest = sha256_hex(&weights);
+    if digest != weights_sha256 {
+        bail!(
+            "{} does not match `weights_sha256` in {meta_file} ({} vs {}): the file was changed or is corrupt",
+            weights_path.display(),
+            &digest[..12],
+            &weights_sha256[..12.min(weights_sha256.len())]
+        );
+    }
+    let tensors = candle_core::safetensors::load_buffer(&weights, device)
+        .with_context(|| format!("{} is not a safetensors file", weights_path.display()))?;
+    build_checked(cfg, tensors, device)
+        .with_context(|| format!("{} does not fit `policy` in {meta_file}", weights_path.display()))
 }
 
 /// Build the model from `tensors`, refusing missing, extra or mis-shaped variables by name.
