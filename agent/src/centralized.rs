@@ -1,14 +1,18 @@
 //! A centralized policy — one model over both sides' cameras and states that plans both sides' actions, the
 //! paper's CDP and ACT baselines — run by the two sides' own runtimes: each side keeps its [`crate::SideControl`]
 //! (policy runner, action queue, safety monitor, driver), and its policy is one half of a shared
-//! [`JointPolicy`]. The halves share the sides' observations through a hub. A plan is made from windows that end
-//! at the newest tick both sides have observed, and each side takes its rows of that one plan from its own tick
-//! on, so both execute the same joint sample.
+//! [`JointPolicy`]. The halves share the sides' observations through a hub, in one program (in-process
+//! evaluation, or `falcon agent-centralized` driving both sides over Zenoh). A plan is made from windows that
+//! end at the tick before the asking side's, and each side takes its rows of that one plan from its own tick on,
+//! so both execute the same joint sample.
 //!
-//! Why "the newest tick both have observed": the sides tick one after the other (the base first in a lockstep
-//! run), so when the first asks at tick t the other's newest observation is from t - 1. Planning at t - 1 keeps
-//! the model's input as in training (both windows end at one tick); the first row of each side is then the
-//! plan's row for t.
+//! Why the tick before: the sides tick at the same moments, but in an order nobody fixes (one after the other in
+//! the in-process loop, on two threads racing each other in the program). At the asking side's tick `t` the other
+//! side may or may not have observed `t` yet; both have always observed `t - 1` (in lockstep the simulator steps
+//! on only once both sides answered). Planning at `t - 1` makes the plan the same whichever side asks first, so
+//! a run repeats exactly in-process and over Zenoh, and keeps the model's input as in training (both windows
+//! end at one tick); the first row a side executes is the plan's row for `t`. A side that lags (a wall clock,
+//! a side that was stopped) pulls the plan back to its newest observation.
 
 use std::collections::VecDeque;
 use std::marker::PhantomData;
@@ -131,17 +135,11 @@ impl HubState {
         })
     }
 
-    /// Windows ending at the newest tick both sides observed.
-    fn request(&mut self, half: Half, horizon: usize) -> anyhow::Result<PlanRequest> {
-        let newest = |h: Half| self.history[h.index()].back().map(|s| s.tick);
-        let Some(other) = newest(half.other()) else {
-            bail!(
-                "no observation of the {} side yet: a centralized policy plans both sides together",
-                half.other().name()
-            )
-        };
-        let Some(own) = newest(half) else { bail!("no observation of the {} side yet", half.name()) };
-        let at = own.min(other);
+    /// Windows ending at the tick before `tick` (or the newest tick both sides observed, if older); `None` while
+    /// a side has no observation before `tick` (the first tick of an episode: the side holds one tick).
+    fn request(&mut self, half: Half, tick: u64, horizon: usize) -> Option<PlanRequest> {
+        let newest_before = |h: Half| self.history[h.index()].iter().rev().map(|s| s.tick).find(|&s| s < tick);
+        let at = newest_before(half)?.min(newest_before(half.other())?);
         let request = PlanRequest {
             at,
             arm: window_at(&self.history[0], at, horizon),
@@ -149,7 +147,7 @@ impl HubState {
             restart_noise: self.restart_noise,
         };
         self.restart_noise = false;
-        Ok(request)
+        Some(request)
     }
 
     /// `half`'s `n` rows for `tick` from the last plan, marked taken.
@@ -238,18 +236,24 @@ impl SharedHub {
     }
 
     /// The `n_execute` rows of `half` from policy tick `tick` on: from the last plan if this side has not taken
-    /// its rows of it yet and it reaches far enough, else from a new plan at the newest tick both sides observed.
+    /// its rows of it yet and it reaches far enough, else from a new plan at the tick before (see the module
+    /// doc). No rows (the side holds this tick) while either side has no observation before `tick`.
     pub fn rows(&self, half: Half, tick: u64) -> anyhow::Result<Vec<Vec<f32>>> {
         let n = self.n_execute;
+        // One side plans at a time, and the other decides whether to reuse only once that plan is stored: two
+        // sides asking at the same tick never make two plans (which would draw the sampler's noise twice).
+        let mut policy = locked(&self.policy);
         let request = {
             let mut state = locked(&self.state);
             if state.reusable(half, tick, n) {
                 return state.take(half, tick, n);
             }
-            state.request(half, self.obs_horizon)?
+            match state.request(half, tick, self.obs_horizon) {
+                Some(request) => request,
+                None => return Ok(Vec::new()),
+            }
         };
         let plan = {
-            let mut policy = locked(&self.policy);
             if request.restart_noise {
                 policy.new_episode();
             }
@@ -411,7 +415,7 @@ mod tests {
     }
 
     #[test]
-    fn the_side_that_asks_first_plans_at_the_tick_both_observed_and_the_other_takes_the_same_plan() {
+    fn the_side_that_asks_first_plans_at_the_tick_before_and_the_other_takes_the_same_plan() {
         let (hub, _) = hub();
         for t in 0..5 {
             hub.observe(Half::Arm, step(t));
@@ -429,6 +433,32 @@ mod tests {
         assert_eq!(hub.plans(), 1, "one joint plan for both sides");
     }
 
+    /// The in-process loop ticks the base first; the program's two threads tick in either order.
+    #[test]
+    fn the_plan_is_the_same_whichever_side_asks_first() {
+        let run = |arm_first: bool| {
+            let (hub, _) = hub();
+            let mut rows = Vec::new();
+            for t in 0..20 {
+                let order = if arm_first { [Half::Arm, Half::Base] } else { [Half::Base, Half::Arm] };
+                for half in order {
+                    hub.observe(half, step(t));
+                    // Each side asks when its 8 rows are used up (from its first rows on, every 8 ticks).
+                    if t % 8 == 1 || t == 0 {
+                        rows.push((half, t, hub.rows(half, t).unwrap()));
+                    }
+                }
+            }
+            rows.sort_by_key(|(half, t, _)| (half.index(), *t));
+            (rows, hub.plans())
+        };
+        let (arm_first, plans) = run(true);
+        assert_eq!(arm_first, run(false).0);
+        assert_eq!(plans, 3, "ticks 1, 9 and 17: one plan each for both sides");
+        let arm_at_9 = &arm_first.iter().find(|(h, t, _)| *h == Half::Arm && *t == 9).unwrap().2;
+        assert_eq!(arm_at_9[0], vec![7.0, 8.0, 1.0], "planned from the windows ending at tick 8");
+    }
+
     #[test]
     fn a_side_that_already_took_its_rows_gets_a_new_plan() {
         let (hub, _) = hub();
@@ -440,18 +470,20 @@ mod tests {
         hub.observe(Half::Arm, step(3));
         hub.observe(Half::Base, step(3));
         let again = hub.rows(Half::Arm, 3).unwrap();
-        assert_eq!(again[0], vec![2.0, 3.0, 0.0], "planned anew at tick 3");
+        assert_eq!(again[0], vec![1.0, 2.0, 1.0], "planned anew from tick 2");
         assert_eq!(hub.plans(), 2);
     }
 
     #[test]
-    fn no_plan_without_the_other_side_and_none_from_observations_older_than_a_plan_reaches() {
+    fn no_rows_before_both_sides_observed_a_tick_and_none_from_observations_older_than_a_plan_reaches() {
         let (hub, _) = hub();
         hub.observe(Half::Arm, step(0));
-        let err = hub.rows(Half::Arm, 0).unwrap_err().to_string();
-        assert!(err.contains("no observation of the base side"), "{err}");
+        assert!(hub.rows(Half::Arm, 0).unwrap().is_empty(), "nothing before tick 0: the side holds");
+        hub.observe(Half::Arm, step(1));
+        assert!(hub.rows(Half::Arm, 1).unwrap().is_empty(), "no base observation yet");
+        assert_eq!(hub.plans(), 0);
         hub.observe(Half::Base, step(0));
-        for t in 1..20 {
+        for t in 2..20 {
             hub.observe(Half::Arm, step(t));
         }
         let err = hub.rows(Half::Arm, 19).unwrap_err().to_string();
@@ -463,24 +495,27 @@ mod tests {
         let (hub, _) = hub();
         hub.observe(Half::Arm, step(7));
         hub.observe(Half::Base, step(7));
-        assert_eq!(hub.rows(Half::Base, 7).unwrap()[0], vec![7.0, 7.0, 0.0]);
+        hub.observe(Half::Base, step(8));
+        assert_eq!(hub.rows(Half::Base, 8).unwrap()[0], vec![7.0, 7.0, 1.0]);
     }
 
     #[test]
     fn a_reset_drops_the_plan_and_that_sides_history_and_a_new_episode_restarts_the_noise_once() {
         let (hub, restarts) = hub();
-        for t in 0..3 {
+        for t in 0..4 {
             hub.observe(Half::Arm, step(t));
             hub.observe(Half::Base, step(t));
         }
-        hub.rows(Half::Base, 2).unwrap();
+        hub.rows(Half::Base, 3).unwrap();
         hub.reset(Half::Base, true);
         hub.reset(Half::Arm, true);
-        hub.observe(Half::Base, step(10));
-        hub.observe(Half::Arm, step(10));
+        for t in 10..12 {
+            hub.observe(Half::Base, step(t));
+            hub.observe(Half::Arm, step(t));
+        }
         // The arm had not taken its rows of the old plan: they went with the reset.
-        let arm = hub.rows(Half::Arm, 10).unwrap();
-        assert_eq!(arm[0], vec![10.0, 10.0, 0.0], "only the new episode's observations");
+        let arm = hub.rows(Half::Arm, 11).unwrap();
+        assert_eq!(arm[0], vec![10.0, 10.0, 1.0], "only the new episode's observations");
         assert_eq!(*restarts.lock().unwrap(), 1, "both sides' new episode: one restart before the next plan");
     }
 }

@@ -6,6 +6,7 @@
 
 pub mod act;
 pub mod centralized;
+pub mod centralized_cli;
 pub mod centralized_diffusion;
 pub mod chunk;
 pub mod cli;

@@ -15,6 +15,7 @@ use falcon_common::Role;
     version,
     about = "FALCON operator and deployment tools",
     after_help = "Also runs each program: `falcon sim|agent-arm|agent-base|coordinator ARGS` (see `falcon sim --help`), \
+                  `falcon agent-centralized --policy DIR` for a centralized baseline (CDP, ACT) driving both sides, \
                   and `falcon teleop --side arm|base` to take a side over from its running policy."
 )]
 pub struct Args {

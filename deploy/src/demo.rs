@@ -154,31 +154,58 @@ pub fn run(args: &DemoArgs, base_config: &FalconConfig) -> anyhow::Result<()> {
     for task_id in args.tasks.split(',').map(str::trim).filter(|t| !t.is_empty()) {
         let task = TaskDef::load(task_id)?;
         let models = args.models.join(&task.id);
-        for side in ["arm", "base"] {
-            ensure!(
-                models.join(side).join(falcon_policy::checkpoint::META_FILE).is_file(),
-                "no {side} checkpoint for {} in {} (train them with `falcon train --task {}`)",
-                task.id,
-                models.join(side).display(),
-                task.id
-            );
+        let system = System::of(&models);
+        if system != System::Centralized {
+            for side in ["arm", "base"] {
+                ensure!(
+                    models.join(side).join(falcon_policy::checkpoint::META_FILE).is_file(),
+                    "no {side} checkpoint for {} in {} (train them with `falcon train --task {}`)",
+                    task.id,
+                    models.join(side).display(),
+                    task.id
+                );
+            }
         }
-        // The checkpoints say which system runs: a coordinator checkpoint beside the policies is FALCON (z_t
-        // required); policies alone are the decoupled pair without z_t.
-        let with_coordinator =
-            models.join("coordinator").join(falcon_coordinator::model::checkpoint::META_FILE).is_file();
         println!(
             "== {}: {} ({} episodes from {}; {})",
             task.id,
             task.instruction,
             args.episodes,
             args.region,
-            if with_coordinator { "coordinator and z_t" } else { "no coordinator checkpoint: the agents without z_t" }
+            match system {
+                System::Falcon => "coordinator and z_t",
+                System::Decoupled => "no coordinator checkpoint: the agents without z_t",
+                System::Centralized => "a centralized checkpoint: one program drives both sides",
+            }
         );
         let table = run_task(args, &exe, &endpoint, &configs, &task, &models, base_config, true)?;
         print!("{table}");
     }
     Ok(())
+}
+
+/// Which programs a task's checkpoint directory runs, by what it holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum System {
+    /// `coordinator/` beside `arm/` and `base/`: FALCON, z_t required.
+    Falcon,
+    /// `arm/` and `base/` alone: the decoupled pair without z_t.
+    Decoupled,
+    /// A CDP or ACT checkpoint: `falcon agent-centralized` drives both sides.
+    Centralized,
+}
+
+impl System {
+    fn of(models: &Path) -> System {
+        let has = |file: &str| models.join(file).is_file();
+        if has(falcon_policy::act::ACT_META_FILE) || has(falcon_policy::centralized::CENTRALIZED_META_FILE) {
+            System::Centralized
+        } else if models.join("coordinator").join(falcon_coordinator::model::checkpoint::META_FILE).is_file() {
+            System::Falcon
+        } else {
+            System::Decoupled
+        }
+    }
 }
 
 /// The run's FALCON configs: the router's, and the one every program shares (each reads its own role's
@@ -338,7 +365,8 @@ fn run_task(
     base_config: &FalconConfig,
     measure: bool,
 ) -> anyhow::Result<StageTable> {
-    let with_coordinator = models.join("coordinator").join(falcon_coordinator::model::checkpoint::META_FILE).is_file();
+    let system = System::of(models);
+    let with_coordinator = system == System::Falcon;
     let cfg = if with_coordinator { &configs.programs } else { &configs.programs_without_latent }.display().to_string();
     let client = |program: &str| -> Vec<String> {
         [program, "--config", &cfg, "--mode", "client", "--connect", endpoint, "--log", "warn"]
@@ -379,10 +407,16 @@ fn run_task(
         coordinator.extend(["--task".to_string(), task.id.clone()]);
         procs.0.push(spawn(exe, "coordinator", &coordinator)?);
     }
-    for (side, program) in [("arm", "agent-arm"), ("base", "agent-base")] {
-        let mut a = client(program);
-        a.extend(["--policy".to_string(), models.join(side).display().to_string()]);
-        procs.0.push(spawn(exe, program, &a)?);
+    if system == System::Centralized {
+        let mut a = client("agent-centralized");
+        a.extend(["--policy".to_string(), models.display().to_string()]);
+        procs.0.push(spawn(exe, "agent-centralized", &a)?);
+    } else {
+        for (side, program) in [("arm", "agent-arm"), ("base", "agent-base")] {
+            let mut a = client(program);
+            a.extend(["--policy".to_string(), models.join(side).display().to_string()]);
+            procs.0.push(spawn(exe, program, &a)?);
+        }
     }
     // A program declares its liveliness token once its checkpoint is loaded.
     let roles: &[Role] = if with_coordinator {
@@ -393,7 +427,10 @@ fn run_task(
     wait_for_agents(&node, &mut procs, roles)?;
     let image_size = args
         .image_size
-        .or_else(|| crate::policy_cmds::checkpoint_image_side(&models.join("base").display().to_string()))
+        .or_else(|| match system {
+            System::Centralized => falcon_agent::centralized_cli::image_side(models).ok(),
+            _ => crate::policy_cmds::checkpoint_image_side(&models.join("base").display().to_string()),
+        })
         .unwrap_or(96);
     let mut sim = client("sim");
     sim.extend(
@@ -457,10 +494,14 @@ fn run_task(
     let stages = task.stages().iter().map(|s| s.name().to_string()).collect();
     let mut table = StageTable::new(
         format!(
-            "{} from {} (simulator, {}two agents over Zenoh)",
+            "{} from {} (simulator, {} over Zenoh)",
             task.id,
             args.region,
-            if with_coordinator { "coordinator and " } else { "" }
+            match system {
+                System::Falcon => "coordinator and two agents",
+                System::Decoupled => "two agents",
+                System::Centralized => "one centralized program driving both sides",
+            }
         ),
         stages,
     );

@@ -44,9 +44,10 @@ pub struct EvalArgs {
     /// Episodes run in parallel (default: one per core); the tables do not depend on it.
     #[arg(long)]
     pub jobs: Option<usize>,
-    /// Run each trial as the deployed programs: router, simulator, coordinator and both agents as separate
-    /// processes over Zenoh in lockstep (one trial at a time; stored apart from in-process trials; no trunk
-    /// paths). The same seeds give the in-process results.
+    /// Run each trial as the deployed programs: router, simulator, coordinator and both agents (a centralized
+    /// method: `falcon agent-centralized`, both sides' roles in one program) as separate processes over Zenoh in
+    /// lockstep (one trial at a time; stored apart from in-process trials; no trunk paths). The same seeds give
+    /// the in-process results.
     #[arg(long)]
     pub distributed: bool,
     /// Router port on 127.0.0.1 for --distributed.
@@ -81,11 +82,6 @@ pub fn run(args: &EvalArgs, config: &FalconConfig) -> anyhow::Result<()> {
     anyhow::ensure!(
         !(args.distributed && methods.iter().any(|m| m.method == Method::Expert)),
         "--distributed runs the agent programs; the `expert` method has none (run it in-process)"
-    );
-    anyhow::ensure!(
-        !(args.distributed && methods.iter().any(|m| m.method.centralized_meta_file().is_some())),
-        "--distributed runs each side's agent program; the centralized methods (`cdp`, `act`) run in-process only in \
-         this build"
     );
     let experiment = Experiment { task, methods, protocol, execution };
     let default_out = match execution {

@@ -6,7 +6,7 @@ use std::ffi::OsString;
 use std::process::ExitCode;
 
 /// Program names `falcon` accepts as its first argument.
-pub const PROGRAMS: [&str; 5] = ["sim", "agent-arm", "agent-base", "coordinator", "teleop"];
+pub const PROGRAMS: [&str; 6] = ["sim", "agent-arm", "agent-base", "agent-centralized", "coordinator", "teleop"];
 
 pub fn main() -> ExitCode {
     // Every role may run tensor work (policies, CLIP, training): keep freed tensor memory in the heap.
@@ -19,6 +19,11 @@ pub fn main() -> ExitCode {
         "sim" => falcon_sim::cli::main_from(rest()),
         "agent-arm" => falcon_agent::cli::main_from::<falcon_agent_arm::ArmSide, _, _>(rest()),
         "agent-base" => falcon_agent::cli::main_from::<falcon_agent_base::BaseSide, _, _>(rest()),
+        // A centralized baseline (CDP, ACT): one program, both sides' agent roles.
+        "agent-centralized" => {
+            use falcon_agent::centralized_cli::main_from;
+            main_from::<falcon_agent_arm::ArmSide, falcon_agent_base::BaseSide, _, _>(rest())
+        }
         "coordinator" => falcon_coordinator::cli::main_from(rest()),
         // The operator beside a running policy; `--side` picks which side's mapping and keys it uses.
         "teleop" => {

@@ -107,11 +107,19 @@ impl Cluster {
 
     /// Starts `binary` on this robot's namespace, connected to the router, with extra arguments.
     pub fn spawn(&mut self, binary_name: &str, extra: &[&str]) -> Proc {
+        self.spawn_program(binary_name, None, extra)
+    }
+
+    /// [`Cluster::spawn`] for a program the `falcon` binary runs by name (`falcon <program> ...`), or any
+    /// binary with a leading subcommand.
+    pub fn spawn_program(&mut self, binary_name: &str, program: Option<&str>, extra: &[&str]) -> Proc {
         self.spawned += 1;
-        let log = self.dir.join(format!("{:02}-{binary_name}.log", self.spawned));
+        let label = program.unwrap_or(binary_name);
+        let log = self.dir.join(format!("{:02}-{label}.log", self.spawned));
         let out = std::fs::File::create(&log).unwrap();
         let path = binary(binary_name);
         let child = Command::new(path)
+            .args(program)
             .args(["--robot", &self.robot, "--connect", &self.endpoint(), "--log", "info,zenoh=warn"])
             .args(extra)
             .env_remove("RUST_LOG")
@@ -119,8 +127,8 @@ impl Cluster {
             .stdout(out.try_clone().unwrap())
             .stderr(out)
             .spawn()
-            .unwrap_or_else(|e| panic!("spawning {binary_name}: {e}"));
-        Proc { name: binary_name.to_string(), child, log }
+            .unwrap_or_else(|e| panic!("spawning {label}: {e}"));
+        Proc { name: label.to_string(), child, log }
     }
 
     pub fn write_file(&self, name: &str, text: &str) -> PathBuf {

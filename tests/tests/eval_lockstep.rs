@@ -1,7 +1,8 @@
-//! Evaluation runs the deployed runtime: for the shipped Task 2 no-z_t pair and two seeds, and for shipped
-//! FALCON (its coordinator as a third process) and one seed, the in-process evaluation (`falcon eval`'s loop)
-//! and the same seeds over Zenoh in lockstep — one `falcon-sim run`, `falcon-agent-arm` and
-//! `falcon-agent-base` (and `falcon-coordinator`) as separate processes — give identical stage results and
+//! Evaluation runs the deployed runtime: for the shipped Task 2 no-z_t pair and two seeds, for shipped FALCON
+//! (its coordinator as a third process) and one seed, and for the shipped ACT baseline (one `falcon
+//! agent-centralized` driving both sides) and one seed, the in-process evaluation (`falcon eval`'s loop) and the
+//! same seeds over Zenoh in lockstep — one `falcon-sim run`, `falcon-agent-arm` and `falcon-agent-base` (and
+//! `falcon-coordinator`), or the centralized program, as separate processes — give identical stage results and
 //! identical command streams per episode (a SHA-256 over every command of each stream, its sender's `seq` left
 //! out).
 //!
@@ -29,13 +30,33 @@ use falcon_tests::harness::{wait_for, Cluster};
 const IMAGE_SIZE: &str = "64";
 const TIME_LIMIT_S: f32 = 4.0;
 
-/// The shipped no-z_t pair, or FALCON (with its coordinator).
-fn models(falcon: bool) -> PathBuf {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
-    if falcon {
-        root.join("t2")
-    } else {
-        root.join("no-zt/t2")
+/// Which shipped system plays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum System {
+    /// The decoupled pair without z_t.
+    NoZt,
+    /// FALCON, with its coordinator.
+    Falcon,
+    /// The ACT baseline: one centralized checkpoint for both sides.
+    Act,
+}
+
+impl System {
+    fn models(self) -> PathBuf {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
+        match self {
+            System::NoZt => root.join("no-zt/t2"),
+            System::Falcon => root.join("t2"),
+            System::Act => root.join("act/t2"),
+        }
+    }
+
+    fn label(self) -> &'static str {
+        match self {
+            System::NoZt => "",
+            System::Falcon => "z",
+            System::Act => "act",
+        }
     }
 }
 
@@ -45,23 +66,25 @@ fn task() -> TaskDef {
     task
 }
 
-fn in_process(seed: u64, first_step: u64, falcon: bool) -> (Vec<StageResult>, CommandDigests) {
+fn in_process(seed: u64, first_step: u64, system: System) -> (Vec<StageResult>, CommandDigests) {
     let spec = EpisodeSpec { task: task(), region: "center".into(), seed };
-    let base = DiffusionPolicy::<BaseSide>::load(&models(falcon).join("base")).unwrap();
-    let arm = DiffusionPolicy::<ArmSide>::load(&models(falcon).join("arm")).unwrap();
-    let coordinator = falcon
-        .then(|| falcon_coordinator::cli::load_encoder(Some(models(true).join("coordinator")), &spec.task).unwrap());
+    let models = system.models();
+    let (base, arm): (SideBy<BaseSide>, SideBy<ArmSide>) = match system {
+        System::Act => {
+            let joint = falcon_agent::centralized_cli::load_joint(&models).unwrap();
+            let (arm, base) = falcon_agent::centralized::split::<ArmSide, BaseSide>(joint).unwrap();
+            (SideBy::Policy(Box::new(base)), SideBy::Policy(Box::new(arm)))
+        }
+        _ => (
+            SideBy::Policy(Box::new(DiffusionPolicy::<BaseSide>::load(&models.join("base")).unwrap())),
+            SideBy::Policy(Box::new(DiffusionPolicy::<ArmSide>::load(&models.join("arm")).unwrap())),
+        ),
+    };
+    let coordinator = (system == System::Falcon)
+        .then(|| falcon_coordinator::cli::load_encoder(Some(models.join("coordinator")), &spec.task).unwrap());
     let config = FalconConfig::default();
-    let run = run_episode_from(
-        &spec,
-        &config,
-        IMAGE_SIZE.parse().unwrap(),
-        SideBy::Policy(Box::new(base)),
-        SideBy::Policy(Box::new(arm)),
-        coordinator,
-        first_step,
-    )
-    .unwrap();
+    let run =
+        run_episode_from(&spec, &config, IMAGE_SIZE.parse().unwrap(), base, arm, coordinator, first_step).unwrap();
     (run.report.stages, run.commands)
 }
 
@@ -100,8 +123,9 @@ fn split<M: NumberedCommand>(messages: &[M], stamp: impl Fn(&M) -> u64, starts_n
 
 /// `episodes` episodes from `seed` in one `falcon-sim run` in lockstep, the agents (and for FALCON the
 /// coordinator) running all of them.
-fn distributed(seed: u64, episodes: usize, falcon: bool) -> Vec<HeardEpisode> {
-    let mut c = Cluster::new(&format!("evalls{seed}{}", if falcon { "z" } else { "" }));
+fn distributed(seed: u64, episodes: usize, system: System) -> Vec<HeardEpisode> {
+    let falcon = system == System::Falcon;
+    let mut c = Cluster::new(&format!("evalls{seed}{}", system.label()));
     let heard = Arc::new(Mutex::new(Heard::default()));
     let keys = c.observer.node.keys().clone();
     let node = &c.observer.node;
@@ -138,10 +162,20 @@ fn distributed(seed: u64, episodes: usize, falcon: bool) -> Vec<HeardEpisode> {
     let config = format!("[clock]\nsource = \"sim\"\n[safety]\nrequire_latent = {falcon}\n");
     let sim_clock = c.write_file("sim-clock.toml", &config);
     let sim_clock = sim_clock.to_str().unwrap();
-    let models = models(falcon);
+    let models = system.models();
     let (arm_policy, base_policy) = (models.join("arm"), models.join("base"));
-    let _arm = c.spawn("falcon-agent-arm", &["--config", sim_clock, "--policy", arm_policy.to_str().unwrap()]);
-    let _base = c.spawn("falcon-agent-base", &["--config", sim_clock, "--policy", base_policy.to_str().unwrap()]);
+    let _agents = match system {
+        // One program, both sides' agent roles.
+        System::Act => vec![c.spawn_program(
+            "falcon",
+            Some("agent-centralized"),
+            &["--config", sim_clock, "--policy", models.to_str().unwrap()],
+        )],
+        _ => vec![
+            c.spawn("falcon-agent-arm", &["--config", sim_clock, "--policy", arm_policy.to_str().unwrap()]),
+            c.spawn("falcon-agent-base", &["--config", sim_clock, "--policy", base_policy.to_str().unwrap()]),
+        ],
+    };
     let coordinator = models.join("coordinator");
     let _coordinator = falcon.then(|| {
         c.spawn(
@@ -224,22 +258,29 @@ fn outcome(stages: &[StageResult]) -> Vec<(String, bool)> {
 /// plans, histories, set-points and the policies' noise start over), as a fresh in-process episode does.
 #[test]
 fn in_process_evaluation_commands_the_robot_exactly_as_the_agent_programs_do_in_lockstep() {
-    same_commands(1000, 2, false);
+    same_commands(1000, 2, System::NoZt);
 }
 
 /// FALCON in lockstep: the coordinator paces itself on the simulator's clock and the agents wait for each
 /// step's z_t, so z_t lands on the same steps as in-process and the runs command the robot identically.
 #[test]
 fn with_its_coordinator_falcon_commands_the_robot_exactly_as_in_process() {
-    same_commands(1000, 1, true);
+    same_commands(1000, 1, System::Falcon);
 }
 
-fn same_commands(seed: u64, episodes: usize, falcon: bool) {
-    let remote = distributed(seed, episodes, falcon);
+/// A centralized baseline in lockstep: its two sides tick on two threads in either order, and the joint plan
+/// (made from the tick before the asking side's) is the one the in-process loop makes.
+#[test]
+fn a_centralized_baseline_commands_the_robot_exactly_as_in_process() {
+    same_commands(1000, 1, System::Act);
+}
+
+fn same_commands(seed: u64, episodes: usize, system: System) {
+    let remote = distributed(seed, episodes, system);
     assert_eq!(remote[0].first_step, 0);
     for (i, episode) in remote.iter().enumerate() {
         let seed = seed + i as u64;
-        let (local_stages, local) = in_process(seed, episode.first_step, falcon);
+        let (local_stages, local) = in_process(seed, episode.first_step, system);
         eprintln!(
             "seed {seed} from step {}: in-process {local}\nseed {seed}: lockstep   {}",
             episode.first_step, episode.commands

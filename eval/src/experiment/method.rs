@@ -249,27 +249,15 @@ impl MethodCheckpoints {
             dir.display(),
             method.train_command(models, task, dir)
         );
-        let bytes = std::fs::read(&meta_file)?;
-        let not_one = || format!("{} is not a {} checkpoint", meta_file.display(), method.label());
-        let cameras = match method {
-            Method::Act => {
-                serde_json::from_slice::<falcon_policy::act::ActMeta>(&bytes).with_context(not_one)?.act.cameras
-            }
-            _ => {
-                serde_json::from_slice::<falcon_policy::centralized::CentralizedMeta>(&bytes)
-                    .with_context(not_one)?
-                    .policy
-                    .cameras
-            }
-        };
-        let camera = cameras.first().with_context(|| format!("{}: the policy has no camera", dir.display()))?;
+        let image_size = falcon_agent::centralized_cli::image_side(dir)
+            .with_context(|| format!("{} is not a {} checkpoint", meta_file.display(), method.label()))?;
         Ok(Self {
             method,
             arm: None,
             base: None,
             coordinator: None,
             centralized: Some(dir.to_path_buf()),
-            image_size: camera.image_side as u32,
+            image_size,
             hashes: vec![("centralized".into(), content_hash(&meta_file)?)],
         })
     }

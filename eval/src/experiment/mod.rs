@@ -123,10 +123,7 @@ impl Experiment {
             Method::Expert => run_episode(&spec, config, ck.image_size, SideBy::Expert, SideBy::Expert, None)?,
             Method::Cdp | Method::Act => {
                 let dir = ck.centralized.as_ref().expect("a centralized method has its checkpoint");
-                let joint: Box<dyn falcon_agent::centralized::JointPolicy> = match trial.method {
-                    Method::Act => Box::new(falcon_agent::act::ActPolicy::load(dir)?),
-                    _ => Box::new(falcon_agent::centralized_diffusion::CentralizedDiffusion::load(dir)?),
-                };
+                let joint = falcon_agent::centralized_cli::load_joint(dir)?;
                 let (arm, base) = falcon_agent::centralized::split::<ArmSide, BaseSide>(joint)?;
                 run_episode(
                     &spec,
