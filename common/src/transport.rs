@@ -211,9 +211,12 @@ impl Node {
             _ => Priority::Data,
         };
         // Streams (states, cameras, commands) are superseded by their next message: a stale one is better
-        // dropped than queued. Episode control is rare and every message counts (the last result of a run).
+        // dropped than queued. Episode control is rare and every message counts (the last result of a run). On a
+        // simulated clock nothing is shed: time waits for the slowest program anyway, and a frame or state
+        // dropped by a loaded host would make a lockstep run differ from its in-process replay.
         let congestion = match T::KIND {
             codec::MessageKind::Episode => CongestionControl::Block,
+            _ if self.clock().is_simulated() => CongestionControl::Block,
             _ => CongestionControl::Drop,
         };
         let inner = self
@@ -412,6 +415,14 @@ pub struct Publisher<T> {
     inner: zenoh::pubsub::Publisher<'static>,
     key: String,
     _ty: PhantomData<fn(T)>,
+}
+
+impl<T> Publisher<T> {
+    /// Whether a full transmission queue drops this stream's messages (a wall-clock stream) rather than
+    /// waiting (episode control, and everything on a simulated clock).
+    pub fn drops_when_congested(&self) -> bool {
+        self.inner.congestion_control() == CongestionControl::Drop
+    }
 }
 
 impl<T: WireMessage> Publisher<T> {
