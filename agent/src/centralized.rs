@@ -150,7 +150,9 @@ impl HubState {
         Some(request)
     }
 
-    /// `half`'s `n` rows for `tick` from the last plan, marked taken.
+    /// `half`'s rows from `tick` to the end of the last plan (at least `n`), marked taken. All of them, not only
+    /// the `n` executed: a chunk that lands a tick or two late (inference on a wall clock) still has the rows
+    /// for the ticks it lands in, as any policy's chunk has.
     fn take(&mut self, half: Half, tick: u64, n: usize) -> anyhow::Result<Vec<Vec<f32>>> {
         let Some(last) = self.last.as_mut() else { bail!("the plan was dropped by a reset while it was made") };
         last.taken[half.index()] = true;
@@ -170,7 +172,7 @@ impl HubState {
             half.name(),
             rows.len()
         );
-        Ok(rows[offset..offset + n].to_vec())
+        Ok(rows[offset..].to_vec())
     }
 }
 
@@ -235,7 +237,8 @@ impl SharedHub {
         state.restart_noise |= new_episode;
     }
 
-    /// The `n_execute` rows of `half` from policy tick `tick` on: from the last plan if this side has not taken
+    /// The rows of `half` from policy tick `tick` on (at least `n_execute`; the side executes `n_execute` of
+    /// them): from the last plan if this side has not taken
     /// its rows of it yet and it reaches far enough, else from a new plan at the tick before (see the module
     /// doc). No rows (the side holds this tick) while either side has no observation before `tick`.
     pub fn rows(&self, half: Half, tick: u64) -> anyhow::Result<Vec<Vec<f32>>> {
@@ -379,6 +382,7 @@ mod tests {
     /// 15 rows; counts noise restarts.
     struct Echo {
         restarts: Arc<Mutex<u32>>,
+        n_execute: usize,
     }
 
     impl JointPolicy for Echo {
@@ -392,7 +396,7 @@ mod tests {
             2
         }
         fn n_execute(&self) -> usize {
-            8
+            self.n_execute
         }
         fn plan(&mut self, arm: &[JointStep], base: &[JointStep]) -> anyhow::Result<JointPlan> {
             let rows = |w: &[JointStep]| -> Vec<Vec<f32>> {
@@ -411,7 +415,7 @@ mod tests {
 
     fn hub() -> (SharedHub, Arc<Mutex<u32>>) {
         let restarts = Arc::new(Mutex::new(0));
-        (SharedHub::new(Box::new(Echo { restarts: Arc::clone(&restarts) })), restarts)
+        (SharedHub::new(Box::new(Echo { restarts: Arc::clone(&restarts), n_execute: 8 })), restarts)
     }
 
     #[test]
@@ -424,13 +428,28 @@ mod tests {
         // Tick 5: the base observes and asks first; the arm's newest observation is tick 4.
         hub.observe(Half::Base, step(5));
         let base = hub.rows(Half::Base, 5).unwrap();
-        assert_eq!(base.len(), 8);
+        assert_eq!(base.len(), 14, "the plan's 15 rows from tick 4, from tick 5 on");
         assert_eq!(base[0], vec![3.0, 4.0, 1.0], "windows end at tick 4; row 1 of the plan is tick 5's");
         hub.observe(Half::Arm, step(5));
         let arm = hub.rows(Half::Arm, 5).unwrap();
         assert_eq!(arm[0], vec![3.0, 4.0, 1.0], "the arm's rows come from the same plan");
         assert_eq!(arm[7], vec![3.0, 4.0, 8.0]);
         assert_eq!(hub.plans(), 1, "one joint plan for both sides");
+    }
+
+    /// On a wall clock the chunk lands after its tick (inference runs beside the driver loop): with one row
+    /// executed per plan (ACT), only the rows past the executed one cover the tick it lands in.
+    #[test]
+    fn a_plan_that_lands_a_tick_late_still_has_the_row_for_the_tick_it_lands_in() {
+        let hub = SharedHub::new(Box::new(Echo { restarts: Arc::default(), n_execute: 1 }));
+        for t in 0..3 {
+            hub.observe(Half::Arm, step(t));
+            hub.observe(Half::Base, step(t));
+        }
+        let rows = hub.rows(Half::Arm, 2).unwrap();
+        let mut queue = crate::chunk::ChunkQueue::new(1);
+        queue.install(rows, 2, 3);
+        assert_eq!(queue.pop(3), Some(vec![0.0, 1.0, 2.0]), "the row for tick 3 of the plan from ticks 0-1");
     }
 
     /// The in-process loop ticks the base first; the program's two threads tick in either order.
