@@ -135,8 +135,9 @@ impl Method {
                     let Some(i) = words.iter().position(|w| *w == flag) else { return Vec::new() };
                     words[i + 1..].iter().take_while(|w| !w.starts_with("--")).copied().collect()
                 };
-                // FALCON's episodes (its arm-only ones train both sides here: one policy), budget and seed.
-                let episodes: Vec<&str> = values("--data").into_iter().chain(values("--arm-only-data")).collect();
+                // The episodes FALCON trains both sides on, its budget and seed. Its arm-only episodes stay out:
+                // they teach FALCON's arm alone, and a baseline would learn its base from them too.
+                let episodes = values("--data");
                 let mut command =
                     format!("falcon train-{} --data {} --out {}", self.name(), episodes.join(" "), dir.display());
                 for flag in ["--steps", "--seed", "--arm-crop", "--base-crop"] {
@@ -310,14 +311,17 @@ mod tests {
         std::fs::create_dir_all(dir.join("t2/arm")).unwrap();
         let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/t2/arm");
         let mut meta = CheckpointMeta::read(&shipped).unwrap();
-        meta.training.command = "falcon train --task t2 --data d1 d2 --out models/t2 --steps 2400".into();
+        meta.training.command =
+            "falcon train --task t2 --data d1 d2 --arm-only-data d3 --out models/t2 --steps 2400".into();
         let json = serde_json::to_string(&meta).unwrap();
         std::fs::write(dir.join("t2/arm").join(falcon_policy::checkpoint::META_FILE), json).unwrap();
         assert_eq!(
             Method::FalconNoPhaseCl.train_command(&dir, "t2", Path::new("models/falcon-no-phase-cl/t2")),
-            "falcon train --task t2 --data d1 d2 --out models/falcon-no-phase-cl/t2 --steps 2400 --no-contrastive --no-phase"
+            "falcon train --task t2 --data d1 d2 --arm-only-data d3 --out models/falcon-no-phase-cl/t2 --steps 2400 \
+             --no-contrastive --no-phase"
         );
-        // The baselines train on FALCON's episodes with its budget and seed, each with its own command.
+        // The baselines train on the episodes FALCON trains both sides on (not its arm-only ones), with its budget
+        // and seed, each with its own command.
         for (m, command) in [(Method::Act, "train-act"), (Method::LatentTom, "train-latent-tom")] {
             let out = format!("models/{}/t2", m.name());
             assert_eq!(
