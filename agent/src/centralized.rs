@@ -238,9 +238,9 @@ impl SharedHub {
     }
 
     /// The rows of `half` from policy tick `tick` on (at least `n_execute`; the side executes `n_execute` of
-    /// them): from the last plan if this side has not taken
-    /// its rows of it yet and it reaches far enough, else from a new plan at the tick before (see the module
-    /// doc). No rows (the side holds this tick) while either side has no observation before `tick`.
+    /// them): from the last plan if this side has not taken its rows of it yet and it reaches far enough, else
+    /// from a new plan at the tick before (see the module doc). No rows (the side holds this tick) while either
+    /// side has no observation before `tick`.
     pub fn rows(&self, half: Half, tick: u64) -> anyhow::Result<Vec<Vec<f32>>> {
         let n = self.n_execute;
         // One side plans at a time, and the other decides whether to reuse only once that plan is stored: two
