@@ -256,20 +256,17 @@ impl SharedHub {
                 None => return Ok(Vec::new()),
             }
         };
-        let plan = {
-            if request.restart_noise {
-                policy.new_episode();
-            }
-            let plan = policy.plan(&request.arm, &request.base)?;
-            ensure!(
-                plan.arm.len() == plan.base.len() && plan.arm.len() >= n,
-                "{} planned {} arm and {} base rows; both need at least {n}",
-                policy.name(),
-                plan.arm.len(),
-                plan.base.len()
-            );
-            plan
-        };
+        if request.restart_noise {
+            policy.new_episode();
+        }
+        let plan = policy.plan(&request.arm, &request.base)?;
+        ensure!(
+            plan.arm.len() == plan.base.len() && plan.arm.len() >= n,
+            "{} planned {} arm and {} base rows; both need at least {n}",
+            policy.name(),
+            plan.arm.len(),
+            plan.base.len()
+        );
         let mut state = locked(&self.state);
         state.plans += 1;
         state.last = Some(LastPlan { tick: request.at, plan, taken: [false; 2] });

@@ -29,36 +29,68 @@ pub struct CentralizedArgs {
     pub policy: PathBuf,
 }
 
+const ACT: &str = falcon_policy::act::ACT_META_FILE;
+const CDP: &str = falcon_policy::centralized::CENTRALIZED_META_FILE;
+
+/// Which centralized checkpoint a directory holds, by its metadata file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JointKind {
+    /// `act.json`, from `falcon train-act`.
+    Act,
+    /// `centralized.json`, from `falcon train-cdp`.
+    Cdp,
+}
+
+impl JointKind {
+    /// `None` when `dir` holds neither (a side's checkpoint, or nothing).
+    pub fn of(dir: &Path) -> Option<JointKind> {
+        if dir.join(ACT).is_file() {
+            Some(JointKind::Act)
+        } else if dir.join(CDP).is_file() {
+            Some(JointKind::Cdp)
+        } else {
+            None
+        }
+    }
+
+    fn expect(dir: &Path) -> anyhow::Result<JointKind> {
+        JointKind::of(dir).with_context(|| {
+            format!(
+                "{} holds no centralized checkpoint (neither {ACT} from `falcon train-act` nor {CDP} from `falcon \
+                 train-cdp`); a side's checkpoint runs in its own agent (`falcon agent-arm`, `falcon agent-base`)",
+                dir.display()
+            )
+        })
+    }
+}
+
 /// Loads a centralized checkpoint by what its directory holds: ACT's or CDP's metadata file.
 pub fn load_joint(dir: &Path) -> anyhow::Result<Box<dyn JointPolicy>> {
-    let (act, cdp) = (falcon_policy::act::ACT_META_FILE, falcon_policy::centralized::CENTRALIZED_META_FILE);
-    if dir.join(act).is_file() {
-        Ok(Box::new(ActPolicy::load(dir)?))
-    } else if dir.join(cdp).is_file() {
-        Ok(Box::new(CentralizedDiffusion::load(dir)?))
-    } else {
-        anyhow::bail!(
-            "{} holds no centralized checkpoint (neither {act} from `falcon train-act` nor {cdp} from `falcon \
-             train-cdp`); a side's checkpoint runs in its own agent (`falcon agent-arm`, `falcon agent-base`)",
-            dir.display()
-        )
-    }
+    Ok(match JointKind::expect(dir)? {
+        JointKind::Act => Box::new(ActPolicy::load(dir)?),
+        JointKind::Cdp => Box::new(CentralizedDiffusion::load(dir)?),
+    })
 }
 
 /// The camera image side a centralized checkpoint was trained at (the simulator renders at it).
 pub fn image_side(dir: &Path) -> anyhow::Result<u32> {
-    let read = |file: &str| std::fs::read(dir.join(file)).ok();
-    let (act, cdp) = (falcon_policy::act::ACT_META_FILE, falcon_policy::centralized::CENTRALIZED_META_FILE);
-    let not_one = |file: &str| format!("{} is not a valid {file}", dir.display());
-    let cameras = if let Some(bytes) = read(act) {
-        serde_json::from_slice::<falcon_policy::act::ActMeta>(&bytes).with_context(|| not_one(act))?.act.cameras
-    } else if let Some(bytes) = read(cdp) {
-        serde_json::from_slice::<falcon_policy::centralized::CentralizedMeta>(&bytes)
-            .with_context(|| not_one(cdp))?
-            .policy
-            .cameras
-    } else {
-        anyhow::bail!("{} holds neither {act} nor {cdp}", dir.display())
+    let kind = JointKind::expect(dir)?;
+    let file = match kind {
+        JointKind::Act => ACT,
+        JointKind::Cdp => CDP,
+    };
+    let bytes = std::fs::read(dir.join(file)).with_context(|| format!("cannot read {}", dir.join(file).display()))?;
+    let not_one = || format!("{} is not a valid {file}", dir.display());
+    let cameras = match kind {
+        JointKind::Act => {
+            serde_json::from_slice::<falcon_policy::act::ActMeta>(&bytes).with_context(not_one)?.act.cameras
+        }
+        JointKind::Cdp => {
+            serde_json::from_slice::<falcon_policy::centralized::CentralizedMeta>(&bytes)
+                .with_context(not_one)?
+                .policy
+                .cameras
+        }
     };
     let camera = cameras.first().with_context(|| format!("{}: the policy has no camera", dir.display()))?;
     Ok(camera.image_side as u32)

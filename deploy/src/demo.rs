@@ -197,8 +197,7 @@ enum System {
 
 impl System {
     fn of(models: &Path) -> System {
-        let has = |file: &str| models.join(file).is_file();
-        if has(falcon_policy::act::ACT_META_FILE) || has(falcon_policy::centralized::CENTRALIZED_META_FILE) {
+        if falcon_agent::centralized_cli::JointKind::of(models).is_some() {
             System::Centralized
         } else if models.join("coordinator").join(falcon_coordinator::model::checkpoint::META_FILE).is_file() {
             System::Falcon
