@@ -3,7 +3,7 @@
 //! (Fig. 5), markdown, CSV, JSON and PNGs, with the command, git revision and checkpoint hashes. Trials are
 //! stored as they end, so an interrupted run picks up where it stopped.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use clap::Args;
@@ -53,6 +53,12 @@ pub struct EvalArgs {
     /// Router port on 127.0.0.1 for --distributed.
     #[arg(long, default_value_t = 7461)]
     pub port: u16,
+    /// First train every method (of --method, default all) that has no checkpoint under --models into
+    /// `DIR/<method>/<task>` with its training command (the FALCON run's episodes, steps and seed), collecting
+    /// the demonstrations it names (config/demos.json) into demos/; then evaluate with checkpoints from
+    /// --models, else from DIR. Hours on a CPU; every step resumes where an interrupted run stopped.
+    #[arg(long, value_name = "DIR")]
+    pub train_into: Option<PathBuf>,
 }
 
 pub fn run(args: &EvalArgs, config: &FalconConfig) -> anyhow::Result<()> {
@@ -60,22 +66,26 @@ pub fn run(args: &EvalArgs, config: &FalconConfig) -> anyhow::Result<()> {
     for region in &args.regions {
         task.region(region)?;
     }
+    let asked = args.method.iter().map(|m| Method::parse(m)).collect::<anyhow::Result<Vec<_>>>()?;
+    let mut roots = vec![args.models.clone()];
+    if let Some(into) = &args.train_into {
+        let wanted = if asked.is_empty() { Method::ALL.to_vec() } else { asked.clone() };
+        train_missing(&wanted, &args.models, into, &task.id)?;
+        roots.push(into.clone());
+    }
     // Every checkpoint is found and hashed before the first trial, so a missing one stops the run at once; by
     // default every method with checkpoints runs, and the others are named with the command that trains them.
-    let methods = if args.method.is_empty() {
+    let methods = if asked.is_empty() {
         let mut found = Vec::new();
         for m in Method::ALL {
-            match MethodCheckpoints::resolve(m, &args.models, &task.id) {
+            match MethodCheckpoints::resolve_in(m, &roots, &task.id) {
                 Ok(ck) => found.push(ck),
                 Err(e) => eprintln!("skipping `{}`: {e:#}", m.name()),
             }
         }
         found
     } else {
-        args.method
-            .iter()
-            .map(|m| MethodCheckpoints::resolve(Method::parse(m)?, &args.models, &task.id))
-            .collect::<anyhow::Result<Vec<_>>>()?
+        asked.iter().map(|&m| MethodCheckpoints::resolve_in(m, &roots, &task.id)).collect::<anyhow::Result<Vec<_>>>()?
     };
     let protocol = Protocol { regions: args.regions.clone(), trials: args.trials, first_seed: args.seed };
     let execution = if args.distributed { Execution::Distributed } else { Execution::InProcess };
@@ -115,8 +125,7 @@ pub fn run(args: &EvalArgs, config: &FalconConfig) -> anyhow::Result<()> {
                     image_size: ck.image_size,
                     port: args.port,
                 };
-                let dir = t.method.dir(&args.models, &experiment.task.id);
-                let reports = crate::demo::run_lockstep(&dir, &experiment.task, &run, config)?;
+                let reports = crate::demo::run_lockstep(&ck.dir, &experiment.task, &run, config)?;
                 let report = reports.first().context("the simulator reported no episode")?;
                 Ok(experiment.record(t, report, Vec::new()))
             };
@@ -147,6 +156,26 @@ pub fn run(args: &EvalArgs, config: &FalconConfig) -> anyhow::Result<()> {
     );
     for path in written {
         println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+/// Trains what `methods` lack under `models` into `into` (see [`crate::train_missing`]), saying first what
+/// that is.
+fn train_missing(methods: &[Method], models: &Path, into: &Path, task: &str) -> anyhow::Result<()> {
+    use crate::train_missing::{plan, Recipes, Runner, RECIPES_FILE};
+    let steps = plan(methods, models, into, task);
+    if steps.is_empty() {
+        return Ok(());
+    }
+    let names: Vec<&str> = steps.iter().map(|s| s.method.name()).collect();
+    eprintln!("{task}: training {} into {} before the experiment", names.join(", "), into.display());
+    let runner = Runner {
+        falcon: std::env::current_exe().context("cannot find this program's path")?,
+        recipes: Recipes::load(Path::new(RECIPES_FILE))?,
+    };
+    for step in &steps {
+        runner.train(step, task)?;
     }
     Ok(())
 }

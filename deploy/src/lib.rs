@@ -26,4 +26,5 @@ pub mod train_act_cmd;
 pub mod train_cdp_cmd;
 pub mod train_cmd;
 pub mod train_latent_tom_cmd;
+pub mod train_missing;
 pub mod up;

@@ -130,16 +130,17 @@ impl Method {
                 dir.display()
             ),
             Method::Cdp | Method::Act | Method::LatentTom => {
-                let words: Vec<&str> = falcon.split_whitespace().collect();
-                let values = |flag: &str| -> Vec<&str> {
-                    let Some(i) = words.iter().position(|w| *w == flag) else { return Vec::new() };
-                    words[i + 1..].iter().take_while(|w| !w.starts_with("--")).copied().collect()
-                };
+                let values = |flag: &str| flag_values(&falcon, flag);
                 // The episodes FALCON trains both sides on, its budget and seed. Its arm-only episodes stay out:
                 // they teach FALCON's arm alone, and a baseline would learn its base from them too.
                 let episodes = values("--data");
                 let mut command =
                     format!("falcon train-{} --data {} --out {}", self.name(), episodes.join(" "), dir.display());
+                if self == Method::Cdp {
+                    // The default CDP is the decoupled policies' width over three cameras and the joint action;
+                    // the wide one (a U-Net of 64-128-256) is the one the tables compare.
+                    command.push_str(&format!(" --model {CDP_MODEL}"));
+                }
                 for flag in ["--steps", "--seed", "--arm-crop", "--base-crop"] {
                     if let Some(v) = values(flag).first() {
                         command.push_str(&format!(" {flag} {v}"));
@@ -150,6 +151,17 @@ impl Method {
             Method::Expert => String::new(),
         }
     }
+}
+
+/// The CDP configuration the experiments train (6.85 M parameters), relative to the repository root.
+pub const CDP_MODEL: &str = "config/cdp-wide.json";
+
+/// The values following `flag` in a command line (up to the next flag), e.g. every episode directory of
+/// `--data`; empty when the flag is absent.
+pub fn flag_values<'a>(command: &'a str, flag: &str) -> Vec<&'a str> {
+    let words: Vec<&str> = command.split_whitespace().collect();
+    let Some(i) = words.iter().position(|w| *w == flag) else { return Vec::new() };
+    words[i + 1..].iter().take_while(|w| !w.starts_with("--")).copied().collect()
 }
 
 /// The command line a policy checkpoint records it was trained with.
@@ -171,6 +183,8 @@ fn with_out(command: &str, dir: &Path) -> String {
 #[derive(Debug, Clone)]
 pub struct MethodCheckpoints {
     pub method: Method,
+    /// The method's directory for the task (empty for the experts).
+    pub dir: PathBuf,
     pub arm: Option<PathBuf>,
     pub base: Option<PathBuf>,
     pub coordinator: Option<PathBuf>,
@@ -188,6 +202,7 @@ impl MethodCheckpoints {
         if method == Method::Expert {
             return Ok(Self {
                 method,
+                dir: PathBuf::new(),
                 arm: None,
                 base: None,
                 coordinator: None,
@@ -231,6 +246,7 @@ impl MethodCheckpoints {
         );
         Ok(Self {
             method,
+            dir: dir.clone(),
             arm: Some(dir.join("arm")),
             base: Some(dir.join("base")),
             coordinator: method.uses_coordinator().then(|| dir.join("coordinator")),
@@ -238,6 +254,17 @@ impl MethodCheckpoints {
             image_size: arm_side,
             hashes,
         })
+    }
+
+    /// The method's checkpoints from the first of `roots` (models directories, searched in order) that holds
+    /// them; the error names the first root's missing checkpoint and the command that trains it.
+    pub fn resolve_in(method: Method, roots: &[PathBuf], task: &str) -> anyhow::Result<Self> {
+        let (first, rest) = roots.split_first().context("no models directory given")?;
+        let err = match Self::resolve(method, first, task) {
+            Ok(found) => return Ok(found),
+            Err(e) => e,
+        };
+        rest.iter().find_map(|root| Self::resolve(method, root, task).ok()).ok_or(err)
     }
 
     /// A centralized method: one checkpoint in `dir` (its metadata `meta_file`) for both sides.
@@ -254,6 +281,7 @@ impl MethodCheckpoints {
             .with_context(|| format!("{} is not a {} checkpoint", meta_file.display(), method.label()))?;
         Ok(Self {
             method,
+            dir: dir.to_path_buf(),
             arm: None,
             base: None,
             coordinator: None,

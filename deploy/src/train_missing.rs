@@ -1,0 +1,280 @@
+//! `falcon eval --train-into DIR`: what the shipped models lack (the models budget keeps several methods out of
+//! git), trained before the experiment runs, so the full tables come from one command on a clean clone.
+//!
+//! For each method with no checkpoint under `--models`, its training command ([`Method::train_command`]: the
+//! shipped FALCON run's episodes, step budget and seed) runs into `DIR/<method>/<task>`, after the
+//! demonstration sets it names are collected with the commands in [`RECIPES_FILE`]. Every step resumes: a set
+//! is collected into `<set>.partial` and renamed when whole; an interrupted training run continues with
+//! `--resume`; a finished one is marked by [`TRAINED_FILE`] (its command and training time) and skipped.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Context;
+use falcon_eval::experiment::method::flag_values;
+use falcon_eval::experiment::{Method, MethodCheckpoints};
+use serde::{Deserialize, Serialize};
+
+/// Where the demonstration sets' collect commands live, relative to the repository root.
+pub const RECIPES_FILE: &str = "config/demos.json";
+/// Written into a method's directory when its training command has finished.
+pub const TRAINED_FILE: &str = "trained.json";
+
+/// The collect command of each demonstration set, by the directory it writes.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Recipes {
+    #[serde(default)]
+    pub about: String,
+    pub collect: BTreeMap<String, String>,
+}
+
+impl Recipes {
+    pub fn load(path: &Path) -> anyhow::Result<Recipes> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        Recipes::parse(&text).with_context(|| format!("{} refused", path.display()))
+    }
+
+    /// Every recipe must be a `falcon collect` command writing the directory it is filed under.
+    pub fn parse(text: &str) -> anyhow::Result<Recipes> {
+        let recipes: Recipes = serde_json::from_str(text)?;
+        for (dir, command) in &recipes.collect {
+            anyhow::ensure!(
+                command.split_whitespace().take(2).eq(["falcon", "collect"]),
+                "`collect.{dir}`: `{command}` is not a `falcon collect` command"
+            );
+            let out = flag_values(command, "--out");
+            anyhow::ensure!(out == [dir.as_str()], "`collect.{dir}`: the command writes --out {}", out.join(" "));
+            episodes_of(command).with_context(|| format!("`collect.{dir}`"))?;
+        }
+        Ok(recipes)
+    }
+
+    fn command(&self, dir: &str) -> anyhow::Result<&str> {
+        self.collect.get(dir).map(String::as_str).with_context(|| {
+            format!("no recipe collects the demonstrations `{dir}` (known: {})", self.known().join(", "))
+        })
+    }
+
+    fn known(&self) -> Vec<&str> {
+        self.collect.keys().map(String::as_str).collect()
+    }
+}
+
+/// The episodes a collect command records (`--episodes`, 50 by default as `falcon collect`).
+fn episodes_of(command: &str) -> anyhow::Result<usize> {
+    match flag_values(command, "--episodes").first() {
+        None => Ok(50),
+        Some(n) => n.parse().with_context(|| format!("--episodes {n} is not a count")),
+    }
+}
+
+/// One training command the experiment needs, and what it needs first.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainStep {
+    pub method: Method,
+    pub dir: PathBuf,
+    /// One or more `falcon` command lines (the decoupled pair trains each side on its own).
+    pub commands: Vec<String>,
+    /// The demonstration sets the commands read, in order.
+    pub data: Vec<String>,
+}
+
+/// The training `methods` need for `task`: those without checkpoints under `models` and not yet trained into
+/// `into`, in the given order.
+pub fn plan(methods: &[Method], models: &Path, into: &Path, task: &str) -> Vec<TrainStep> {
+    let mut steps = Vec::new();
+    for &method in methods {
+        if method == Method::Expert || MethodCheckpoints::resolve(method, models, task).is_ok() {
+            continue;
+        }
+        let dir = method.dir(into, task);
+        if dir.join(TRAINED_FILE).is_file() {
+            continue;
+        }
+        let commands: Vec<String> =
+            method.train_command(models, task, &dir).split(';').map(|c| c.trim().to_string()).collect();
+        let mut data: Vec<String> = Vec::new();
+        for command in &commands {
+            for flag in ["--data", "--arm-only-data"] {
+                for d in flag_values(command, flag) {
+                    if !data.iter().any(|x| x == d) {
+                        data.push(d.to_string());
+                    }
+                }
+            }
+        }
+        steps.push(TrainStep { method, dir, commands, data });
+    }
+    steps
+}
+
+/// Runs `falcon` subcommands with the binary at `falcon` (this program).
+pub struct Runner {
+    pub falcon: PathBuf,
+    pub recipes: Recipes,
+}
+
+/// What `trained.json` records.
+#[derive(Debug, Serialize, Deserialize)]
+pub struct TrainedRecord {
+    pub method: String,
+    pub task: String,
+    pub commands: Vec<String>,
+    /// Wall time of this invocation's training (a resumed run counts only its own part).
+    pub train_s: f64,
+}
+
+impl Runner {
+    /// Collects what `step` reads, trains it and marks it trained.
+    pub fn train(&self, step: &TrainStep, task: &str) -> anyhow::Result<()> {
+        for set in &step.data {
+            self.collect(set)?;
+        }
+        let started = Instant::now();
+        for command in &step.commands {
+            // A run interrupted earlier left its directory: continue it instead of starting over.
+            let out = flag_values(command, "--out");
+            let resume = out.first().is_some_and(|o| Path::new(o).exists());
+            let mut line = command.clone();
+            if resume {
+                line.push_str(" --resume");
+            }
+            eprintln!("training `{}` for {task}: {line}", step.method.name());
+            self.run(&line)?;
+        }
+        let record = TrainedRecord {
+            method: step.method.name().to_string(),
+            task: task.to_string(),
+            commands: step.commands.clone(),
+            train_s: started.elapsed().as_secs_f64(),
+        };
+        let path = step.dir.join(TRAINED_FILE);
+        std::fs::write(&path, serde_json::to_string_pretty(&record)? + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        Ok(())
+    }
+
+    /// Collects the demonstration set `dir` unless it is there whole; an interrupted collection (its
+    /// `.partial` directory) starts over.
+    pub fn collect(&self, dir: &str) -> anyhow::Result<()> {
+        let command = self.recipes.command(dir)?;
+        let expected = episodes_of(command)?;
+        let path = Path::new(dir);
+        if path.exists() {
+            let found = episode_files(path)?;
+            anyhow::ensure!(
+                found == expected,
+                "{dir} holds {found} episodes where its recipe records {expected}: remove it to collect it again \
+                 with `{command}`"
+            );
+            return Ok(());
+        }
+        let partial = PathBuf::from(format!("{dir}.partial"));
+        if partial.exists() {
+            std::fs::remove_dir_all(&partial).with_context(|| format!("cannot remove {}", partial.display()))?;
+        }
+        let line = command.replacen(&format!("--out {dir}"), &format!("--out {}", partial.display()), 1);
+        eprintln!("collecting {dir}: {command}");
+        self.run(&line)?;
+        let found = episode_files(&partial)?;
+        anyhow::ensure!(found == expected, "`{command}` recorded {found} of {expected} episodes");
+        std::fs::rename(&partial, path).with_context(|| format!("cannot rename {} to {dir}", partial.display()))
+    }
+
+    fn run(&self, line: &str) -> anyhow::Result<()> {
+        let mut words = line.split_whitespace();
+        anyhow::ensure!(words.next() == Some("falcon"), "`{line}` is not a falcon command");
+        let status = std::process::Command::new(&self.falcon)
+            .args(words)
+            .status()
+            .with_context(|| format!("cannot start {}", self.falcon.display()))?;
+        anyhow::ensure!(status.success(), "`{line}` failed ({status})");
+        Ok(())
+    }
+}
+
+/// How many episode files (`*.mcap`) a demonstration directory holds.
+fn episode_files(dir: &Path) -> anyhow::Result<usize> {
+    let entries = std::fs::read_dir(dir).with_context(|| format!("cannot read {}", dir.display()))?;
+    let mut n = 0;
+    for entry in entries {
+        let path = entry?.path();
+        n += usize::from(path.extension().is_some_and(|e| e == "mcap"));
+    }
+    Ok(n)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SHIPPED: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../models");
+
+    #[test]
+    fn the_committed_recipes_collect_every_set_a_missing_method_trains_on() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let recipes = Recipes::load(&root.join(RECIPES_FILE)).unwrap();
+        let into = Path::new("runs/models");
+        for task in ["t1", "t2"] {
+            let steps = plan(&Method::ALL, Path::new(SHIPPED), into, task);
+            assert!(!steps.is_empty(), "{task}: the shipped models hold every method; nothing to train");
+            for step in steps {
+                for set in &step.data {
+                    recipes.command(set).unwrap();
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn shipped_methods_are_not_retrained_and_the_baselines_get_the_falcon_run_budget() {
+        let into = Path::new("runs/models");
+        let steps = plan(&Method::ALL, Path::new(SHIPPED), into, "t2");
+        let methods: Vec<Method> = steps.iter().map(|s| s.method).collect();
+        // models/ ships FALCON, its ablations, ACT and the decoupled pair for Task 2.
+        assert_eq!(methods, [Method::Cdp, Method::LatentTom]);
+        let cdp = &steps[0];
+        assert_eq!(cdp.dir, into.join("cdp/t2"));
+        assert_eq!(
+            cdp.commands,
+            [format!(
+                "falcon train-cdp --data demos/t2-64 demos/t2-64-dart --out runs/models/cdp/t2 --model {} --steps \
+                 2400 --seed 0",
+                falcon_eval::experiment::method::CDP_MODEL
+            )]
+        );
+        assert_eq!(cdp.data, ["demos/t2-64", "demos/t2-64-dart"]);
+        // Task 1 lacks its ablations too; they add FALCON's arm-only set.
+        let t1 = plan(&[Method::FalconNoCl], Path::new(SHIPPED), into, "t1");
+        assert_eq!(t1.len(), 1);
+        assert!(t1[0].commands[0].ends_with("--no-contrastive"), "{:?}", t1[0].commands);
+        assert_eq!(t1[0].data.last().map(String::as_str), Some("demos/t1-64-p0-armdart"));
+    }
+
+    #[test]
+    fn a_finished_method_is_skipped_by_its_mark() {
+        let into = tempfile::tempdir().unwrap();
+        let dir = Method::Cdp.dir(into.path(), "t2");
+        std::fs::create_dir_all(&dir).unwrap();
+        assert_eq!(plan(&[Method::Cdp], Path::new(SHIPPED), into.path(), "t2").len(), 1, "no mark: still to train");
+        std::fs::write(dir.join(TRAINED_FILE), "{}").unwrap();
+        assert!(plan(&[Method::Cdp], Path::new(SHIPPED), into.path(), "t2").is_empty());
+    }
+
+    #[test]
+    fn a_bad_recipe_is_refused_naming_its_set() {
+        let bad = |collect: &str| Recipes::parse(&format!(r#"{{"collect": {{"demos/a": "{collect}"}}}}"#));
+        let err = bad("falcon train --out demos/a").unwrap_err().to_string();
+        assert!(err.contains("`collect.demos/a`") && err.contains("not a `falcon collect`"), "{err}");
+        let err = bad("falcon collect --task t2 --out demos/b").unwrap_err().to_string();
+        assert!(err.contains("writes --out demos/b"), "{err}");
+        let err = format!("{:#}", bad("falcon collect --task t2 --episodes many --out demos/a").unwrap_err());
+        assert!(err.contains("--episodes many"), "{err}");
+        assert!(bad("falcon collect --task t2 --out demos/a").is_ok());
+        let recipes = bad("falcon collect --task t2 --out demos/a").unwrap();
+        let err = recipes.command("demos/c").unwrap_err().to_string();
+        assert!(err.contains("`demos/c`") && err.contains("demos/a"), "{err}");
+    }
+}
