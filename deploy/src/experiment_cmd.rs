@@ -139,6 +139,7 @@ pub fn run(args: &EvalArgs, config: &FalconConfig) -> anyhow::Result<()> {
         checkpoints: experiment.methods.iter().map(|m| (m.method.name().to_string(), m.hashes.clone())).collect(),
         wall_s: outcome.wall_s,
         trials_run: outcome.ran,
+        machine: crate::machine::describe(),
     };
     let results = experiment.results(&outcome.records);
     println!("{} stage-wise success (%), {} trials per region:", experiment.task.id.to_uppercase(), args.trials);

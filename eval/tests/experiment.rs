@@ -60,6 +60,7 @@ fn experts_run_the_protocol_resume_for_free_and_repeat_exactly() {
         checkpoints: vec![("expert".into(), vec![("expert".into(), "scripted".into())])],
         wall_s: fresh.wall_s,
         trials_run: fresh.ran,
+        machine: "test CPU, AVX2".into(),
     };
     let written = experiment::write_outputs(&dir, &exp, &fresh, &provenance).unwrap();
     let names: Vec<String> = written.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
@@ -67,6 +68,7 @@ fn experts_run_the_protocol_resume_for_free_and_repeat_exactly() {
     let md = std::fs::read_to_string(dir.join("results.md")).unwrap();
     assert!(md.contains("| center | Navigation | 100 (1/1) |"), "{md}");
     assert!(md.contains("falcon eval --task t2 --method expert"), "{md}");
+    assert!(md.contains("Machine: test CPU, AVX2"), "{md}");
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).unwrap()).unwrap();
     assert_eq!(json["provenance"]["trials_run"], 2);

@@ -18,6 +18,9 @@ pub struct Provenance {
     pub wall_s: f64,
     /// Trials run by this invocation (the rest were resumed from the store).
     pub trials_run: usize,
+    /// The CPU the trials ran on: the policies' floating-point results follow its vector instructions (the
+    /// matrix kernels pick AVX-512 or AVX2 at run time), so the same seeds give the same table on the same CPU.
+    pub machine: String,
 }
 
 /// One (method, region, stage) count.
@@ -169,8 +172,9 @@ impl Results {
         out.push_str("\nTask success (%), per region:\n\n");
         out.push_str(&self.success_table());
         out.push_str(&format!(
-            "\nCommand: `{}`\n\nGit revision: {}\n\nWall time: {:.0} s ({} trials run by this invocation)\n\nCheckpoints:\n",
-            provenance.command, provenance.git_revision, provenance.wall_s, provenance.trials_run
+            "\nCommand: `{}`\n\nGit revision: {}\n\nMachine: {}\n\nWall time: {:.0} s ({} trials run by this invocation)\n\n\
+             Checkpoints:\n",
+            provenance.command, provenance.git_revision, provenance.machine, provenance.wall_s, provenance.trials_run
         ));
         for (method, hashes) in &provenance.checkpoints {
             let list: Vec<String> = hashes.iter().map(|(p, h)| format!("{p} {h}")).collect();
