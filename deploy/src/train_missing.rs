@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Context;
-use falcon_eval::experiment::method::flag_values;
+use falcon_eval::experiment::method::{flag_values, with_out};
 use falcon_eval::experiment::{Method, MethodCheckpoints};
 use serde::{Deserialize, Serialize};
 
@@ -175,7 +175,7 @@ impl Runner {
         if partial.exists() {
             std::fs::remove_dir_all(&partial).with_context(|| format!("cannot remove {}", partial.display()))?;
         }
-        let line = command.replacen(&format!("--out {dir}"), &format!("--out {}", partial.display()), 1);
+        let line = with_out(command, &partial);
         eprintln!("collecting {dir}: {command}");
         self.run(&line)?;
         let found = episode_files(&partial)?;

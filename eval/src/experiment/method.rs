@@ -169,8 +169,8 @@ fn recorded_command(checkpoint: &Path) -> Option<String> {
     CheckpointMeta::read(checkpoint).ok().map(|m| m.training.command)
 }
 
-/// `command` with its `--out` value replaced by `dir`.
-fn with_out(command: &str, dir: &Path) -> String {
+/// `command` with its `--out` value replaced by `dir` (appended when it has none).
+pub fn with_out(command: &str, dir: &Path) -> String {
     let mut words: Vec<String> = command.split_whitespace().map(str::to_string).collect();
     match words.iter().position(|w| w == "--out") {
         Some(i) if i + 1 < words.len() => words[i + 1] = dir.display().to_string(),
