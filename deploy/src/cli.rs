@@ -99,6 +99,12 @@ pub enum Command {
         /// not for a time. 0: no pause.
         #[arg(long, default_value_t = 0.0)]
         arm_hesitation: f32,
+        /// The revision of the arm expert's pick and place plans: v1 (2026-12-19: level pick, the toy let go
+        /// inside the drawer; what models/t2 trained on), v2 (2026-12-22: pitched pick, let go above the
+        /// middle of the drawer's gap; models/t1), v3 (a look at the cabinet top before the pick, let go at
+        /// one spot). A checkpoint's demonstrations are reproduced with the revision they were recorded by.
+        #[arg(long, default_value = "v3")]
+        arm_plan: falcon_sim::experts::arm::ArmPlan,
     },
     /// Write recorded demonstrations in another format (a LeRobotDataset).
     #[command(subcommand)]
@@ -200,6 +206,7 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
             perturb_arm,
             park_spread,
             arm_hesitation,
+            arm_plan,
         } => {
             anyhow::ensure!(
                 arm_hesitation.is_finite() && (0.0..=10.0).contains(&arm_hesitation),
@@ -212,6 +219,7 @@ fn dispatch(args: Args) -> anyhow::Result<()> {
                 arm_perturbation: perturb_arm.then(Default::default),
                 park_spread,
                 arm_hesitation_s: arm_hesitation,
+                arm_plan,
                 ..Default::default()
             };
             let summary = falcon_sim::collect::collect_with(

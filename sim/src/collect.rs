@@ -336,6 +336,7 @@ pub fn record_episode(
         ("image_size", image_size.to_string()),
         ("recorder", "falcon collect (scripted experts)".to_string()),
         ("base_perturbation", serde_json::to_string(&operators.base_perturbation).unwrap_or_default()),
+        ("arm_plan", operators.arm_plan.name().to_string()),
     ];
     let meta = EpisodeMeta {
         episode_id,

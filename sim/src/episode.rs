@@ -126,6 +126,8 @@ pub struct Operators {
     /// The arm expert pauses up to this long before each manipulation stage, drawn per episode and stage
     /// (s; 0: no pause). See [`crate::experts::arm::Hesitation`].
     pub arm_hesitation_s: f32,
+    /// Which revision of the arm expert's pick and place plans runs.
+    pub arm_plan: crate::experts::arm::ArmPlan,
 }
 
 /// [`run_experts_observed`] with simulated operators on the chosen sides.
@@ -142,11 +144,12 @@ pub fn run_with_operators(
     let mut arm_perturber = operators.arm_perturbation.map(|p| ArmPerturber::new(p, spec.seed));
     let mut executed = [0.0, 0.0, 0.0, 0.0, 0.30];
     let mut base = BaseExpert::parking_at(crate::experts::base::park_for(spec.seed, operators.park_spread)?);
-    let mut arm = if operators.arm_hesitation_s > 0.0 {
+    let arm = if operators.arm_hesitation_s > 0.0 {
         ArmExpert::hesitating(crate::experts::arm::Hesitation { max_s: operators.arm_hesitation_s, seed: spec.seed })
     } else {
         ArmExpert::new()
     };
+    let mut arm = arm.with_plan(operators.arm_plan);
     let mut arm_side = ArmSide::new(config, &world)?;
     while !world.done() {
         let stamp_ns = step_ns(world.steps);

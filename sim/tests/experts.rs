@@ -121,3 +121,34 @@ fn a_perturbed_arm_expert_records_clean_targets_and_still_succeeds() {
         assert!(gap > clean_gap + 0.002, "seed {seed}: median label gap {gap} m perturbed, {clean_gap} m clean");
     }
 }
+
+#[test]
+fn every_revision_of_the_arm_plans_completes_both_tasks_and_they_differ() {
+    use falcon_sim::episode::{run_with_operators, Operators};
+    use falcon_sim::experts::arm::ArmPlan;
+    let config = FalconConfig::default();
+    for task in ["t1", "t2"] {
+        let mut ends = Vec::new();
+        for arm_plan in ArmPlan::ALL {
+            let operators = Operators { arm_plan, ..Operators::default() };
+            for seed in 0..2 {
+                let r = run_with_operators(&spec(task, seed), &config, operators, None).unwrap();
+                assert!(r.success, "{task} with the {} arm plans, seed {seed}: {r:?}", arm_plan.name());
+                if seed == 0 {
+                    ends.push((arm_plan.name(), format!("{r:?}")));
+                }
+            }
+        }
+        // Each revision moves differently, so its episodes end differently (the default is v3).
+        for (i, a) in ends.iter().enumerate() {
+            for b in &ends[i + 1..] {
+                assert_ne!(a.1, b.1, "{task}: the {} and {} plans gave the same episode", a.0, b.0);
+            }
+        }
+        let default = run_with_operators(&spec(task, 0), &config, Operators::default(), None).unwrap();
+        assert_eq!(format!("{default:?}"), ends[2].1, "{task}: the default is v3");
+    }
+    assert_eq!("v1".parse::<ArmPlan>().unwrap(), ArmPlan::V1);
+    let err = "v9".parse::<ArmPlan>().unwrap_err().to_string();
+    assert!(err.contains("v9") && err.contains("v1"), "{err}");
+}

@@ -43,6 +43,46 @@ const LOOK_DWELL_S: f32 = 0.4;
 /// Attempts per stage before the expert gives up (a missed grasp is retried from the start of the plan).
 const MAX_ATTEMPTS: u32 = 3;
 
+/// A revision of the expert's pick and place plans. The shipped checkpoints were trained on demonstrations
+/// of different revisions (models/README.md), and `falcon eval --train-into` trains every other method on
+/// the demonstrations of the checkpoint it is compared with, so a collection names the revision it needs
+/// (`falcon collect --arm-plan`). Opening and closing the drawer are the same in all of them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ArmPlan {
+    /// 2026-12-19: a level pick approach from the front; the toy is carried down inside the drawer and let
+    /// go there (`models/t2`, its ablations and the no-`z_t` Task 2 pair were trained on these).
+    V1,
+    /// 2026-12-22: the pick pitched 20 degrees down, the tool 2 cm above the toy's centre; the toy is let go
+    /// 4.5 cm above the drawer over the middle of the gap between its front and the cabinet (`models/t1`).
+    V2,
+    /// The pick after a look at the cabinet top from above its front edge, down onto the pre-grasp from
+    /// above; the toy let go at one spot 6 cm in front of the cabinet for every opening (the default).
+    #[default]
+    V3,
+}
+
+impl ArmPlan {
+    pub const ALL: [ArmPlan; 3] = [ArmPlan::V1, ArmPlan::V2, ArmPlan::V3];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ArmPlan::V1 => "v1",
+            ArmPlan::V2 => "v2",
+            ArmPlan::V3 => "v3",
+        }
+    }
+}
+
+impl std::str::FromStr for ArmPlan {
+    type Err = anyhow::Error;
+
+    fn from_str(s: &str) -> anyhow::Result<ArmPlan> {
+        ArmPlan::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| {
+            anyhow::anyhow!("unknown arm plan {s:?}: one of v1 (2026-12-19), v2 (2026-12-22), v3 (the default)")
+        })
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct ArmExpert {
     plan: VecDeque<Waypoint>,
@@ -58,6 +98,7 @@ pub struct ArmExpert {
     hesitation: Option<Hesitation>,
     /// The stage being waited for and until when (sim seconds).
     waiting: Option<(Stage, f32)>,
+    revision: ArmPlan,
 }
 
 /// A pause before each manipulation stage, drawn per episode and stage in `[0, max_s)`. For collection:
@@ -117,12 +158,18 @@ impl ArmExpert {
             seq: 0,
             hesitation: None,
             waiting: None,
+            revision: ArmPlan::default(),
         }
     }
 
     /// An expert that pauses before each manipulation stage ([`Hesitation`]).
     pub fn hesitating(hesitation: Hesitation) -> Self {
         Self { hesitation: Some(hesitation), ..Self::new() }
+    }
+
+    /// The same expert planning its picks and places by `revision`.
+    pub fn with_plan(self, revision: ArmPlan) -> Self {
+        Self { revision, ..self }
     }
 
     /// Whether the pause before `stage` is still running at `now`.
@@ -169,41 +216,68 @@ impl ArmExpert {
                 plan.push(Self::wp(at(pulled, h.y, h.z, g), CLOSED, 0.2));
                 plan.push(Self::wp(at(pulled, h.y, h.z, g), OPEN, 0.6));
             }
-            Stage::PickToy => {
-                // From the front, pitched down: the toy sits at the edge of the arm's reach, just behind the
-                // cabinet's front edge. Pitching the tool raises the gripper body above that edge (2.5-3 cm
-                // clearance against 1.2 cm level), so a policy a centimetre low still clears it.
-                // First a look from above the cabinet's front edge, the same pose wherever the toy is: from the
-                // ready pose the wrist camera sees the cabinet top edge-on (the toy a few pixels on the
-                // horizon), from here the whole area the toy may sit in, so where to go next is in the picture.
-                let look = pitched(LOOK_PITCH_DEG);
-                plan.push(Self::wp(
-                    at(cabinet::FRONT_X - 0.12, 0.0, world.cabinet.top_z() + 0.16, look),
-                    OPEN,
-                    LOOK_DWELL_S,
-                ));
-                let r = pitched(PICK_PITCH_DEG);
-                let axis = r * Vector3::x();
-                let grasp = Vector3::new(toy.x, toy.y, toy.z + 0.02);
-                let pre = grasp - 0.08 * axis;
-                // Down onto the pre-grasp from above: a joint-space move straight from the look dips the
-                // fingers towards the cabinet's front edge.
-                plan.push(Self::wp(at(pre.x, pre.y, pre.z + 0.04, r), OPEN, 0.0));
-                plan.push(Self::slow(at(pre.x, pre.y, pre.z, r), OPEN, 0.0));
-                plan.push(Self::slow(at(grasp.x, grasp.y, grasp.z, r), OPEN, 0.0));
-                plan.push(Self::wp(at(grasp.x, grasp.y, grasp.z, r), CLOSED, 0.6));
-                plan.push(Self::wp(at(toy.x - 0.03, toy.y, toy.z + 0.09, r), CLOSED, 0.0));
-            }
+            Stage::PickToy => match self.revision {
+                ArmPlan::V1 => {
+                    // A horizontal approach from the front: the toy sits at the edge of the arm's reach.
+                    let r = pitched(0.0);
+                    plan.push(Self::wp(at(toy.x - 0.09, toy.y, toy.z + 0.02, r), OPEN, 0.0));
+                    plan.push(Self::slow(at(toy.x, toy.y, toy.z + 0.01, r), OPEN, 0.0));
+                    plan.push(Self::wp(at(toy.x, toy.y, toy.z + 0.01, r), CLOSED, 0.6));
+                    plan.push(Self::wp(at(toy.x - 0.03, toy.y, toy.z + 0.09, r), CLOSED, 0.0));
+                }
+                ArmPlan::V2 | ArmPlan::V3 => {
+                    // From the front, pitched down: the toy sits at the edge of the arm's reach, just behind the
+                    // cabinet's front edge. Pitching the tool raises the gripper body above that edge (2.5-3 cm
+                    // clearance against 1.2 cm level), so a policy a centimetre low still clears it.
+                    // v3 first looks from above the cabinet's front edge, the same pose wherever the toy is: from
+                    // the ready pose the wrist camera sees the cabinet top edge-on (the toy a few pixels on the
+                    // horizon), from there the whole area the toy may sit in.
+                    let look = self.revision == ArmPlan::V3;
+                    if look {
+                        plan.push(Self::wp(
+                            at(cabinet::FRONT_X - 0.12, 0.0, world.cabinet.top_z() + 0.16, pitched(LOOK_PITCH_DEG)),
+                            OPEN,
+                            LOOK_DWELL_S,
+                        ));
+                    }
+                    let r = pitched(PICK_PITCH_DEG);
+                    let axis = r * Vector3::x();
+                    let grasp = Vector3::new(toy.x, toy.y, toy.z + 0.02);
+                    let pre = grasp - 0.08 * axis;
+                    if look {
+                        // Down onto the pre-grasp from above: a joint-space move straight from the look dips the
+                        // fingers towards the cabinet's front edge.
+                        plan.push(Self::wp(at(pre.x, pre.y, pre.z + 0.04, r), OPEN, 0.0));
+                        plan.push(Self::slow(at(pre.x, pre.y, pre.z, r), OPEN, 0.0));
+                    } else {
+                        plan.push(Self::wp(at(pre.x, pre.y, pre.z, r), OPEN, 0.0));
+                    }
+                    plan.push(Self::slow(at(grasp.x, grasp.y, grasp.z, r), OPEN, 0.0));
+                    plan.push(Self::wp(at(grasp.x, grasp.y, grasp.z, r), CLOSED, 0.6));
+                    plan.push(Self::wp(at(toy.x - 0.03, toy.y, toy.z + 0.09, r), CLOSED, 0.0));
+                }
+            },
             Stage::PlaceToy => {
-                // Let go above the drawer, 6 cm in front of the cabinet: the toy drops into the gap between
-                // the drawer's front and the cabinet, and the wrist never goes down past the drawer's edges.
-                // One spot for every opening from 8 cm up, so a policy whose pull fell short still hits the
-                // gap it left (over the middle of the gap, it learnt the middle of a full opening).
                 let r = pitched(45.0);
-                let x = (cabinet::FRONT_X - 0.06).clamp(d.front_x() + 0.03, cabinet::FRONT_X - 0.04);
-                plan.push(Self::wp(at(x - 0.02, 0.0, d.z_max + 0.12, r), CLOSED, 0.0));
-                plan.push(Self::wp(at(x, 0.0, d.z_max + 0.045, r), CLOSED, 0.0));
-                plan.push(Self::wp(at(x, 0.0, d.z_max + 0.045, r), OPEN, 0.5));
+                let (x, above, release) = match self.revision {
+                    // Down inside the drawer, 11 cm behind its front.
+                    ArmPlan::V1 => ((d.front_x() + 0.11).min(cabinet::FRONT_X - 0.04), 0.10, -0.02),
+                    // Above the drawer, over the middle of the gap between its front and the cabinet: the wrist
+                    // never goes down past the drawer's edges (a partly opened drawer leaves a narrow gap).
+                    ArmPlan::V2 => {
+                        let x =
+                            (0.5 * (d.front_x() + cabinet::FRONT_X)).clamp(d.front_x() + 0.05, cabinet::FRONT_X - 0.04);
+                        (x, 0.12, 0.045)
+                    }
+                    // Above the drawer, 6 cm in front of the cabinet: one spot for every opening from 8 cm up,
+                    // so a policy whose pull fell short still hits the gap it left.
+                    ArmPlan::V3 => {
+                        ((cabinet::FRONT_X - 0.06).clamp(d.front_x() + 0.03, cabinet::FRONT_X - 0.04), 0.12, 0.045)
+                    }
+                };
+                plan.push(Self::wp(at(x - 0.02, 0.0, d.z_max + above, r), CLOSED, 0.0));
+                plan.push(Self::wp(at(x, 0.0, d.z_max + release, r), CLOSED, 0.0));
+                plan.push(Self::wp(at(x, 0.0, d.z_max + release, r), OPEN, 0.5));
                 plan.push(Self::wp(at(x - 0.04, 0.0, d.z_max + 0.12, r), OPEN, 0.0));
             }
             Stage::CloseDrawer => {
