@@ -220,27 +220,23 @@ impl Target<'_> {
         let bound = step.map(RowBound::new);
         let last = x_hi_f - x_lo_f;
         let planes = Planes { step, iw: iw_k, a: a_k, item };
-        let mut py = y_lo_f - 0.5;
-        for y in y_lo..=y_hi {
-            py += 1.0;
-            let w_lo = e.map(|(dx, dy, c)| dx * px0 + dy * py + c);
-            // Span of this row inside all three edges: w_i(k) = w_lo_i + step_i * k >= 0. One pixel
-            // of slack each side; the per-pixel test below is exact.
-            let (mut k0, mut k1, mut empty) = (0.0f32, last, false);
-            for i in 0..3 {
-                let b = &bound[i];
-                // floor(-w / step) for a left bound, ceil(w / -step) = -floor(w / step) for a right one.
-                let k = floor(b.sign * (-w_lo[i] / step[i])) * b.sign;
-                k0 = k0.max(if b.left { k } else { f32::NEG_INFINITY });
-                k1 = k1.min(if b.right { k } else { f32::INFINITY });
-                empty |= b.flat & (w_lo[i] < 0.0);
+        // Rows in batches of ROWS: each row's span bounds are independent of the others', so a batch's
+        // divisions and roundings run side by side (lane r is row y + r) instead of one row's chain of
+        // them after another's. Row y's pixel centres are at y + 0.5, exactly.
+        let mut y = y_lo;
+        while y <= y_hi {
+            let py: [f32; ROWS] = std::array::from_fn(|r| (y_lo_f + (y - y_lo + r) as f32) + 0.5);
+            let rows = RowSpans::new(&e, &step, &bound, px0, last, py);
+            for r in 0..ROWS.min(y_hi - y + 1) {
+                let (k0, k1) = (rows.k0[r], rows.k1[r]);
+                if rows.empty[r] || k0 > k1 {
+                    continue;
+                }
+                let w = [0, 1, 2].map(|i| rows.w_lo[i][r] + step[i] * (k0 + 0.0));
+                let (k0, k1) = (index(k0), index(k1));
+                self.span((y + r) * self.width + x_lo + k0, k1 - k0 + 1, w, &planes);
             }
-            if empty || k0 > k1 {
-                continue;
-            }
-            let w = [0, 1, 2].map(|i| w_lo[i] + step[i] * (k0 + 0.0));
-            let (k0, k1) = (index(k0), index(k1));
-            self.span(y * self.width + x_lo + k0, k1 - k0 + 1, w, &planes);
+            y += ROWS;
         }
     }
 
@@ -291,20 +287,16 @@ impl Target<'_> {
             }
             let attr: &mut [[f32; N_ATTR]; LANES] = (&mut self.attr[at..at + LANES]).try_into().unwrap();
             let ids: &mut [u32; LANES] = (&mut self.item[at..at + LANES]).try_into().unwrap();
-            // Whole blocks (the inside of large triangles) are stored as they are, mixed ones lane by lane.
-            let whole = keep == [u32::MAX; LANES];
+            // Lane by lane without a branch: most triangles here are a few pixels across, so whether a
+            // block is whole is a coin toss per block.
             for j in 0..LANES {
                 let k = keep[j] != 0;
                 let inv = 1.0 / iw[j];
                 let a = |q: usize| (ws[0][j] * a_k[0][q] + ws[1][j] * a_k[1][q] + ws[2][j] * a_k[2][q]) * inv;
                 let new = [a(0), a(1), a(2), a(3)];
-                if whole {
-                    (depth[j], attr[j], ids[j]) = (iw[j], new, item);
-                } else {
-                    depth[j] = pick(k, iw[j], depth[j]);
-                    attr[j] = std::array::from_fn(|q| pick(k, new[q], attr[j][q]));
-                    ids[j] = pick_u32(k, item, ids[j]);
-                }
+                depth[j] = pick(k, iw[j], depth[j]);
+                attr[j] = std::array::from_fn(|q| pick(k, new[q], attr[j][q]));
+                ids[j] = pick_u32(k, item, ids[j]);
             }
         }
     }
@@ -336,6 +328,50 @@ struct Planes {
     iw: [f32; 3],
     a: [[f32; N_ATTR]; 3],
     item: u32,
+}
+
+/// Rows whose span bounds [`RowSpans`] computes together.
+const ROWS: usize = 4;
+
+/// For each of [`ROWS`] rows, the span inside all three edges: w_i(k) = w_lo_i + step_i * k >= 0, with one pixel
+/// of slack each side (the per-pixel test in `span` is exact), or `empty` when a horizontal edge excludes the row.
+struct RowSpans {
+    /// Edge weights at the first pixel of the bounding box, per edge and row.
+    w_lo: [[f32; ROWS]; 3],
+    k0: [f32; ROWS],
+    k1: [f32; ROWS],
+    empty: [bool; ROWS],
+}
+
+impl RowSpans {
+    /// `e`: the edge functions (dx, dy, c); `px0`: the first pixel centre's x; `last`: the box's last pixel
+    /// (from its first); `py`: each row's pixel-centre y.
+    #[inline(always)]
+    fn new(
+        e: &[(f32, f32, f32); 3],
+        step: &[f32; 3],
+        bound: &[RowBound; 3],
+        px0: f32,
+        last: f32,
+        py: [f32; ROWS],
+    ) -> RowSpans {
+        let w_lo: [[f32; ROWS]; 3] = std::array::from_fn(|i| {
+            let (dx, dy, c) = e[i];
+            py.map(|py| dx * px0 + dy * py + c)
+        });
+        let (mut k0, mut k1, mut empty) = ([0.0f32; ROWS], [last; ROWS], [false; ROWS]);
+        for i in 0..3 {
+            let b = &bound[i];
+            for r in 0..ROWS {
+                // floor(-w / step) for a left bound, ceil(w / -step) = -floor(w / step) for a right one.
+                let k = floor(b.sign * (-w_lo[i][r] / step[i])) * b.sign;
+                k0[r] = k0[r].max(if b.left { k } else { f32::NEG_INFINITY });
+                k1[r] = k1[r].min(if b.right { k } else { f32::INFINITY });
+                empty[r] |= b.flat & (w_lo[i][r] < 0.0);
+            }
+        }
+        RowSpans { w_lo, k0, k1, empty }
+    }
 }
 
 /// How an edge limits a row's span: from the left (its weight grows with x), from the right, or,
