@@ -232,19 +232,16 @@ impl ArmExpert {
                     // v3 first looks from above the cabinet's front edge, the same pose wherever the toy is: from
                     // the ready pose the wrist camera sees the cabinet top edge-on (the toy a few pixels on the
                     // horizon), from there the whole area the toy may sit in.
-                    let look = self.revision == ArmPlan::V3;
-                    if look {
+                    let r = pitched(PICK_PITCH_DEG);
+                    let axis = r * Vector3::x();
+                    let grasp = Vector3::new(toy.x, toy.y, toy.z + 0.02);
+                    let pre = grasp - 0.08 * axis;
+                    if self.revision == ArmPlan::V3 {
                         plan.push(Self::wp(
                             at(cabinet::FRONT_X - 0.12, 0.0, world.cabinet.top_z() + 0.16, pitched(LOOK_PITCH_DEG)),
                             OPEN,
                             LOOK_DWELL_S,
                         ));
-                    }
-                    let r = pitched(PICK_PITCH_DEG);
-                    let axis = r * Vector3::x();
-                    let grasp = Vector3::new(toy.x, toy.y, toy.z + 0.02);
-                    let pre = grasp - 0.08 * axis;
-                    if look {
                         // Down onto the pre-grasp from above: a joint-space move straight from the look dips the
                         // fingers towards the cabinet's front edge.
                         plan.push(Self::wp(at(pre.x, pre.y, pre.z + 0.04, r), OPEN, 0.0));
