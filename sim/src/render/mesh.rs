@@ -18,6 +18,8 @@ pub struct Mesh {
     pub closed: bool,
     bound_center: Point3<f32>,
     bound_radius: f32,
+    /// Corners of the axis-aligned bounding box (lowest, highest), object space.
+    bound_box: (Vector3<f32>, Vector3<f32>),
 }
 
 impl Mesh {
@@ -26,16 +28,18 @@ impl Mesh {
     pub fn new(positions: Vec<Point3<f32>>, normals: Vec<Vector3<f32>>, indices: Vec<[u32; 3]>, closed: bool) -> Mesh {
         assert_eq!(positions.len(), normals.len(), "one normal per vertex");
         assert!(indices.iter().flatten().all(|&i| (i as usize) < positions.len()), "index out of range");
-        let mut mesh = Mesh { positions, normals, indices, closed, bound_center: Point3::origin(), bound_radius: 0.0 };
+        let mut mesh = Mesh { positions, normals, indices, closed, bound_center: Point3::origin(), bound_radius: 0.0,
+            bound_box: (Vector3::zeros(), Vector3::zeros()) };
         mesh.recompute_bounds();
         mesh
     }
 
-    /// Recomputes the bounding sphere; call after editing `positions` in place.
+    /// Recomputes the bounding sphere and box; call after editing `positions` in place.
     pub fn recompute_bounds(&mut self) {
         if self.positions.is_empty() {
             self.bound_center = Point3::origin();
             self.bound_radius = 0.0;
+            self.bound_box = (Vector3::zeros(), Vector3::zeros());
             return;
         }
         let mut lo = self.positions[0].coords;
@@ -48,11 +52,17 @@ impl Mesh {
         let r = self.positions.iter().map(|p| (p - c).norm()).fold(0.0f32, f32::max);
         self.bound_center = c;
         self.bound_radius = r;
+        self.bound_box = (lo, hi);
     }
 
     /// Bounding sphere (centre, radius) in object space.
     pub fn bounds(&self) -> (Point3<f32>, f32) {
         (self.bound_center, self.bound_radius)
+    }
+
+    /// Axis-aligned bounding box (lowest corner, highest corner) in object space.
+    pub fn bounding_box(&self) -> (Vector3<f32>, Vector3<f32>) {
+        self.bound_box
     }
 
     pub fn triangle_count(&self) -> usize {

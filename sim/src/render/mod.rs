@@ -26,6 +26,7 @@
 
 mod atan;
 mod camera;
+mod cone;
 mod fisheye;
 mod mesh;
 mod raster;

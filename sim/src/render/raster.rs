@@ -192,10 +192,10 @@ impl Target<'_> {
         // round trip through an integer did): float-to-int-to-float conversions are not free.
         let (x_lo_f, x_hi_f, y_lo_f) = (x_lo + 0.0, x_hi + 0.0, y_lo + 0.0);
         let (x_lo, x_hi, y_lo, y_hi) = (index(x_lo), index(x_hi), index(y_lo), index(y_hi));
-        let extent = (max_x - min_x).max(max_y - min_y);
-        let reach = min_x.abs().max(max_x.abs()).max(min_y.abs()).max(max_y.abs());
+        // Interpolated 1/w is capped at the nearest corner's (rounding could otherwise carry a sliver's
+        // past it), so a box already at least that near hides the triangle exactly.
         let nearest = v0.iw.max(v1.iw).max(v2.iw);
-        if self.hidden([x_lo, x_hi, y_lo, y_hi], nearest * occlusion_slack(area, extent, reach, x_hi - x_lo + 1)) {
+        if self.hidden([x_lo, x_hi, y_lo, y_hi], nearest, HIDDEN_TEST_MAX_PIXELS) {
             return;
         }
 
@@ -219,7 +219,7 @@ impl Target<'_> {
         // How each edge bounds a row's span (see `RowBound`); the same for every row.
         let bound = step.map(RowBound::new);
         let last = x_hi_f - x_lo_f;
-        let planes = Planes { step, iw: iw_k, a: a_k, item };
+        let planes = Planes { step, iw: iw_k, a: a_k, nearest, item };
         // Rows in batches of ROWS: each row's span bounds are independent of the others', so a batch's
         // divisions and roundings run side by side (lane r is row y + r) instead of one row's chain of
         // them after another's. Row y's pixel centres are at y + 0.5, exactly.
@@ -240,11 +240,11 @@ impl Target<'_> {
         }
     }
 
-    /// Whether every pixel of the box [x_lo, x_hi] x [y_lo, y_hi] already holds a surface at 1/w
-    /// `bound` or nearer (only small boxes are looked at; larger ones are reported visible).
+    /// Whether every pixel of the box [x_lo, x_hi] x [y_lo, y_hi] (inside the image) already holds a
+    /// surface at 1/w `bound` or nearer (boxes of more than `max_pixels` are reported visible).
     #[inline]
-    fn hidden(&self, [x_lo, x_hi, y_lo, y_hi]: [usize; 4], bound: f32) -> bool {
-        if (x_hi - x_lo + 1) * (y_hi - y_lo + 1) > HIDDEN_TEST_MAX_PIXELS || !bound.is_finite() {
+    pub fn hidden(&self, [x_lo, x_hi, y_lo, y_hi]: [usize; 4], bound: f32, max_pixels: usize) -> bool {
+        if (x_hi - x_lo + 1) * (y_hi - y_lo + 1) > max_pixels || !bound.is_finite() {
             return false;
         }
         (y_lo..=y_hi).all(|y| self.depth[y * self.width + x_lo..=y * self.width + x_hi].iter().all(|&d| d >= bound))
@@ -255,7 +255,7 @@ impl Target<'_> {
     /// elements of padding; lanes past the span keep their old values).
     #[inline(always)]
     fn span(&mut self, first: usize, n: usize, mut w: [f32; 3], planes: &Planes) {
-        let Planes { step, iw: iw_k, a: a_k, item } = *planes;
+        let Planes { step, iw: iw_k, a: a_k, nearest, item } = *planes;
         let mut done = 0;
         while done < n {
             // Edge weights of the next pixels (one array per edge), summed one step at a time as
@@ -271,6 +271,7 @@ impl Target<'_> {
             let depth: &mut [f32; LANES] = (&mut self.depth[at..at + LANES]).try_into().unwrap();
             let iw: [f32; LANES] =
                 std::array::from_fn(|j| ws[0][j] * iw_k[0] + ws[1][j] * iw_k[1] + ws[2][j] * iw_k[2]);
+            let near: [f32; LANES] = iw.map(|iw| iw.min(nearest));
             // Lane masks as all-ones words, which the compiler keeps in vector registers.
             let rest = n - done;
             let mut keep = [0u32; LANES];
@@ -279,7 +280,7 @@ impl Target<'_> {
                     & mask(ws[0][j] >= 0.0)
                     & mask(ws[1][j] >= 0.0)
                     & mask(ws[2][j] >= 0.0)
-                    & mask(iw[j] > depth[j]);
+                    & mask(near[j] > depth[j]);
             }
             done += LANES;
             if keep == [0; LANES] {
@@ -294,7 +295,7 @@ impl Target<'_> {
                 let inv = 1.0 / iw[j];
                 let a = |q: usize| (ws[0][j] * a_k[0][q] + ws[1][j] * a_k[1][q] + ws[2][j] * a_k[2][q]) * inv;
                 let new = [a(0), a(1), a(2), a(3)];
-                depth[j] = pick(k, iw[j], depth[j]);
+                depth[j] = pick(k, near[j], depth[j]);
                 attr[j] = std::array::from_fn(|q| pick(k, new[q], attr[j][q]));
                 ids[j] = pick_u32(k, item, ids[j]);
             }
@@ -304,16 +305,6 @@ impl Target<'_> {
 
 /// Triangles whose bounding box covers at most this many pixels are first checked for being hidden.
 const HIDDEN_TEST_MAX_PIXELS: usize = 256;
-
-/// How much nearer than its nearest corner a triangle's interpolated 1/w may come through rounding,
-/// as a factor: the edge weights of a pixel sum to `area` up to their rounding errors, which grow
-/// with the triangle's `extent`, the coordinates' magnitude `reach` and the steps along a row of
-/// `width` pixels (bounded generously here), and the plane coefficients add a few ulps.
-#[inline]
-fn occlusion_slack(area: f32, extent: f32, reach: f32, width: usize) -> f32 {
-    let weight_error = (3e-5 + 2e-6 * width as f32) * (extent + 1.0) * (reach + 1.0);
-    (1.0 + 1e-5) * (1.0 + weight_error / area)
-}
 
 /// Pixels a row span is processed in at once.
 pub(crate) const LANES: usize = 4;
@@ -327,6 +318,8 @@ struct Planes {
     step: [f32; 3],
     iw: [f32; 3],
     a: [[f32; N_ATTR]; 3],
+    /// The nearest corner's 1/w: the cap of the interpolated one.
+    nearest: f32,
     item: u32,
 }
 

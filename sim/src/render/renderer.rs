@@ -1,6 +1,7 @@
 //! The frame pipeline: cull items, transform vertices, cull/clip triangles, project, rasterize.
 
 use super::camera::{CameraIntrinsics, CameraModel};
+use super::cone::fisheye_reach;
 use super::fisheye::FisheyeRefiner;
 use super::raster::{ClipVert, Plane, Poly, ScreenVert, Target, N_ATTR, PAD};
 use super::scene::{Scene, SceneItem};
@@ -35,6 +36,8 @@ pub struct Renderer {
     order: Vec<(f32, u32)>,
     shaders: Vec<Shader>,
     fisheye: FisheyeRefiner,
+    /// Items of the last frame skipped whole as hidden (fisheye only).
+    skipped: usize,
 }
 
 impl Default for Renderer {
@@ -69,6 +72,7 @@ impl Renderer {
             order: Vec::new(),
             shaders: Vec::new(),
             fisheye: FisheyeRefiner::default(),
+            skipped: 0,
         }
     }
 
@@ -100,12 +104,17 @@ impl Renderer {
             }
         }
         self.order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+        self.skipped = 0;
 
         let mut target =
             Target { depth: &mut self.depth, attr: &mut self.attr, item: &mut self.item, width: w, height: h };
         for &(_, i) in &self.order {
             let item = &scene.items[i as usize];
             transform_vertices(item, &world_to_cam, &light, &mut self.verts);
+            if frame.cam.fisheye && hidden_under_fisheye(&target, &frame.cam, item, &world_to_cam, &self.verts) {
+                self.skipped += 1;
+                continue;
+            }
             draw_item(&mut target, &mut self.fisheye, &frame, item, i, &self.verts);
         }
 
@@ -132,6 +141,12 @@ impl Renderer {
     /// the view axis) for the pinhole, 1 / (distance from the camera) for the fisheye.
     pub fn inverse_depth(&self) -> &[f32] {
         &self.depth[..self.width * self.height]
+    }
+
+    /// How many items of the last frame were skipped whole, found hidden before drawing (the
+    /// fisheye only; the image is the same as with them drawn).
+    pub fn items_skipped(&self) -> usize {
+        self.skipped
     }
 
     pub fn size(&self) -> (u32, u32) {
@@ -202,6 +217,56 @@ fn item_in_view(item: &SceneItem, world_to_cam: &Isometry3<f32>, frame: &Frame) 
     }
     Some(dist)
 }
+
+/// Whether nothing of an item (its camera-space vertices `verts`) can show in the fisheye image: it
+/// lies outside it, or everything it could cover already holds a nearer surface. Items are drawn
+/// nearest first, so those behind the cabinet front or the robot's near side are skipped whole.
+fn hidden_under_fisheye(
+    target: &Target,
+    cam: &CameraModel,
+    item: &SceneItem,
+    world_to_cam: &Isometry3<f32>,
+    verts: &[ClipVert],
+) -> bool {
+    let mut points = [[0.0f32; 3]; MAX_BOUNDED_VERTICES];
+    if verts.len() > MAX_BOUNDED_VERTICES {
+        return false;
+    }
+    for (q, v) in points.iter_mut().zip(verts) {
+        *q = v.p;
+    }
+    let Some(reach) = fisheye_reach(cam, &points[..verts.len()], target.width, target.height) else {
+        return false;
+    };
+    match reach.pixels {
+        None => true,
+        Some(pixels) => {
+            // The nearest point of the item's box is a much tighter bound than the cone's for items
+            // just behind another (a drawer's sides behind its front).
+            let nearest = reach.within(distance_to_box(item, world_to_cam)).nearest;
+            target.hidden(pixels, nearest, HIDDEN_ITEM_MAX_PIXELS)
+        }
+    }
+}
+
+/// Distance from the camera to the item's (scaled, posed) bounding box; 0 if the camera is inside it.
+fn distance_to_box(item: &SceneItem, world_to_cam: &Isometry3<f32>) -> f32 {
+    let to_cam = world_to_cam * item.pose;
+    // The camera in the item's frame, where vertices sit at their scaled positions.
+    let camera = to_cam.inverse_transform_point(&Point3::origin()).coords;
+    let (lo, hi) = item.mesh.bounding_box();
+    let (a, b) = (lo.component_mul(&item.scale), hi.component_mul(&item.scale));
+    let gap = Vector3::from_fn(|k, _| {
+        let (lo, hi) = (a[k].min(b[k]), a[k].max(b[k]));
+        camera[k] - camera[k].clamp(lo, hi)
+    });
+    gap.norm()
+}
+
+/// Items with more vertices are not bounded (the scenes' hidden ones are boxes and cylinders).
+const MAX_BOUNDED_VERTICES: usize = 64;
+/// Items whose bounding box covers more pixels are drawn without the test.
+const HIDDEN_ITEM_MAX_PIXELS: usize = 4096;
 
 /// Fills `out` with the item's vertices in camera space, with the scaled local position and the
 /// light cosine as attributes.

@@ -183,6 +183,31 @@ fn fisheye_centre_matches_pinhole() {
 }
 
 #[test]
+fn fisheye_skips_hidden_items_whole_and_the_image_stays_the_same() {
+    let fish = CameraIntrinsics::fisheye(96, 96, 170.0);
+    let wall = Arc::new(Mesh::cuboid(Vector3::new(0.05, 0.6, 0.6)));
+    let mut scene = Scene::new();
+    scene.add(wall, at(1.0, 0.0, 0.0), Material::solid(BLUE));
+    // Peeks out beside the wall: drawn.
+    scene.add(cube(0.15), at(2.0, 1.3, 0.0), Material::solid(RED));
+    let mut r = Renderer::new();
+    let without = r.render(&scene, &Isometry3::identity(), &fish).to_vec();
+    assert_eq!(r.items_skipped(), 0);
+    assert!(without.chunks_exact(3).any(|c| is_red([c[0], c[1], c[2]])), "the cube beside the wall shows");
+    // Behind the wall, some just behind it, one in the camera's view axis far away.
+    let behind = [(1.2, 0.0, 0.0), (1.5, 0.3, -0.2), (2.0, -0.4, 0.4), (6.0, 0.0, 0.0)];
+    for (x, y, z) in behind {
+        scene.add(cube(0.1), at(x, y, z), Material::solid(RED));
+    }
+    let with = r.render(&scene, &Isometry3::identity(), &fish).to_vec();
+    assert_eq!(r.items_skipped(), behind.len(), "every item behind the wall is skipped, the one beside it is not");
+    assert!(with == without, "skipping hidden items changed the image");
+    // Seen through a pinhole nothing is skipped.
+    r.render(&scene, &Isometry3::identity(), &pinhole());
+    assert_eq!(r.items_skipped(), 0);
+}
+
+#[test]
 fn checker_floor_shows_both_colours() {
     let mut scene = Scene::new();
     let tex = Texture::Checker { a: RED, b: BLUE, cell: 0.25 };
