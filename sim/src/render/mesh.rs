@@ -28,8 +28,15 @@ impl Mesh {
     pub fn new(positions: Vec<Point3<f32>>, normals: Vec<Vector3<f32>>, indices: Vec<[u32; 3]>, closed: bool) -> Mesh {
         assert_eq!(positions.len(), normals.len(), "one normal per vertex");
         assert!(indices.iter().flatten().all(|&i| (i as usize) < positions.len()), "index out of range");
-        let mut mesh = Mesh { positions, normals, indices, closed, bound_center: Point3::origin(), bound_radius: 0.0,
-            bound_box: (Vector3::zeros(), Vector3::zeros()) };
+        let mut mesh = Mesh {
+            positions,
+            normals,
+            indices,
+            closed,
+            bound_center: Point3::origin(),
+            bound_radius: 0.0,
+            bound_box: (Vector3::zeros(), Vector3::zeros()),
+        };
         mesh.recompute_bounds();
         mesh
     }
