@@ -52,6 +52,10 @@ pub struct TrainArgs {
     /// Random-crop side of the base's images.
     #[arg(long)]
     pub base_crop: Option<u32>,
+    /// The arm's image-encoder channels, comma-separated (the stem, then one stride-2 block each; the shipped
+    /// encoder is 16,32,64,128, a 4x4 feature map from a 56 px crop): fewer blocks keep a finer map.
+    #[arg(long, value_delimiter = ',')]
+    pub arm_vision_channels: Option<Vec<usize>>,
     /// The ablation without the coordination-aware contrastive loss (delta = 0).
     #[arg(long)]
     pub no_contrastive: bool,
@@ -111,6 +115,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         arm_dataset: dataset(args.arm_crop),
         base_dataset: dataset(args.base_crop),
         policy: falcon_policy::model::shipped_config(),
+        arm_vision_channels: args.arm_vision_channels.clone(),
         coordinator,
         resume: args.resume,
         stop_after: args.stop_after,

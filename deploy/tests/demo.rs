@@ -59,6 +59,7 @@ fn tiny_checkpoints(task: &falcon_tasks::Task, data: &Path, clip: &Path, out: &P
         arm_dataset: dataset.clone(),
         base_dataset: dataset,
         policy: falcon_policy::model::tiny_config(),
+        arm_vision_channels: None,
         coordinator,
         resume: false,
         stop_after: None,

@@ -51,6 +51,9 @@ pub struct JointJob {
     pub base_dataset: DatasetConfig,
     /// Policy sizes (side fields are filled in from the data).
     pub policy: PolicyConfig,
+    /// The arm's image-encoder channels (the stem, then one stride-2 block each) in place of `policy`'s:
+    /// fewer blocks keep a finer feature map for the spatial-softmax keypoints.
+    pub arm_vision_channels: Option<Vec<usize>>,
     pub coordinator: CoordinatorConfig,
     pub resume: bool,
     pub stop_after: Option<usize>,
@@ -212,9 +215,12 @@ pub fn train(job: &JointJob) -> anyhow::Result<JointSummary> {
     ensure!(train_idx.len() >= job.train.batch_size, "{} joint training samples, fewer than a batch", train_idx.len());
 
     let latent_dim = job.coordinator.latent_dim(task.phases.len());
-    let side_config = |side: Side, dataset: &falcon_policy::dataset::Dataset| PolicyConfig {
-        latent_dim,
-        ..policy_config_for(side, dataset, &job.policy)
+    let side_config = |side: Side, dataset: &falcon_policy::dataset::Dataset| {
+        let mut cfg = PolicyConfig { latent_dim, ..policy_config_for(side, dataset, &job.policy) };
+        if let (Side::Arm, Some(channels)) = (side, &job.arm_vision_channels) {
+            cfg.vision.channels = channels.clone();
+        }
+        cfg
     };
     let (arm_cfg, base_cfg) = (side_config(Side::Arm, &data.arm), side_config(Side::Base, &data.base));
     arm_cfg.validate()?;

@@ -1,6 +1,6 @@
 //! `falcon train` on two short recorded episodes with a random small CLIP: three checkpoints, each loadable
 //! only by its own program and tied together by the coordinator's hash; a resumed run ends where an
-//! uninterrupted one does; the ablation switches reach the checkpoint.
+//! uninterrupted one does; the ablation switches and the arm's encoder channels reach the checkpoint.
 
 use std::path::{Path, PathBuf};
 
@@ -67,6 +67,7 @@ impl Fixture {
             arm_dataset: dataset.clone(),
             base_dataset: dataset,
             policy: falcon_policy::model::tiny_config(),
+            arm_vision_channels: None,
             coordinator,
             resume: false,
             stop_after: None,
@@ -142,9 +143,15 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does_and_ablations_reach_the_ch
     let mut ablation = f.job("ablation", 2);
     ablation.coordinator.phase.enabled = false;
     ablation.coordinator.contrastive.weight = 0.0;
+    // And the arm's own image encoder.
+    ablation.arm_vision_channels = Some(vec![8, 8, 8]);
     falcon_train::train(&ablation).unwrap();
     let meta = CoordinatorCheckpoint::load(&f.dir.join("ablation/coordinator"), &Device::Cpu).unwrap().meta;
     assert!(!meta.config.phase.enabled && meta.config.contrastive.weight == 0.0);
+    let channels = |side: &str| {
+        Checkpoint::load(&f.dir.join("ablation").join(side), &Device::Cpu).unwrap().meta.policy.vision.channels
+    };
+    assert_eq!((channels("arm"), channels("base")), (vec![8, 8, 8], vec![8, 8]));
     // Another seed must not resume this run.
     let mut other = f.job("parts", 6);
     other.resume = true;
