@@ -141,8 +141,21 @@ impl Method {
                     // the wide one (a U-Net of 64-128-256) is the one the tables compare.
                     command.push_str(&format!(" --model {CDP_MODEL}"));
                 }
-                for flag in ["--steps", "--seed", "--arm-crop", "--base-crop"] {
+                for flag in ["--steps", "--seed"] {
                     if let Some(v) = values(flag).first() {
+                        command.push_str(&format!(" {flag} {v}"));
+                    }
+                }
+                let crop = |flag: &str| values(flag).first().and_then(|v| v.parse::<u32>().ok());
+                let (mut arm_crop, mut base_crop) = (crop("--arm-crop"), crop("--base-crop"));
+                if self == Method::Act {
+                    // ACT lays every camera's feature map side by side, so all take one crop: FALCON's
+                    // tightest.
+                    let common = arm_crop.into_iter().chain(base_crop).min();
+                    (arm_crop, base_crop) = (common, common);
+                }
+                for (flag, side) in [("--arm-crop", arm_crop), ("--base-crop", base_crop)] {
+                    if let Some(v) = side {
                         command.push_str(&format!(" {flag} {v}"));
                     }
                 }
@@ -359,6 +372,18 @@ mod tests {
         }
         let err = MethodCheckpoints::resolve(Method::Act, &dir, "t2").unwrap_err().to_string();
         assert!(err.contains("falcon train-act --data d1 d2"), "{err}");
+        // FALCON's arm crop reaches every baseline; ACT crops all its cameras alike.
+        meta.training.command = "falcon train --task t2 --data d1 --out models/t2 --arm-crop 56 --steps 6000".into();
+        let json = serde_json::to_string(&meta).unwrap();
+        std::fs::write(dir.join("t2/arm").join(falcon_policy::checkpoint::META_FILE), json).unwrap();
+        for (m, crops) in [
+            (Method::Act, "--arm-crop 56 --base-crop 56"),
+            (Method::LatentTom, "--arm-crop 56"),
+            (Method::Cdp, "--arm-crop 56"),
+        ] {
+            let command = m.train_command(&dir, "t2", Path::new("out"));
+            assert!(command.ends_with(&format!("--steps 6000 {crops}")), "{command}");
+        }
         std::fs::remove_dir_all(&dir).ok();
     }
 }
