@@ -49,28 +49,32 @@ impl Reach {
 
 /// The reach of the camera-space points `p` in a `width` x `height` fisheye image; `None` if they span
 /// too wide a cone to be worth bounding, or reach behind the camera.
-pub(crate) fn fisheye_reach(cam: &CameraModel, p: &[[f32; 3]], width: usize, height: usize) -> Option<Reach> {
-    let unit = |q: &[f32; 3]| {
-        let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
-        [q[0] / n, q[1] / n, q[2] / n]
-    };
+pub(crate) fn fisheye_reach<P>(cam: &CameraModel, p: P, width: usize, height: usize) -> Option<Reach>
+where
+    P: Iterator<Item = [f32; 3]> + Clone,
+{
+    let norm = |q: &[f32; 3]| (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
     let mut sum = [0.0f32; 3];
-    for q in p {
-        let u = unit(q);
-        (0..3).for_each(|k| sum[k] += u[k]);
+    for q in p.clone() {
+        let n = norm(&q);
+        (0..3).for_each(|k| sum[k] += q[k] / n);
     }
-    let norm = (sum[0] * sum[0] + sum[1] * sum[1] + sum[2] * sum[2]).sqrt();
-    if norm.is_nan() || norm <= 0.0 {
+    let length = norm(&sum);
+    if length.is_nan() || length <= 0.0 {
         return None;
     }
-    let axis = sum.map(|v| v / norm);
-    let dot = |a: &[f32; 3]| a[0] * axis[0] + a[1] * axis[1] + a[2] * axis[2];
-    let cos_half = p.iter().map(|q| dot(&unit(q))).fold(f32::INFINITY, f32::min);
+    let axis = sum.map(|v| v / length);
+    // Each point's distance along the axis, and its angle from it (as a cosine).
+    let (mut closest, mut cos_half) = (f32::INFINITY, f32::INFINITY);
+    for q in p.clone() {
+        let along = q[0] * axis[0] + q[1] * axis[1] + q[2] * axis[2];
+        closest = closest.min(along);
+        cos_half = cos_half.min(along / norm(&q));
+    }
     if cos_half.is_nan() || cos_half < MAX_HALF_ANGLE_COS {
         return None;
     }
     // |q| >= q . axis, which is linear over the hull: smallest at one of the points.
-    let closest = p.iter().map(dot).fold(f32::INFINITY, f32::min);
     if closest.is_nan() || closest <= 0.0 {
         return None;
     }
@@ -139,7 +143,7 @@ pub(crate) fn fisheye_reach(cam: &CameraModel, p: &[[f32; 3]], width: usize, hei
 /// camera plane. Both are convex conditions: a wedge narrower than a half-plane is the meet of two
 /// half-spaces through the optical axis, and the directions within an angle of at most 90 degrees of
 /// the axis form a convex cone.
-fn tight_wedge(p: &[[f32; 3]], e: [f32; 2]) -> Option<([f32; 2], f32)> {
+fn tight_wedge(p: impl Iterator<Item = [f32; 3]>, e: [f32; 2]) -> Option<([f32; 2], f32)> {
     let (mut t_min, mut t_max, mut cos_max) = (f32::INFINITY, f32::NEG_INFINITY, f32::INFINITY);
     for q in p {
         let g = [-q[1], -q[2]]; // the point's direction in the image, unnormalized
@@ -205,7 +209,7 @@ mod tests {
             if p.iter().any(|q| q[0] <= 0.01) {
                 continue;
             }
-            let Some(reach) = fisheye_reach(&cam, &p, 96, 96) else { continue };
+            let Some(reach) = fisheye_reach(&cam, p.iter().copied(), 96, 96) else { continue };
             bounded += 1;
             let [x0, x1, y0, y1] = reach.extent;
             for q in samples(p) {
@@ -237,6 +241,6 @@ mod tests {
     fn wide_triangles_are_not_bounded() {
         let cam = CameraModel::new(&CameraIntrinsics::fisheye(96, 96, 180.0));
         let p = [[1.0, 2.0, 0.0], [1.0, -2.0, 0.0], [1.0, 0.0, 2.0]];
-        assert_eq!(fisheye_reach(&cam, &p, 96, 96), None);
+        assert_eq!(fisheye_reach(&cam, p.iter().copied(), 96, 96), None);
     }
 }

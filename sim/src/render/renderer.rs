@@ -228,14 +228,7 @@ fn hidden_under_fisheye(
     world_to_cam: &Isometry3<f32>,
     verts: &[ClipVert],
 ) -> bool {
-    let mut points = [[0.0f32; 3]; MAX_BOUNDED_VERTICES];
-    if verts.len() > MAX_BOUNDED_VERTICES {
-        return false;
-    }
-    for (q, v) in points.iter_mut().zip(verts) {
-        *q = v.p;
-    }
-    let Some(reach) = fisheye_reach(cam, &points[..verts.len()], target.width, target.height) else {
+    let Some(reach) = fisheye_reach(cam, verts.iter().map(|v| v.p), target.width, target.height) else {
         return false;
     };
     match reach.pixels {
@@ -263,8 +256,6 @@ fn distance_to_box(item: &SceneItem, world_to_cam: &Isometry3<f32>) -> f32 {
     gap.norm()
 }
 
-/// Items with more vertices are not bounded (the scenes' hidden ones are boxes and cylinders).
-const MAX_BOUNDED_VERTICES: usize = 64;
 /// Items whose bounding box covers more pixels are drawn without the test.
 const HIDDEN_ITEM_MAX_PIXELS: usize = 4096;
 
