@@ -152,3 +152,46 @@ fn every_revision_of_the_arm_plans_completes_both_tasks_and_they_differ() {
     let err = "v9".parse::<ArmPlan>().unwrap_err().to_string();
     assert!(err.contains("v9") && err.contains("v1"), "{err}");
 }
+
+/// The largest move of the arm expert's goal from one 10 Hz goal to the next while it picks the toy, from
+/// its last goal at the ready pose to the first close of the gripper on the toy, metres (arm base frame).
+fn largest_pick_goal_step(arm_plan: falcon_sim::experts::arm::ArmPlan) -> f32 {
+    use falcon_sim::episode::{run_with_operators, Operators};
+    use falcon_sim::stages::Stage;
+    let config = FalconConfig::default();
+    let mut ready = None::<[f32; 3]>;
+    // (position, gripper, picking) of every goal.
+    let mut goals: Vec<([f32; 3], f32, bool)> = Vec::new();
+    let mut observe = |tick: &falcon_sim::episode::Tick| -> anyhow::Result<()> {
+        ready.get_or_insert_with(|| tick.world.ee_in_arm_base().translation.vector.into());
+        if let Some(goal) = tick.arm_goal {
+            goals.push((goal.pose.position, goal.gripper, tick.world.stage() == Some(Stage::PickToy)));
+        }
+        Ok(())
+    };
+    let operators = Operators { arm_plan, ..Operators::default() };
+    let r = run_with_operators(&spec("t1", 0), &config, operators, Some(&mut observe)).unwrap();
+    assert!(r.success, "{}: {r:?}", arm_plan.name());
+    let distance =
+        |a: [f32; 3], b: [f32; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+    let ready = ready.unwrap();
+    // The opening's plan may still be running when the drawer counts as open: the pick's goals start with the
+    // gripper opened off the handle, and its close on the toy is the next close.
+    let open = goals.iter().position(|&(_, g, picking)| picking && g > 0.05).expect("the gripper opens");
+    let close = open + goals[open..].iter().position(|&(_, g, _)| g < 0.01).expect("the gripper closes on the toy");
+    // The pick starts from the ready pose, the goal nearest it (the base's own motion moves it by centimetres).
+    let from = (open..close)
+        .min_by(|&a, &b| distance(goals[a].0, ready).total_cmp(&distance(goals[b].0, ready)))
+        .expect("goals before the close");
+    goals[from..=close].windows(2).map(|w| distance(w[0].0, w[1].0)).fold(0.0, f32::max)
+}
+
+#[test]
+fn v4_moves_to_the_toy_a_centimetre_per_goal_where_v2_jumps() {
+    use falcon_sim::experts::arm::ArmPlan;
+    let v2 = largest_pick_goal_step(ArmPlan::V2);
+    let v4 = largest_pick_goal_step(ArmPlan::V4);
+    // v4: 0.10 m/s at 10 Hz (the base's own motion moves the arm-base frame by millimetres).
+    assert!(v4 < 0.012, "v4's largest goal step {v4} m");
+    assert!(v2 > 0.10, "v2 jumps from the ready pose to the pre-grasp: largest step {v2} m");
+}

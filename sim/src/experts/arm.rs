@@ -35,6 +35,10 @@ struct Waypoint {
 
 /// Slow final approach to a grasp, m/s.
 const APPROACH_SPEED: f32 = 0.06;
+/// Cartesian speed of v4's move from the ready pose to the pre-grasp, m/s: about 25 ticks at 10 Hz, each
+/// heading at the toy from where the tool is, where the fast move of v2 is one policy chunk decided from
+/// the ready pose, whose wrist view shows the toy a few pixels wide on the horizon.
+const SERVO_SPEED: f32 = 0.10;
 /// Tool pitch of the pick approach, degrees down.
 const PICK_PITCH_DEG: f32 = 20.0;
 /// Tool pitch and dwell of the look at the cabinet top before the pick, degrees down and seconds.
@@ -59,16 +63,20 @@ pub enum ArmPlan {
     /// above; the toy let go at one spot 6 cm in front of the cabinet for every opening (the default).
     #[default]
     V3,
+    /// v2 with the move from the ready pose to the pre-grasp slowed to [`SERVO_SPEED`]: the wrist camera
+    /// sees the toy grow ahead of the tool tick by tick, so every tick of the approach shows where to go.
+    V4,
 }
 
 impl ArmPlan {
-    pub const ALL: [ArmPlan; 3] = [ArmPlan::V1, ArmPlan::V2, ArmPlan::V3];
+    pub const ALL: [ArmPlan; 4] = [ArmPlan::V1, ArmPlan::V2, ArmPlan::V3, ArmPlan::V4];
 
     pub fn name(self) -> &'static str {
         match self {
             ArmPlan::V1 => "v1",
             ArmPlan::V2 => "v2",
             ArmPlan::V3 => "v3",
+            ArmPlan::V4 => "v4",
         }
     }
 }
@@ -78,7 +86,9 @@ impl std::str::FromStr for ArmPlan {
 
     fn from_str(s: &str) -> anyhow::Result<ArmPlan> {
         ArmPlan::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| {
-            anyhow::anyhow!("unknown arm plan {s:?}: one of v1 (2026-12-19), v2 (2026-12-22), v3 (the default)")
+            anyhow::anyhow!(
+                "unknown arm plan {s:?}: one of v1 (2026-12-19), v2 (2026-12-22), v3 (the default), v4 (2026-12-25)"
+            )
         })
     }
 }
@@ -225,7 +235,7 @@ impl ArmExpert {
                     plan.push(Self::wp(at(toy.x, toy.y, toy.z + 0.01, r), CLOSED, 0.6));
                     plan.push(Self::wp(at(toy.x - 0.03, toy.y, toy.z + 0.09, r), CLOSED, 0.0));
                 }
-                ArmPlan::V2 | ArmPlan::V3 => {
+                ArmPlan::V2 | ArmPlan::V3 | ArmPlan::V4 => {
                     // From the front, pitched down: the toy sits at the edge of the arm's reach, just behind the
                     // cabinet's front edge. Pitching the tool raises the gripper body above that edge (2.5-3 cm
                     // clearance against 1.2 cm level), so a policy a centimetre low still clears it.
@@ -246,6 +256,11 @@ impl ArmExpert {
                         // fingers towards the cabinet's front edge.
                         plan.push(Self::wp(at(pre.x, pre.y, pre.z + 0.04, r), OPEN, 0.0));
                         plan.push(Self::slow(at(pre.x, pre.y, pre.z, r), OPEN, 0.0));
+                    } else if self.revision == ArmPlan::V4 {
+                        plan.push(Waypoint {
+                            speed: Some(SERVO_SPEED),
+                            ..Self::wp(at(pre.x, pre.y, pre.z, r), OPEN, 0.0)
+                        });
                     } else {
                         plan.push(Self::wp(at(pre.x, pre.y, pre.z, r), OPEN, 0.0));
                     }
@@ -261,7 +276,7 @@ impl ArmExpert {
                     ArmPlan::V1 => ((d.front_x() + 0.11).min(cabinet::FRONT_X - 0.04), 0.10, -0.02),
                     // Above the drawer, over the middle of the gap between its front and the cabinet: the wrist
                     // never goes down past the drawer's edges (a partly opened drawer leaves a narrow gap).
-                    ArmPlan::V2 => {
+                    ArmPlan::V2 | ArmPlan::V4 => {
                         let x =
                             (0.5 * (d.front_x() + cabinet::FRONT_X)).clamp(d.front_x() + 0.05, cabinet::FRONT_X - 0.04);
                         (x, 0.12, 0.045)
