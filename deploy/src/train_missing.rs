@@ -6,6 +6,9 @@
 //! demonstration sets it names are collected with the commands in [`RECIPES_FILE`]. Every step resumes: a set
 //! is collected into `<set>.partial` and renamed when whole; an interrupted training run continues with
 //! `--resume`; a finished one is marked by [`TRAINED_FILE`] (its command and training time) and skipped.
+//! A method whose directory was trained (or started) with other commands than it needs now, e.g. after the
+//! FALCON run it is compared with was retrained on other demonstrations, is set aside as
+//! `<dir>.superseded[-N]` and trained again: it is never resumed or scored on the wrong episodes.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -20,6 +23,8 @@ use serde::{Deserialize, Serialize};
 pub const RECIPES_FILE: &str = "config/demos.json";
 /// Written into a method's directory when its training command has finished.
 pub const TRAINED_FILE: &str = "trained.json";
+/// Written into a method's directory when its training starts: the commands it runs.
+pub const STARTED_FILE: &str = "started.json";
 
 /// The collect command of each demonstration set, by the directory it writes.
 #[derive(Debug, Clone, Deserialize)]
@@ -79,6 +84,20 @@ pub struct TrainStep {
     pub commands: Vec<String>,
     /// The demonstration sets the commands read, in order.
     pub data: Vec<String>,
+    /// Why the method's directory must be set aside first (it was trained or started with other commands).
+    pub stale: Option<String>,
+}
+
+/// The commands a method's directory records it was trained (or started) with, if it records any.
+fn recorded_commands(dir: &Path) -> Option<(&'static str, Vec<String>)> {
+    #[derive(Deserialize)]
+    struct Commands {
+        commands: Vec<String>,
+    }
+    [TRAINED_FILE, STARTED_FILE].into_iter().find_map(|file| {
+        let text = std::fs::read_to_string(dir.join(file)).ok()?;
+        serde_json::from_str::<Commands>(&text).ok().map(|c| (file, c.commands))
+    })
 }
 
 /// The training `methods` need for `task`: those without checkpoints under `models` and not yet trained into
@@ -90,11 +109,20 @@ pub fn plan(methods: &[Method], models: &Path, into: &Path, task: &str) -> Vec<T
             continue;
         }
         let dir = method.dir(into, task);
-        if dir.join(TRAINED_FILE).is_file() {
-            continue;
-        }
         let commands: Vec<String> =
             method.train_command(models, task, &dir).split(';').map(|c| c.trim().to_string()).collect();
+        let stale = match recorded_commands(&dir) {
+            Some((file, recorded)) if recorded != commands => Some(format!(
+                "{} records `{}`, the experiment needs `{}`",
+                dir.join(file).display(),
+                recorded.join("; "),
+                commands.join("; ")
+            )),
+            Some((TRAINED_FILE, _)) => continue,
+            // An unreadable mark of an older run: finished, with commands unknown.
+            _ if dir.join(TRAINED_FILE).is_file() => continue,
+            _ => None,
+        };
         let mut data: Vec<String> = Vec::new();
         for command in &commands {
             for flag in ["--data", "--arm-only-data"] {
@@ -105,7 +133,7 @@ pub fn plan(methods: &[Method], models: &Path, into: &Path, task: &str) -> Vec<T
                 }
             }
         }
-        steps.push(TrainStep { method, dir, commands, data });
+        steps.push(TrainStep { method, dir, commands, data, stale });
     }
     steps
 }
@@ -132,6 +160,14 @@ impl Runner {
         for set in &step.data {
             self.collect(set)?;
         }
+        if let Some(why) = &step.stale {
+            let aside = set_aside(&step.dir)?;
+            eprintln!("{why}: moved it to {} and training again", aside.display());
+        }
+        std::fs::create_dir_all(&step.dir).with_context(|| format!("cannot create {}", step.dir.display()))?;
+        let started_file = step.dir.join(STARTED_FILE);
+        std::fs::write(&started_file, serde_json::json!({ "commands": step.commands }).to_string() + "\n")
+            .with_context(|| format!("cannot write {}", started_file.display()))?;
         let started = Instant::now();
         for command in &step.commands {
             // A run interrupted earlier left its directory: continue it instead of starting over.
@@ -193,6 +229,17 @@ impl Runner {
         anyhow::ensure!(status.success(), "`{line}` failed ({status})");
         Ok(())
     }
+}
+
+/// Renames `dir` to the first free `<dir>.superseded`, `<dir>.superseded-2`, ...; returns the new name.
+fn set_aside(dir: &Path) -> anyhow::Result<PathBuf> {
+    let name = |n: usize| {
+        let suffix = if n == 1 { ".superseded".to_string() } else { format!(".superseded-{n}") };
+        PathBuf::from(format!("{}{suffix}", dir.display()))
+    };
+    let aside = (1..).map(name).find(|p| !p.exists()).expect("a free name");
+    std::fs::rename(dir, &aside).with_context(|| format!("cannot move {} to {}", dir.display(), aside.display()))?;
+    Ok(aside)
 }
 
 /// How many episode files (`*.mcap`) a demonstration directory holds.
@@ -260,7 +307,40 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         assert_eq!(plan(&[Method::Cdp], Path::new(SHIPPED), into.path(), "t2").len(), 1, "no mark: still to train");
         std::fs::write(dir.join(TRAINED_FILE), "{}").unwrap();
+        assert!(plan(&[Method::Cdp], Path::new(SHIPPED), into.path(), "t2").is_empty(), "a mark of an older run");
+    }
+
+    #[test]
+    fn a_method_trained_or_started_with_other_commands_is_set_aside_and_trained_again() {
+        let into = tempfile::tempdir().unwrap();
+        let dir = Method::Cdp.dir(into.path(), "t2");
+        std::fs::create_dir_all(&dir).unwrap();
+        let needed = plan(&[Method::Cdp], Path::new(SHIPPED), into.path(), "t2").remove(0).commands;
+        let record = |file: &str, commands: &[String]| {
+            std::fs::write(dir.join(file), serde_json::json!({ "commands": commands, "train_s": 1.0 }).to_string())
+                .unwrap()
+        };
+        // Trained with the commands needed: skipped.
+        record(TRAINED_FILE, &needed);
         assert!(plan(&[Method::Cdp], Path::new(SHIPPED), into.path(), "t2").is_empty());
+        // Trained on other demonstrations: trained again, after the old run is set aside.
+        let other = vec![needed[0].replace("demos/t2-64-dart", "demos/t2-old-dart")];
+        record(TRAINED_FILE, &other);
+        let step = plan(&[Method::Cdp], Path::new(SHIPPED), into.path(), "t2").remove(0);
+        let why = step.stale.clone().expect("stale");
+        assert!(why.contains("demos/t2-old-dart") && why.contains(TRAINED_FILE), "{why}");
+        // Started with other commands and interrupted: not resumed either.
+        std::fs::remove_file(dir.join(TRAINED_FILE)).unwrap();
+        record(STARTED_FILE, &other);
+        assert!(plan(&[Method::Cdp], Path::new(SHIPPED), into.path(), "t2").remove(0).stale.is_some());
+        // Started with the commands needed: resumed.
+        record(STARTED_FILE, &needed);
+        assert_eq!(plan(&[Method::Cdp], Path::new(SHIPPED), into.path(), "t2").remove(0).stale, None);
+        // Setting aside never overwrites an earlier one.
+        assert_eq!(set_aside(&dir).unwrap(), PathBuf::from(format!("{}.superseded", dir.display())));
+        std::fs::create_dir_all(&dir).unwrap();
+        assert_eq!(set_aside(&dir).unwrap(), PathBuf::from(format!("{}.superseded-2", dir.display())));
+        assert!(!dir.exists());
     }
 
     #[test]
