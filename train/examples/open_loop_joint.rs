@@ -12,7 +12,7 @@ use std::path::PathBuf;
 use candle_core::{Device, Tensor};
 use falcon_coordinator::model::config::PROPRIO_DIM;
 use falcon_coordinator::model::frozen_clip::FrozenClip;
-use falcon_coordinator::model::{CoordinatorCheckpoint, PhaseHead};
+use falcon_coordinator::model::CoordinatorCheckpoint;
 use falcon_policy::train::to_policy_batch;
 use falcon_policy::Checkpoint;
 use falcon_tasks::Task;
@@ -40,15 +40,7 @@ fn main() -> anyhow::Result<()> {
     let base = Checkpoint::load(&run.join("base"), &device)?;
     let meta = &coordinator.meta;
     let clip = FrozenClip::load(&coordinator.clip_dir(), &device)?;
-    let prompts = |f: fn(&falcon_tasks::Phase) -> &str| -> Vec<&str> { task.phases.iter().map(f).collect() };
-    let head = PhaseHead {
-        ongoing: clip.text_embeddings(&prompts(|p| &p.ongoing))?,
-        done: clip.text_embeddings(&prompts(|p| &p.done))?,
-        logit_scale: meta.config.phase.logit_scale.unwrap_or(clip.logit_scale()?),
-        alpha: meta.config.phase.alpha,
-        enabled: meta.config.phase.enabled,
-    };
-    let instruction = Tensor::new(clip.text_embeddings(&[&task.instruction])?.remove(0), &device)?;
+    let (head, instruction) = falcon_train::replay::head_and_instruction(&clip, &coordinator, &task, &device)?;
     let (mut data, _) =
         JointData::load(&data_dirs, &arm_only, &arm.meta.dataset, &base.meta.dataset, &clip, &head, true)?;
     data.arm.set_stats(arm.meta.stats.clone())?;

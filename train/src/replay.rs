@@ -129,6 +129,26 @@ impl Streams {
     }
 }
 
+/// The phase head and the instruction's embedding for `task` as `falcon train` built them for `checkpoint`.
+pub fn head_and_instruction(
+    clip: &FrozenClip,
+    checkpoint: &CoordinatorCheckpoint,
+    task: &Task,
+    device: &Device,
+) -> anyhow::Result<(PhaseHead, Tensor)> {
+    let phase = &checkpoint.meta.config.phase;
+    let prompts = |f: fn(&falcon_tasks::Phase) -> &str| -> Vec<&str> { task.phases.iter().map(f).collect() };
+    let head = PhaseHead {
+        ongoing: clip.text_embeddings(&prompts(|p| &p.ongoing))?,
+        done: clip.text_embeddings(&prompts(|p| &p.done))?,
+        logit_scale: phase.logit_scale.unwrap_or(clip.logit_scale()?),
+        alpha: phase.alpha,
+        enabled: phase.enabled,
+    };
+    let instruction = Tensor::new(clip.text_embeddings(&[&task.instruction])?.remove(0), device)?;
+    Ok((head, instruction))
+}
+
 /// Replays the episodes of `paths` (aligned with `arm` / `base` dataset settings, as `falcon train` did)
 /// through the coordinator checkpoint in `dir` for `task`, both ways; see the module docs.
 pub fn replay_latents(
@@ -143,16 +163,7 @@ pub fn replay_latents(
     let checkpoint = CoordinatorCheckpoint::load(dir, &device)?;
     let meta = &checkpoint.meta;
     let clip = FrozenClip::load(&checkpoint.clip_dir(), &device)?;
-    // The head and instruction as `falcon train` builds them from the task.
-    let prompts = |f: fn(&falcon_tasks::Phase) -> &str| -> Vec<&str> { task.phases.iter().map(f).collect() };
-    let head = PhaseHead {
-        ongoing: clip.text_embeddings(&prompts(|p| &p.ongoing))?,
-        done: clip.text_embeddings(&prompts(|p| &p.done))?,
-        logit_scale: meta.config.phase.logit_scale.unwrap_or(clip.logit_scale()?),
-        alpha: meta.config.phase.alpha,
-        enabled: meta.config.phase.enabled,
-    };
-    let instruction = Tensor::new(clip.text_embeddings(&[&task.instruction])?.remove(0), &device)?;
+    let (head, instruction) = head_and_instruction(&clip, &checkpoint, task, &device)?;
     let (data, _) = JointData::load(paths, &[], arm, base, &clip, &head, false)?;
     let fitted = &data.proprio_stats;
     let proprio_stats_max_diff = fitted

@@ -431,3 +431,60 @@ fn weighted_loss_averages_the_weighted_samples_and_all_zero_weights_give_zero() 
     assert!(policy.compute_loss_weighted(&batch, Some(&[1.0]), &mut StdRng::seed_from_u64(5)).is_err());
     Ok(())
 }
+
+/// A 56 px image of a noisy grey scene with a red 4 px square whose centre column is `x` (pixels).
+fn blob_image(x: usize, y: usize, rng: &mut impl rand::Rng) -> Vec<f32> {
+    let side = 56;
+    let mut img = vec![0f32; 3 * side * side];
+    for r in 0..side {
+        for c in 0..side {
+            let grey = 0.4 + 0.2 * rng.random::<f32>();
+            let red = r.abs_diff(y) <= 2 && c.abs_diff(x) <= 2;
+            for ch in 0..3 {
+                img[(ch * side + r) * side + c] = if red { [0.9, 0.1, 0.1][ch] } else { grey };
+            }
+        }
+    }
+    img
+}
+
+#[test]
+fn the_image_encoder_learns_where_a_small_blob_is() -> anyhow::Result<()> {
+    // The arm must read a toy a few pixels wide off its wrist view: the encoder (the shipped configuration,
+    // spatial-softmax keypoints) with a linear read-out, trained on where a 5 px red square lies across a
+    // noisy scene, must place it on unseen images far better than its spread.
+    use candle_core::Module;
+    use candle_nn::linear;
+    use rand::Rng;
+    let device = Device::Cpu;
+    let vars = VarMap::new();
+    let vb = VarBuilder::from_varmap(&vars, DType::F32, &device);
+    let encoder = crate::model::VisionEncoder::new(vb.pp("enc"), &crate::model::VisionConfig::default())?;
+    let head = linear(64, 1, vb.pp("head"))?;
+    let mut opt = crate::optim::AdamW::new(
+        vars.data().lock().unwrap().iter().map(|(k, v)| (k.clone(), v.clone())).collect(),
+        Default::default(),
+    )?;
+    let mut rng = StdRng::seed_from_u64(3);
+    let batch = |rng: &mut StdRng, n: usize| -> anyhow::Result<(Tensor, Tensor)> {
+        let (mut images, mut xs) = (Vec::new(), Vec::new());
+        for _ in 0..n {
+            let (x, y) = (rng.random_range(4..52), rng.random_range(4..20));
+            images.extend(blob_image(x, y, rng));
+            xs.push((x as f32 - 28.0) / 24.0);
+        }
+        Ok((Tensor::from_vec(images, (n, 3, 56, 56), &device)?, Tensor::from_vec(xs, (n, 1), &device)?))
+    };
+    let predict = |images: &Tensor| -> candle_core::Result<Tensor> { head.forward(&encoder.forward(images)?) };
+    for _ in 0..150 {
+        let (images, xs) = batch(&mut rng, 16)?;
+        let loss = (predict(&images)? - &xs)?.sqr()?.mean_all()?;
+        opt.step(&loss.backward()?, 1e-3)?;
+    }
+    let (images, xs) = batch(&mut rng, 64)?;
+    let err = (predict(&images)? - &xs)?.sqr()?.mean_all()?.to_scalar::<f32>()?.sqrt();
+    let spread = xs.sqr()?.mean_all()?.to_scalar::<f32>()?.sqrt();
+    eprintln!("blob column: rms error {err:.3} against a spread of {spread:.3} (units of 24 px)");
+    assert!(err < 0.3 * spread, "rms error {err} against a spread of {spread}");
+    Ok(())
+}
