@@ -102,7 +102,8 @@ pub enum Command {
         /// The revision of the arm expert's pick and place plans: v1 (2026-12-19: level pick, the toy let go
         /// inside the drawer; what models/t2 trained on), v2 (2026-12-22: pitched pick, let go above the
         /// middle of the drawer's gap; models/t1), v3 (a look at the cabinet top before the pick, let go at
-        /// one spot). A checkpoint's demonstrations are reproduced with the revision they were recorded by.
+        /// one spot), v4 (v2 with a slow approach from the ready pose to the pre-grasp; measured, not shipped).
+        /// A checkpoint's demonstrations are reproduced with the revision they were recorded by.
         #[arg(long, default_value = "v3")]
         arm_plan: falcon_sim::experts::arm::ArmPlan,
     },
