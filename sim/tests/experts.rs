@@ -139,10 +139,15 @@ fn every_revision_of_the_arm_plans_completes_both_tasks_and_they_differ() {
                 }
             }
         }
-        // Each revision moves differently, so its episodes end differently (the default is v3).
+        // Each revision moves differently, so its episodes end differently (the default is v3), except v2 and
+        // v4 in Task 2: they differ only in the pick, and Task 2's toy starts in the gripper.
         for (i, a) in ends.iter().enumerate() {
             for b in &ends[i + 1..] {
-                assert_ne!(a.1, b.1, "{task}: the {} and {} plans gave the same episode", a.0, b.0);
+                if task == "t2" && (a.0, b.0) == ("v2", "v4") {
+                    assert_eq!(a.1, b.1, "t2: v2 and v4 place and close alike");
+                } else {
+                    assert_ne!(a.1, b.1, "{task}: the {} and {} plans gave the same episode", a.0, b.0);
+                }
             }
         }
         let default = run_with_operators(&spec(task, 0), &config, Operators::default(), None).unwrap();
