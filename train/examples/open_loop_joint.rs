@@ -4,8 +4,11 @@
 //! training episodes too) from one that meets other inputs when deployed.
 //!
 //! `cargo run --release -p falcon-train --example open_loop_joint -- TASK RUN_DIR EPISODES_PER_SPLIT
-//! --data DIR... [--arm-only DIR...]` (the sets in training's order, so the split is training's); prints CSV
-//! `split,episode,tick,pred_x,pred_y,pred_z,rec_x,rec_y,rec_z,gripper_rec`.
+//! --data DIR... [--arm-only DIR...] [--mirror CAMERA]` (the sets in training's order, so the split is
+//! training's); prints CSV `split,episode,tick,pred_x,pred_y,pred_z,rec_x,rec_y,rec_z,gripper_rec`.
+//! `--mirror wrist` (or `body`) flips that camera's images left to right before the arm sees them: a policy
+//! that places the tool by what the camera shows then moves it to the mirrored side, one that ignores the
+//! camera does not move.
 
 use std::path::PathBuf;
 
@@ -26,10 +29,13 @@ fn main() -> anyhow::Result<()> {
     let run = PathBuf::from(&args[1]);
     let per_split: usize = args[2].parse()?;
     let (mut data_dirs, mut arm_only, mut into_arm_only) = (Vec::new(), Vec::new(), false);
-    for a in &args[3..] {
+    let mut mirror = None;
+    let mut words = args[3..].iter();
+    while let Some(a) = words.next() {
         match a.as_str() {
             "--data" => into_arm_only = false,
             "--arm-only" => into_arm_only = true,
+            "--mirror" => mirror = words.next().cloned(),
             dir if into_arm_only => arm_only.push(PathBuf::from(dir)),
             dir => data_dirs.push(PathBuf::from(dir)),
         }
@@ -71,7 +77,15 @@ fn main() -> anyhow::Result<()> {
                     z.extend_from_slice(tick.phase);
                 }
                 let width = z.len() / obs.len();
-                let batch = data.arm.batch(&[i], &mut rng, false);
+                let mut batch = data.arm.batch(&[i], &mut rng, false);
+                if let Some(camera) = &mirror {
+                    let c = batch.cameras.iter().position(|k| k.name() == camera.as_str());
+                    let c = c.ok_or_else(|| anyhow::anyhow!("the arm has no camera {camera:?}"))?;
+                    let side = batch.image_shape[4];
+                    for row in batch.images[c].chunks_mut(side) {
+                        row.reverse();
+                    }
+                }
                 let mut pb = to_policy_batch(&batch, &device)?;
                 pb.obs.latent = Some(Tensor::from_vec(z, (1, obs.len(), width), &device)?);
                 let chunk = arm.model.sample(&pb.obs, &mut rng)?;
