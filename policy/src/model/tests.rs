@@ -461,6 +461,7 @@ fn the_image_encoder_learns_where_a_small_blob_is() -> anyhow::Result<()> {
     let vb = VarBuilder::from_varmap(&vars, DType::F32, &device);
     let encoder = crate::model::VisionEncoder::new(vb.pp("enc"), &crate::model::VisionConfig::default())?;
     let head = linear(64, 1, vb.pp("head"))?;
+    crate::train::seeded_init(&vars, 5)?;
     let mut opt = crate::optim::AdamW::new(
         vars.data().lock().unwrap().iter().map(|(k, v)| (k.clone(), v.clone())).collect(),
         Default::default(),
@@ -475,6 +476,8 @@ fn the_image_encoder_learns_where_a_small_blob_is() -> anyhow::Result<()> {
         }
         Ok((Tensor::from_vec(images, (n, 3, 56, 56), &device)?, Tensor::from_vec(xs, (n, 1), &device)?))
     };
+    let before: std::collections::HashMap<String, Tensor> =
+        vars.data().lock().unwrap().iter().map(|(k, v)| (k.clone(), v.as_tensor().copy().unwrap())).collect();
     let predict = |images: &Tensor| -> candle_core::Result<Tensor> { head.forward(&encoder.forward(images)?) };
     for _ in 0..150 {
         let (images, xs) = batch(&mut rng, 16)?;
@@ -485,6 +488,14 @@ fn the_image_encoder_learns_where_a_small_blob_is() -> anyhow::Result<()> {
     let err = (predict(&images)? - &xs)?.sqr()?.mean_all()?.to_scalar::<f32>()?.sqrt();
     let spread = xs.sqr()?.mean_all()?.to_scalar::<f32>()?.sqrt();
     eprintln!("blob column: rms error {err:.3} against a spread of {spread:.3} (units of 24 px)");
+    for name in before.keys() {
+        let now = vars.data().lock().unwrap()[name].as_tensor().copy()?;
+        let change = (&now - &before[name])?.sqr()?.mean_all()?.to_scalar::<f32>()?.sqrt();
+        let scale = before[name].sqr()?.mean_all()?.to_scalar::<f32>()?.sqrt();
+        // The gradient reaches every layer down to the stem (a trained read-out over frozen random features
+        // could place the blob too).
+        assert!(change > 1e-4, "{name} moved by {change:.2e} (rms {scale:.2e})");
+    }
     assert!(err < 0.3 * spread, "rms error {err} against a spread of {spread}");
     Ok(())
 }
