@@ -40,12 +40,9 @@ fn main() -> anyhow::Result<()> {
     if cfg.latent_dim > 0 {
         slots.push(("z_t".into(), at + cfg.proprio_embed_dim, cfg.latent_embed_dim));
     }
-    for (c, camera) in batch.cameras.iter().enumerate() {
+    for &camera in &batch.cameras {
         let mut mirrored = batch.clone();
-        let side = mirrored.image_shape[4];
-        for row in mirrored.images[c].chunks_mut(side) {
-            row.reverse();
-        }
+        mirrored.mirror(camera);
         let other = encode(&mirrored)?;
         let mut line = format!("{} mirrored:", camera.name());
         for (name, start, len) in &slots {

@@ -13,6 +13,7 @@
 use std::path::PathBuf;
 
 use candle_core::{Device, Tensor};
+use falcon_common::msg::Camera;
 use falcon_coordinator::model::config::PROPRIO_DIM;
 use falcon_coordinator::model::frozen_clip::FrozenClip;
 use falcon_coordinator::model::CoordinatorCheckpoint;
@@ -35,7 +36,11 @@ fn main() -> anyhow::Result<()> {
         match a.as_str() {
             "--data" => into_arm_only = false,
             "--arm-only" => into_arm_only = true,
-            "--mirror" => mirror = words.next().cloned(),
+            "--mirror" => {
+                let name = words.next().map(String::as_str).unwrap_or_default();
+                let camera = Camera::parse(name);
+                mirror = Some(camera.ok_or_else(|| anyhow::anyhow!("--mirror {name:?}: wrist, body or head"))?);
+            }
             dir if into_arm_only => arm_only.push(PathBuf::from(dir)),
             dir => data_dirs.push(PathBuf::from(dir)),
         }
@@ -46,7 +51,8 @@ fn main() -> anyhow::Result<()> {
     let base = Checkpoint::load(&run.join("base"), &device)?;
     let meta = &coordinator.meta;
     let clip = FrozenClip::load(&coordinator.clip_dir(), &device)?;
-    let (head, instruction) = falcon_train::replay::head_and_instruction(&clip, &coordinator, &task, &device)?;
+    let (head, instruction) =
+        falcon_train::joint::phase_head_and_instruction(&clip, &meta.config.phase, &task, &device)?;
     let (mut data, _) =
         JointData::load(&data_dirs, &arm_only, &arm.meta.dataset, &base.meta.dataset, &clip, &head, true)?;
     data.arm.set_stats(arm.meta.stats.clone())?;
@@ -78,13 +84,8 @@ fn main() -> anyhow::Result<()> {
                 }
                 let width = z.len() / obs.len();
                 let mut batch = data.arm.batch(&[i], &mut rng, false);
-                if let Some(camera) = &mirror {
-                    let c = batch.cameras.iter().position(|k| k.name() == camera.as_str());
-                    let c = c.ok_or_else(|| anyhow::anyhow!("the arm has no camera {camera:?}"))?;
-                    let side = batch.image_shape[4];
-                    for row in batch.images[c].chunks_mut(side) {
-                        row.reverse();
-                    }
+                if let Some(camera) = mirror {
+                    anyhow::ensure!(batch.mirror(camera), "the arm has no {} camera", camera.name());
                 }
                 let mut pb = to_policy_batch(&batch, &device)?;
                 pb.obs.latent = Some(Tensor::from_vec(z, (1, obs.len(), width), &device)?);

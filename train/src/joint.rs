@@ -20,6 +20,7 @@ use anyhow::{ensure, Context};
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use falcon_coordinator::model::checkpoint::{init_adapter, ClipReference, CoordinatorMeta, TaskPrompts};
+use falcon_coordinator::model::config::PhaseHeadConfig;
 use falcon_coordinator::model::contrastive::{derangement, ProjectionHeads};
 use falcon_coordinator::model::frozen_clip::FrozenClip;
 use falcon_coordinator::model::{Adapter, CoordinatorCheckpoint, CoordinatorConfig, PhaseHead};
@@ -123,6 +124,26 @@ fn step_rng(seed: u64, step: usize) -> StdRng {
     StdRng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (step as u64).rotate_left(17) ^ 0x10_1a7)
 }
 
+/// The fixed phase head (the task's prompts through CLIP, `phase`'s scale) and the instruction's embedding,
+/// as training builds them; replaying a run rebuilds them from its coordinator's `phase` settings.
+pub fn phase_head_and_instruction(
+    clip: &FrozenClip,
+    phase: &PhaseHeadConfig,
+    task: &Task,
+    device: &Device,
+) -> anyhow::Result<(PhaseHead, Tensor)> {
+    let prompts = |f: fn(&falcon_tasks::Phase) -> &str| -> Vec<&str> { task.phases.iter().map(f).collect() };
+    let head = PhaseHead {
+        ongoing: clip.text_embeddings(&prompts(|p| &p.ongoing))?,
+        done: clip.text_embeddings(&prompts(|p| &p.done))?,
+        logit_scale: phase.logit_scale.unwrap_or(clip.logit_scale()?),
+        alpha: phase.alpha,
+        enabled: phase.enabled,
+    };
+    let instruction = Tensor::new(clip.text_embeddings(&[&task.instruction])?.remove(0), device)?;
+    Ok((head, instruction))
+}
+
 /// `z_t` over each sample's observation window: `h_t` from the adapter, `[rho, p]` from the fixed head.
 fn latent_window(
     adapter: &Adapter,
@@ -189,15 +210,7 @@ pub fn train(job: &JointJob) -> anyhow::Result<JointSummary> {
     );
     let clip_scale = clip.logit_scale()?;
     let task = &job.task;
-    let prompts = |f: fn(&falcon_tasks::Phase) -> &str| -> Vec<&str> { task.phases.iter().map(f).collect() };
-    let head = PhaseHead {
-        ongoing: clip.text_embeddings(&prompts(|p| &p.ongoing))?,
-        done: clip.text_embeddings(&prompts(|p| &p.done))?,
-        logit_scale: job.coordinator.phase.logit_scale.unwrap_or(clip_scale),
-        alpha: job.coordinator.phase.alpha,
-        enabled: job.coordinator.phase.enabled,
-    };
-    let instruction = Tensor::new(clip.text_embeddings(&[&task.instruction])?.remove(0), &device)?;
+    let (head, instruction) = phase_head_and_instruction(&clip, &job.coordinator.phase, task, &device)?;
     let (data, report) = JointData::load(
         &job.data,
         &job.arm_only_data,

@@ -12,12 +12,13 @@ use falcon_common::msg::{ArmState, BaseState, Camera, CameraFrame};
 use falcon_coordinator::clip_encoder::ClipCoordinator;
 use falcon_coordinator::model::config::PROPRIO_DIM;
 use falcon_coordinator::model::frozen_clip::FrozenClip;
-use falcon_coordinator::model::{CoordinatorCheckpoint, PhaseHead};
+use falcon_coordinator::model::CoordinatorCheckpoint;
 use falcon_coordinator::{CoordinatorObservation, LatentEncoder};
 use falcon_policy::dataset::DatasetConfig;
 use falcon_record::{Episode, EpisodeReader};
 use falcon_tasks::Task;
 
+use crate::joint::phase_head_and_instruction;
 use crate::joint_data::JointData;
 
 /// How far the running coordinator's `z_t` is from the training one over one episode.
@@ -129,26 +130,6 @@ impl Streams {
     }
 }
 
-/// The phase head and the instruction's embedding for `task` as `falcon train` built them for `checkpoint`.
-pub fn head_and_instruction(
-    clip: &FrozenClip,
-    checkpoint: &CoordinatorCheckpoint,
-    task: &Task,
-    device: &Device,
-) -> anyhow::Result<(PhaseHead, Tensor)> {
-    let phase = &checkpoint.meta.config.phase;
-    let prompts = |f: fn(&falcon_tasks::Phase) -> &str| -> Vec<&str> { task.phases.iter().map(f).collect() };
-    let head = PhaseHead {
-        ongoing: clip.text_embeddings(&prompts(|p| &p.ongoing))?,
-        done: clip.text_embeddings(&prompts(|p| &p.done))?,
-        logit_scale: phase.logit_scale.unwrap_or(clip.logit_scale()?),
-        alpha: phase.alpha,
-        enabled: phase.enabled,
-    };
-    let instruction = Tensor::new(clip.text_embeddings(&[&task.instruction])?.remove(0), device)?;
-    Ok((head, instruction))
-}
-
 /// Replays the episodes of `paths` (aligned with `arm` / `base` dataset settings, as `falcon train` did)
 /// through the coordinator checkpoint in `dir` for `task`, both ways; see the module docs.
 pub fn replay_latents(
@@ -163,7 +144,7 @@ pub fn replay_latents(
     let checkpoint = CoordinatorCheckpoint::load(dir, &device)?;
     let meta = &checkpoint.meta;
     let clip = FrozenClip::load(&checkpoint.clip_dir(), &device)?;
-    let (head, instruction) = head_and_instruction(&clip, &checkpoint, task, &device)?;
+    let (head, instruction) = phase_head_and_instruction(&clip, &meta.config.phase, task, &device)?;
     let (data, _) = JointData::load(paths, &[], arm, base, &clip, &head, false)?;
     let fitted = &data.proprio_stats;
     let proprio_stats_max_diff = fitted

@@ -32,6 +32,19 @@ pub struct Batch {
     pub actions: Vec<f32>,
 }
 
+impl Batch {
+    /// Mirrors `camera`'s images left to right (a probe of whether a policy places things by what that camera
+    /// shows); false if the batch has no such camera.
+    pub fn mirror(&mut self, camera: Camera) -> bool {
+        let Some(c) = self.cameras.iter().position(|&k| k == camera) else { return false };
+        let width = self.image_shape[4];
+        for row in self.images[c].chunks_mut(width) {
+            row.reverse();
+        }
+        true
+    }
+}
+
 impl Dataset {
     /// Builds the batch of samples `indices` (indices into [`samples`](Self::samples)); `train` selects random
     /// crops (drawn from `rng`, one per camera per sample) over centre crops.
