@@ -56,6 +56,10 @@ pub struct TrainArgs {
     /// encoder is 16,32,64,128, a 4x4 feature map from a 56 px crop): fewer blocks keep a finer map.
     #[arg(long, value_delimiter = ',')]
     pub arm_vision_channels: Option<Vec<usize>>,
+    /// Chance per training sample that the arm's diffusion loss sees a zeroed z_t (never at run time), so that
+    /// the arm learns to find the toy with its own cameras rather than steer by h_t alone.
+    #[arg(long, default_value_t = 0.0)]
+    pub arm_latent_dropout: f32,
     /// The ablation without the coordination-aware contrastive loss (delta = 0).
     #[arg(long)]
     pub no_contrastive: bool,
@@ -116,6 +120,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         base_dataset: dataset(args.base_crop),
         policy: falcon_policy::model::shipped_config(),
         arm_vision_channels: args.arm_vision_channels.clone(),
+        arm_latent_dropout: args.arm_latent_dropout,
         coordinator,
         resume: args.resume,
         stop_after: args.stop_after,

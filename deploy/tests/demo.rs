@@ -60,6 +60,7 @@ fn tiny_checkpoints(task: &falcon_tasks::Task, data: &Path, clip: &Path, out: &P
         base_dataset: dataset,
         policy: falcon_policy::model::tiny_config(),
         arm_vision_channels: None,
+        arm_latent_dropout: 0.0,
         coordinator,
         resume: false,
         stop_after: None,

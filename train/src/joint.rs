@@ -55,6 +55,10 @@ pub struct JointJob {
     /// The arm's image-encoder channels (the stem, then one stride-2 block each) in place of `policy`'s:
     /// fewer blocks keep a finer feature map for the spatial-softmax keypoints.
     pub arm_vision_channels: Option<Vec<usize>>,
+    /// Chance per training sample that the arm's diffusion loss sees a zeroed `z_t` (never at run time): the
+    /// arm then has to find the toy with its own cameras, where with `z_t` always there it learns to steer by
+    /// `h_t` and proprioception and its image encoders hardly learn where things lie.
+    pub arm_latent_dropout: f32,
     pub coordinator: CoordinatorConfig,
     pub resume: bool,
     pub stop_after: Option<usize>,
@@ -170,6 +174,7 @@ fn losses(
     picks: &[usize],
     instruction: &Tensor,
     delta: f32,
+    arm_latent_dropout: f32,
     rng: &mut StdRng,
     train: bool,
     device: &Device,
@@ -179,7 +184,8 @@ fn losses(
     let mut arm_batch: PolicyBatch = to_policy_batch(&data.arm.batch(&arm_picks, rng, train), device)?;
     let mut base_batch: PolicyBatch = to_policy_batch(&data.base.batch(&base_picks, rng, train), device)?;
     let z = latent_window(adapter, data, picks, instruction, data.arm.config.obs_horizon, device)?;
-    arm_batch.obs.latent = Some(z.clone());
+    arm_batch.obs.latent =
+        Some(if train && arm_latent_dropout > 0.0 { drop_latents(&z, arm_latent_dropout, rng)? } else { z.clone() });
     base_batch.obs.latent = Some(z.clone());
     let arm_loss = arm.compute_loss(&arm_batch, rng)?;
     let base_loss = base.compute_loss_weighted(&base_batch, data.base_weights(picks).as_deref(), rng)?;
@@ -187,6 +193,14 @@ fn losses(
     let coord = heads.loss(&z, &arm_batch.actions, &base_batch.actions, &perm)?;
     let total = ((&arm_loss + &base_loss)? + (&coord * delta as f64)?)?;
     Ok(Terms { arm: arm_loss, base: base_loss, coord, total })
+}
+
+/// `z` (`[B, T, D]`) with each sample's whole window zeroed with probability `p` (drawn from `rng` only when
+/// called, so runs without dropout keep their random stream).
+fn drop_latents(z: &Tensor, p: f32, rng: &mut StdRng) -> anyhow::Result<Tensor> {
+    let b = z.dim(0)?;
+    let keep: Vec<f32> = (0..b).map(|_| if rng.random::<f32>() < p { 0.0 } else { 1.0 }).collect();
+    Ok(z.broadcast_mul(&Tensor::from_vec(keep, (b, 1, 1), z.device())?)?)
 }
 
 fn scalar(t: &Tensor) -> anyhow::Result<f32> {
@@ -197,6 +211,11 @@ fn scalar(t: &Tensor) -> anyhow::Result<f32> {
 pub fn train(job: &JointJob) -> anyhow::Result<JointSummary> {
     job.train.validate()?;
     job.coordinator.validate()?;
+    ensure!(
+        (0.0..1.0).contains(&job.arm_latent_dropout),
+        "`arm_latent_dropout` is {}; it must lie in [0, 1)",
+        job.arm_latent_dropout
+    );
     ensure!(job.train.batch_size >= 2, "`batch_size` must be at least 2 (the contrastive loss needs negatives)");
     let device = Device::Cpu;
     let clip =
@@ -272,6 +291,7 @@ pub fn train(job: &JointJob) -> anyhow::Result<JointSummary> {
         base: base_cfg.clone(),
         coordinator: job.coordinator.clone(),
         task: task.id.clone(),
+        arm_latent_dropout: job.arm_latent_dropout,
     };
     let mut rows: Vec<LossRow> = Vec::new();
     let mut start_step = 0;
@@ -311,6 +331,7 @@ pub fn train(job: &JointJob) -> anyhow::Result<JointSummary> {
             &picks,
             &instruction,
             delta,
+            job.arm_latent_dropout,
             &mut rng,
             true,
             &device,
@@ -416,6 +437,7 @@ fn val_loss(
             &picks,
             instruction,
             job.coordinator.contrastive.weight,
+            0.0,
             &mut rng,
             false,
             device,
@@ -540,6 +562,25 @@ mod tests {
     use super::*;
 
     #[test]
+    fn latent_dropout_zeroes_whole_windows_of_about_the_asked_share() {
+        let z = Tensor::arange(1f32, 1.0 + 400.0 * 2.0 * 3.0, &Device::Cpu).unwrap().reshape((400, 2, 3)).unwrap();
+        let mut rng = StdRng::seed_from_u64(5);
+        let dropped = drop_latents(&z, 0.25, &mut rng).unwrap();
+        let (before, after): (Vec<Vec<f32>>, Vec<Vec<f32>>) =
+            (z.flatten_from(1).unwrap().to_vec2().unwrap(), dropped.flatten_from(1).unwrap().to_vec2().unwrap());
+        let mut zeroed = 0;
+        for (b, a) in before.iter().zip(&after) {
+            if a.iter().all(|&v| v == 0.0) {
+                zeroed += 1;
+            } else {
+                assert_eq!(a, b, "a kept window is unchanged");
+            }
+        }
+        // A seeded draw: 25 % of 400 within a few standard errors (8.7).
+        assert!((70..=130).contains(&zeroed), "{zeroed} of 400 zeroed");
+    }
+
+    #[test]
     fn relative_paths_climb_to_the_common_folder() {
         assert_eq!(
             relative_path(Path::new("/r/models/t1/coordinator"), Path::new("/r/models/clip")),
@@ -562,6 +603,13 @@ struct Fingerprint {
     base: PolicyConfig,
     coordinator: CoordinatorConfig,
     task: String,
+    /// Absent when 0, so states written before the option still resume.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    arm_latent_dropout: f32,
+}
+
+fn is_zero(x: &f32) -> bool {
+    *x == 0.0
 }
 
 mod state {

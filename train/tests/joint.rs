@@ -1,6 +1,6 @@
 //! `falcon train` on two short recorded episodes with a random small CLIP: three checkpoints, each loadable
 //! only by its own program and tied together by the coordinator's hash; a resumed run ends where an
-//! uninterrupted one does; the ablation switches and the arm's encoder channels reach the checkpoint.
+//! uninterrupted one does; the ablation switches, the arm's encoder channels and its `z_t` dropout reach training.
 
 use std::path::{Path, PathBuf};
 
@@ -68,6 +68,7 @@ impl Fixture {
             base_dataset: dataset,
             policy: falcon_policy::model::tiny_config(),
             arm_vision_channels: None,
+            arm_latent_dropout: 0.0,
             coordinator,
             resume: false,
             stop_after: None,
@@ -152,12 +153,26 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does_and_ablations_reach_the_ch
         Checkpoint::load(&f.dir.join("ablation").join(side), &Device::Cpu).unwrap().meta.policy.vision.channels
     };
     assert_eq!((channels("arm"), channels("base")), (vec![8, 8, 8], vec![8, 8]));
-    // Another seed must not resume this run.
+    // Another seed must not resume this run, nor another share of the arm's z_t dropout.
     let mut other = f.job("parts", 6);
     other.resume = true;
     other.train.seed = 9;
     let err = falcon_train::train(&other).err().unwrap().to_string();
     assert!(err.contains("cannot resume"), "{err}");
+    let mut dropout = f.job("parts", 6);
+    dropout.resume = true;
+    dropout.arm_latent_dropout = 0.5;
+    let err = falcon_train::train(&dropout).err().unwrap().to_string();
+    assert!(err.contains("cannot resume"), "{err}");
+    // With dropout the arm trains to another end; a share of 1 (never a z_t) is refused by name.
+    dropout.resume = false;
+    dropout.out = f.dir.join("dropout");
+    dropout.train.steps = 4;
+    falcon_train::train(&dropout).unwrap();
+    assert!(weights(&f.dir.join("dropout/arm")) != weights(&f.dir.join("whole/arm")));
+    dropout.arm_latent_dropout = 1.0;
+    let err = falcon_train::train(&dropout).err().unwrap().to_string();
+    assert!(err.contains("arm_latent_dropout"), "{err}");
 }
 
 #[test]
