@@ -308,9 +308,37 @@ pub fn recorded_command(args: impl IntoIterator<Item = String>) -> String {
     args.join(" ")
 }
 
+/// The command line that reproduces a checkpoint, for its training record: [`recorded_command`] without
+/// `--resume` and `--stop-after N`, which say how a run was split into parts, not what it trains (a run
+/// resumed to its end records the command of one uninterrupted run, so the experiments can derive the
+/// ablations' commands from it).
+pub fn training_command(args: impl IntoIterator<Item = String>) -> String {
+    let mut kept = Vec::new();
+    let mut args = args.into_iter();
+    while let Some(arg) = args.next() {
+        match arg.as_str() {
+            "--resume" => {}
+            "--stop-after" => {
+                args.next();
+            }
+            _ if arg.starts_with("--stop-after=") => {}
+            _ => kept.push(arg),
+        }
+    }
+    recorded_command(kept)
+}
+
 #[cfg(test)]
 mod recorded_command_tests {
-    use super::recorded_command;
+    use super::{recorded_command, training_command};
+
+    #[test]
+    fn a_training_record_leaves_out_how_the_run_was_split() {
+        let argv = ["/b/falcon", "train", "--out", "m", "--resume", "--stop-after", "1200", "--steps", "6000"];
+        assert_eq!(training_command(argv.map(String::from)), "falcon train --out m --steps 6000");
+        let argv = ["falcon", "train-policy", "--stop-after=3", "--seed", "0"];
+        assert_eq!(training_command(argv.map(String::from)), "falcon train-policy --seed 0");
+    }
 
     #[test]
     fn the_program_is_recorded_by_name_and_the_arguments_unchanged() {

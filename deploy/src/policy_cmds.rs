@@ -120,7 +120,7 @@ pub fn train_policy(args: &TrainPolicyArgs) -> anyhow::Result<()> {
         resume: args.resume,
         stop_after: args.stop_after,
         progress: true,
-        command: crate::cli::recorded_command(std::env::args()),
+        command: crate::cli::training_command(std::env::args()),
     };
     let s = train(&job)?;
     print!("{}", s.load);

@@ -60,7 +60,7 @@ impl CentralizedTrainArgs {
             resume: self.resume,
             stop_after: self.stop_after,
             progress: true,
-            command: crate::cli::recorded_command(std::env::args()),
+            command: crate::cli::training_command(std::env::args()),
         }
     }
 

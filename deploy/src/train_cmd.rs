@@ -125,7 +125,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         resume: args.resume,
         stop_after: args.stop_after,
         progress: true,
-        command: crate::cli::recorded_command(std::env::args()),
+        command: crate::cli::training_command(std::env::args()),
     };
     let s = falcon_train::train(&job)?;
     println!(
