@@ -60,6 +60,9 @@ pub struct TrainArgs {
     /// the arm learns to find the toy with its own cameras rather than steer by h_t alone.
     #[arg(long, default_value_t = 0.0)]
     pub arm_latent_dropout: f32,
+    /// With --arm-latent-dropout: zero only h_t and keep the phase belief [rho_t, p_t], which times the reach.
+    #[arg(long, requires = "arm_latent_dropout")]
+    pub arm_latent_dropout_keeps_phase: bool,
     /// The ablation without the coordination-aware contrastive loss (delta = 0).
     #[arg(long)]
     pub no_contrastive: bool,
@@ -121,6 +124,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         policy: falcon_policy::model::shipped_config(),
         arm_vision_channels: args.arm_vision_channels.clone(),
         arm_latent_dropout: args.arm_latent_dropout,
+        arm_latent_dropout_keeps_phase: args.arm_latent_dropout_keeps_phase,
         coordinator,
         resume: args.resume,
         stop_after: args.stop_after,

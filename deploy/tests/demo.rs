@@ -61,6 +61,7 @@ fn tiny_checkpoints(task: &falcon_tasks::Task, data: &Path, clip: &Path, out: &P
         policy: falcon_policy::model::tiny_config(),
         arm_vision_channels: None,
         arm_latent_dropout: 0.0,
+        arm_latent_dropout_keeps_phase: false,
         coordinator,
         resume: false,
         stop_after: None,

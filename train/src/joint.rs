@@ -59,6 +59,9 @@ pub struct JointJob {
     /// arm then has to find the toy with its own cameras, where with `z_t` always there it learns to steer by
     /// `h_t` and proprioception and its image encoders hardly learn where things lie.
     pub arm_latent_dropout: f32,
+    /// With `arm_latent_dropout`: zero only `h_t` and keep `[rho_t, p_t]`, so the phase belief still times
+    /// the arm's reach while its cameras have to place it.
+    pub arm_latent_dropout_keeps_phase: bool,
     pub coordinator: CoordinatorConfig,
     pub resume: bool,
     pub stop_after: Option<usize>,
@@ -174,7 +177,7 @@ fn losses(
     picks: &[usize],
     instruction: &Tensor,
     delta: f32,
-    arm_latent_dropout: f32,
+    arm_dropout: LatentDropout,
     rng: &mut StdRng,
     train: bool,
     device: &Device,
@@ -184,8 +187,7 @@ fn losses(
     let mut arm_batch: PolicyBatch = to_policy_batch(&data.arm.batch(&arm_picks, rng, train), device)?;
     let mut base_batch: PolicyBatch = to_policy_batch(&data.base.batch(&base_picks, rng, train), device)?;
     let z = latent_window(adapter, data, picks, instruction, data.arm.config.obs_horizon, device)?;
-    arm_batch.obs.latent =
-        Some(if train && arm_latent_dropout > 0.0 { drop_latents(&z, arm_latent_dropout, rng)? } else { z.clone() });
+    arm_batch.obs.latent = Some(if train && arm_dropout.share > 0.0 { arm_dropout.apply(&z, rng)? } else { z.clone() });
     base_batch.obs.latent = Some(z.clone());
     let arm_loss = arm.compute_loss(&arm_batch, rng)?;
     let base_loss = base.compute_loss_weighted(&base_batch, data.base_weights(picks).as_deref(), rng)?;
@@ -195,12 +197,29 @@ fn losses(
     Ok(Terms { arm: arm_loss, base: base_loss, coord, total })
 }
 
-/// `z` (`[B, T, D]`) with each sample's whole window zeroed with probability `p` (drawn from `rng` only when
-/// called, so runs without dropout keep their random stream).
-fn drop_latents(z: &Tensor, p: f32, rng: &mut StdRng) -> anyhow::Result<Tensor> {
-    let b = z.dim(0)?;
-    let keep: Vec<f32> = (0..b).map(|_| if rng.random::<f32>() < p { 0.0 } else { 1.0 }).collect();
-    Ok(z.broadcast_mul(&Tensor::from_vec(keep, (b, 1, 1), z.device())?)?)
+/// Which share of the arm's training samples see `z_t` zeroed, and how much of it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct LatentDropout {
+    share: f32,
+    /// The trailing values left as they are (`[rho, p]` when the phase belief is kept; 0 zeroes all of `z`).
+    kept_tail: usize,
+}
+
+impl LatentDropout {
+    const NONE: LatentDropout = LatentDropout { share: 0.0, kept_tail: 0 };
+
+    /// `z` (`[B, T, D]`) with each sample's whole window zeroed (but its last `kept_tail` values) with
+    /// probability `share`, drawn from `rng` only when called so that runs without dropout keep their stream.
+    fn apply(self, z: &Tensor, rng: &mut StdRng) -> anyhow::Result<Tensor> {
+        let (b, _, d) = z.dims3()?;
+        let kept = self.kept_tail.min(d);
+        let mut mask: Vec<f32> = Vec::with_capacity(b * d);
+        for _ in 0..b {
+            let keep = if rng.random::<f32>() < self.share { 0.0 } else { 1.0 };
+            mask.extend((0..d).map(|k| if k >= d - kept { 1.0 } else { keep }));
+        }
+        Ok(z.broadcast_mul(&Tensor::from_vec(mask, (b, 1, d), z.device())?)?)
+    }
 }
 
 fn scalar(t: &Tensor) -> anyhow::Result<f32> {
@@ -215,6 +234,10 @@ pub fn train(job: &JointJob) -> anyhow::Result<JointSummary> {
         (0.0..1.0).contains(&job.arm_latent_dropout),
         "`arm_latent_dropout` is {}; it must lie in [0, 1)",
         job.arm_latent_dropout
+    );
+    ensure!(
+        !job.arm_latent_dropout_keeps_phase || job.arm_latent_dropout > 0.0,
+        "`arm_latent_dropout_keeps_phase` is set but `arm_latent_dropout` is 0: nothing is dropped"
     );
     ensure!(job.train.batch_size >= 2, "`batch_size` must be at least 2 (the contrastive loss needs negatives)");
     let device = Device::Cpu;
@@ -292,6 +315,11 @@ pub fn train(job: &JointJob) -> anyhow::Result<JointSummary> {
         coordinator: job.coordinator.clone(),
         task: task.id.clone(),
         arm_latent_dropout: job.arm_latent_dropout,
+        arm_latent_dropout_keeps_phase: job.arm_latent_dropout_keeps_phase,
+    };
+    let arm_dropout = LatentDropout {
+        share: job.arm_latent_dropout,
+        kept_tail: if job.arm_latent_dropout_keeps_phase { task.phases.len() + 1 } else { 0 },
     };
     let mut rows: Vec<LossRow> = Vec::new();
     let mut start_step = 0;
@@ -331,7 +359,7 @@ pub fn train(job: &JointJob) -> anyhow::Result<JointSummary> {
             &picks,
             &instruction,
             delta,
-            job.arm_latent_dropout,
+            arm_dropout,
             &mut rng,
             true,
             &device,
@@ -437,7 +465,7 @@ fn val_loss(
             &picks,
             instruction,
             job.coordinator.contrastive.weight,
-            0.0,
+            LatentDropout::NONE,
             &mut rng,
             false,
             device,
@@ -564,20 +592,26 @@ mod tests {
     #[test]
     fn latent_dropout_zeroes_whole_windows_of_about_the_asked_share() {
         let z = Tensor::arange(1f32, 1.0 + 400.0 * 2.0 * 3.0, &Device::Cpu).unwrap().reshape((400, 2, 3)).unwrap();
-        let mut rng = StdRng::seed_from_u64(5);
-        let dropped = drop_latents(&z, 0.25, &mut rng).unwrap();
-        let (before, after): (Vec<Vec<f32>>, Vec<Vec<f32>>) =
-            (z.flatten_from(1).unwrap().to_vec2().unwrap(), dropped.flatten_from(1).unwrap().to_vec2().unwrap());
-        let mut zeroed = 0;
-        for (b, a) in before.iter().zip(&after) {
-            if a.iter().all(|&v| v == 0.0) {
+        let windows = |t: &Tensor| -> Vec<Vec<f32>> { t.flatten_from(1).unwrap().to_vec2().unwrap() };
+        for kept_tail in [0, 1] {
+            let mut rng = StdRng::seed_from_u64(5);
+            let dropout = LatentDropout { share: 0.25, kept_tail };
+            let (before, after) = (windows(&z), windows(&dropout.apply(&z, &mut rng).unwrap()));
+            let mut zeroed = 0;
+            for (b, a) in before.iter().zip(&after) {
+                if a == b {
+                    continue;
+                }
                 zeroed += 1;
-            } else {
-                assert_eq!(a, b, "a kept window is unchanged");
+                // Per step of the window: the head zeroed, the kept tail (the phase belief) as it was.
+                for (bs, as_) in b.chunks(3).zip(a.chunks(3)) {
+                    assert!(as_[..3 - kept_tail].iter().all(|&v| v == 0.0), "{as_:?}");
+                    assert_eq!(as_[3 - kept_tail..], bs[3 - kept_tail..]);
+                }
             }
+            // A seeded draw: 25 % of 400 within a few standard errors (8.7).
+            assert!((70..=130).contains(&zeroed), "{zeroed} of 400 zeroed");
         }
-        // A seeded draw: 25 % of 400 within a few standard errors (8.7).
-        assert!((70..=130).contains(&zeroed), "{zeroed} of 400 zeroed");
     }
 
     #[test]
@@ -606,6 +640,8 @@ struct Fingerprint {
     /// Absent when 0, so states written before the option still resume.
     #[serde(default, skip_serializing_if = "is_zero")]
     arm_latent_dropout: f32,
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    arm_latent_dropout_keeps_phase: bool,
 }
 
 fn is_zero(x: &f32) -> bool {

@@ -69,6 +69,7 @@ impl Fixture {
             policy: falcon_policy::model::tiny_config(),
             arm_vision_channels: None,
             arm_latent_dropout: 0.0,
+            arm_latent_dropout_keeps_phase: false,
             coordinator,
             resume: false,
             stop_after: None,
@@ -170,6 +171,15 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does_and_ablations_reach_the_ch
     dropout.train.steps = 4;
     falcon_train::train(&dropout).unwrap();
     assert!(weights(&f.dir.join("dropout/arm")) != weights(&f.dir.join("whole/arm")));
+    // Dropping h_t alone (the phase belief kept) trains to yet another end.
+    let mut head_only = dropout.clone();
+    head_only.out = f.dir.join("head-only");
+    head_only.arm_latent_dropout_keeps_phase = true;
+    falcon_train::train(&head_only).unwrap();
+    assert!(weights(&f.dir.join("head-only/arm")) != weights(&f.dir.join("dropout/arm")));
+    head_only.arm_latent_dropout = 0.0;
+    let err = falcon_train::train(&head_only).err().unwrap().to_string();
+    assert!(err.contains("arm_latent_dropout_keeps_phase"), "{err}");
     dropout.arm_latent_dropout = 1.0;
     let err = falcon_train::train(&dropout).err().unwrap().to_string();
     assert!(err.contains("arm_latent_dropout"), "{err}");
