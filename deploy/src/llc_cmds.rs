@@ -77,7 +77,7 @@ pub fn train_llc(args: &TrainLlcArgs, config: &FalconConfig) -> anyhow::Result<(
         resume: args.resume,
         progress: true,
         checkpoint_every: args.checkpoint_every,
-        command: std::env::args().collect::<Vec<_>>().join(" "),
+        command: crate::cli::training_command(std::env::args()),
     };
     let report = falcon_llc_train::train(config, &options)?;
     println!(
