@@ -62,6 +62,7 @@ fn tiny_checkpoints(task: &falcon_tasks::Task, data: &Path, clip: &Path, out: &P
         arm_vision_channels: None,
         arm_latent_dropout: 0.0,
         arm_latent_dropout_keeps_phase: false,
+        arm_scene_aux: None,
         coordinator,
         resume: false,
         stop_after: None,

@@ -35,6 +35,7 @@ use rand::{rngs::StdRng, Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use crate::joint_data::JointData;
+use crate::scene_aux::{ArmSceneAux, SceneAuxHead};
 
 /// What to train and where.
 #[derive(Debug, Clone)]
@@ -62,6 +63,8 @@ pub struct JointJob {
     /// With `arm_latent_dropout`: zero only `h_t` and keep `[rho_t, p_t]`, so the phase belief still times
     /// the arm's reach while its cameras have to place it.
     pub arm_latent_dropout_keeps_phase: bool,
+    /// An auxiliary read-out of the toy's rest position from the arm's camera features (training only).
+    pub arm_scene_aux: Option<ArmSceneAux>,
     pub coordinator: CoordinatorConfig,
     pub resume: bool,
     pub stop_after: Option<usize>,
@@ -89,12 +92,14 @@ pub struct LossRow {
     pub base: f32,
     pub coord: f32,
     pub total: f32,
+    /// The arm's scene auxiliary loss (0 without `--arm-scene-aux`); its weighted value is in `total`.
+    pub scene_aux: f32,
     pub val_total: Option<f32>,
     pub lr: f64,
     pub elapsed_s: f64,
 }
 
-const CSV_HEADER: &str = "step,arm_diffusion,base_diffusion,coordination,total,val_total,lr,elapsed_s";
+const CSV_HEADER: &str = "step,arm_diffusion,base_diffusion,coordination,total,val_total,lr,elapsed_s,scene_aux";
 
 /// The trainable parts, each with its own variables.
 struct Models {
@@ -106,16 +111,19 @@ struct Models {
     adapter: Adapter,
     head_vars: VarMap,
     heads: ProjectionHeads,
+    scene_aux: Option<SceneAuxHead>,
 }
 
 impl Models {
-    fn groups(&self) -> [(&'static str, &VarMap); 4] {
-        [
+    fn groups(&self) -> Vec<(&'static str, &VarMap)> {
+        let mut groups = vec![
             ("arm", &self.arm_vars),
             ("base", &self.base_vars),
             ("adapter", &self.adapter_vars),
             ("heads", &self.head_vars),
-        ]
+        ];
+        groups.extend(self.scene_aux.as_ref().map(|a| ("scene_aux", &a.vars)));
+        groups
     }
 }
 
@@ -124,6 +132,8 @@ struct Terms {
     arm: Tensor,
     base: Tensor,
     coord: Tensor,
+    /// The unweighted scene auxiliary loss, when trained with one.
+    scene_aux: Option<Tensor>,
     total: Tensor,
 }
 
@@ -178,6 +188,7 @@ fn losses(
     instruction: &Tensor,
     delta: f32,
     arm_dropout: LatentDropout,
+    scene_aux: Option<&SceneAuxHead>,
     rng: &mut StdRng,
     train: bool,
     device: &Device,
@@ -189,12 +200,23 @@ fn losses(
     let z = latent_window(adapter, data, picks, instruction, data.arm.config.obs_horizon, device)?;
     arm_batch.obs.latent = Some(if train && arm_dropout.share > 0.0 { arm_dropout.apply(&z, rng)? } else { z.clone() });
     base_batch.obs.latent = Some(z.clone());
-    let arm_loss = arm.compute_loss(&arm_batch, rng)?;
+    // `compute_loss_and_cond` draws as `compute_loss` does, so the aux term leaves the noise stream alone.
+    let (arm_loss, aux) = match scene_aux {
+        Some(head) => {
+            let (loss, cond) = arm.compute_loss_and_cond(&arm_batch, rng)?;
+            let episodes: Vec<usize> = arm_picks.iter().map(|&i| data.arm.samples()[i].episode).collect();
+            (loss, Some((head.loss(&cond, &episodes)?, head)))
+        }
+        None => (arm.compute_loss(&arm_batch, rng)?, None),
+    };
     let base_loss = base.compute_loss_weighted(&base_batch, data.base_weights(picks).as_deref(), rng)?;
     let perm = derangement(picks.len(), rng);
     let coord = heads.loss(&z, &arm_batch.actions, &base_batch.actions, &perm)?;
-    let total = ((&arm_loss + &base_loss)? + (&coord * delta as f64)?)?;
-    Ok(Terms { arm: arm_loss, base: base_loss, coord, total })
+    let mut total = ((&arm_loss + &base_loss)? + (&coord * delta as f64)?)?;
+    if let Some((aux, head)) = &aux {
+        total = (total + (aux * head.weight as f64)?)?;
+    }
+    Ok(Terms { arm: arm_loss, base: base_loss, coord, scene_aux: aux.map(|(a, _)| a), total })
 }
 
 /// Which share of the arm's training samples see `z_t` zeroed, and how much of it.
@@ -291,7 +313,9 @@ pub fn train(job: &JointJob) -> anyhow::Result<JointSummary> {
         latent_dim,
         joint_action_dim,
     )?;
-    let models = Models { arm_vars, arm, base_vars, base, adapter_vars, adapter, head_vars, heads };
+    let scene_aux =
+        job.arm_scene_aux.as_ref().map(|aux| SceneAuxHead::new(aux, task, &data.arm, &arm_cfg, &device)).transpose()?;
+    let models = Models { arm_vars, arm, base_vars, base, adapter_vars, adapter, head_vars, heads, scene_aux };
     for (k, (_, vars)) in models.groups().iter().enumerate() {
         seeded_init(vars, job.train.seed.wrapping_add(k as u64))?;
     }
@@ -316,6 +340,7 @@ pub fn train(job: &JointJob) -> anyhow::Result<JointSummary> {
         task: task.id.clone(),
         arm_latent_dropout: job.arm_latent_dropout,
         arm_latent_dropout_keeps_phase: job.arm_latent_dropout_keeps_phase,
+        arm_scene_aux: job.arm_scene_aux.map_or(0.0, |a| a.weight),
     };
     let arm_dropout = LatentDropout {
         share: job.arm_latent_dropout,
@@ -335,7 +360,7 @@ pub fn train(job: &JointJob) -> anyhow::Result<JointSummary> {
     let delta = job.coordinator.contrastive.weight;
     let t0 = Instant::now();
     let elapsed_before = rows.last().map_or(0.0, |r| r.elapsed_s);
-    let mut window: Vec<[f32; 4]> = Vec::new();
+    let mut window: Vec<[f32; 5]> = Vec::new();
     let mut last_val = rows.iter().rev().find_map(|r| r.val_total);
     let end = job.stop_after.map_or(job.train.steps, |s| s.min(job.train.steps));
     let save_all =
@@ -360,11 +385,13 @@ pub fn train(job: &JointJob) -> anyhow::Result<JointSummary> {
             &instruction,
             delta,
             arm_dropout,
+            models.scene_aux.as_ref(),
             &mut rng,
             true,
             &device,
         )?;
-        let values = [scalar(&terms.arm)?, scalar(&terms.base)?, scalar(&terms.coord)?, scalar(&terms.total)?];
+        let aux = terms.scene_aux.as_ref().map(scalar).transpose()?.unwrap_or(0.0);
+        let values = [scalar(&terms.arm)?, scalar(&terms.base)?, scalar(&terms.coord)?, scalar(&terms.total)?, aux];
         ensure!(values.iter().all(|v| v.is_finite()), "a loss became {values:?} at step {step}");
         let lr = cosine_lr(job.train.lr, step, job.train.warmup_steps, job.train.steps);
         opt.step(&terms.total.backward()?, lr)?;
@@ -386,6 +413,7 @@ pub fn train(job: &JointJob) -> anyhow::Result<JointSummary> {
                 base: mean(1),
                 coord: mean(2),
                 total: mean(3),
+                scene_aux: mean(4),
                 val_total: if validate { last_val } else { None },
                 lr,
                 elapsed_s: elapsed_before + t0.elapsed().as_secs_f64(),
@@ -401,7 +429,7 @@ pub fn train(job: &JointJob) -> anyhow::Result<JointSummary> {
                 ));
             }
             if done % 100 == 0 {
-                tracing::info!(step = done, of = job.train.steps, arm = row.arm, base = row.base, coord = row.coord, val = ?last_val, "training");
+                tracing::info!(step = done, of = job.train.steps, arm = row.arm, base = row.base, coord = row.coord, scene_aux = row.scene_aux, val = ?last_val, "training");
             }
             rows.push(row);
         }
@@ -466,6 +494,7 @@ fn val_loss(
             instruction,
             job.coordinator.contrastive.weight,
             LatentDropout::NONE,
+            None,
             &mut rng,
             false,
             device,
@@ -642,6 +671,8 @@ struct Fingerprint {
     arm_latent_dropout: f32,
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     arm_latent_dropout_keeps_phase: bool,
+    #[serde(default, skip_serializing_if = "is_zero")]
+    arm_scene_aux: f32,
 }
 
 fn is_zero(x: &f32) -> bool {
@@ -748,8 +779,8 @@ fn write_csv(path: &Path, rows: &[LossRow]) -> anyhow::Result<()> {
         let val = r.val_total.map_or(String::new(), |v| format!("{v:.6}"));
         writeln!(
             out,
-            "{},{:.6},{:.6},{:.6},{:.6},{val},{:.3e},{:.1}",
-            r.step, r.arm, r.base, r.coord, r.total, r.lr, r.elapsed_s
+            "{},{:.6},{:.6},{:.6},{:.6},{val},{:.3e},{:.1},{:.6}",
+            r.step, r.arm, r.base, r.coord, r.total, r.lr, r.elapsed_s, r.scene_aux
         )?;
     }
     write_atomic(path, &out)
@@ -770,6 +801,8 @@ fn read_csv(path: &Path, step: usize) -> Vec<LossRow> {
                 val_total: f.get(5).and_then(|v| v.parse().ok()),
                 lr: f.get(6)?.parse().ok()?,
                 elapsed_s: f.get(7)?.parse().ok()?,
+                // Files written before the column read 0.
+                scene_aux: f.get(8).and_then(|v| v.parse().ok()).unwrap_or(0.0),
             })
         })
         .filter(|r| r.step <= step)
@@ -789,15 +822,19 @@ fn plot_losses(path: &Path, task: &str, rows: &[LossRow]) -> anyhow::Result<()> 
         rows.iter().filter_map(|r| f(r).map(|v| (r.step as f64, v as f64))).collect()
     };
     use plotters::style::RGBColor;
-    loss_png(
-        path,
-        &format!("{task}: joint training losses"),
-        &[
-            Series { label: "L_diff arm", points: series(|r| Some(r.arm)), color: RGBColor(30, 90, 200) },
-            Series { label: "L_diff quad", points: series(|r| Some(r.base)), color: RGBColor(30, 160, 60) },
-            Series { label: "L_coord", points: series(|r| Some(r.coord)), color: RGBColor(200, 120, 0) },
-            Series { label: "L_tot", points: series(|r| Some(r.total)), color: RGBColor(0, 0, 0) },
-            Series { label: "L_tot validation (EMA)", points: series(|r| r.val_total), color: RGBColor(200, 30, 30) },
-        ],
-    )
+    let mut all = vec![
+        Series { label: "L_diff arm", points: series(|r| Some(r.arm)), color: RGBColor(30, 90, 200) },
+        Series { label: "L_diff quad", points: series(|r| Some(r.base)), color: RGBColor(30, 160, 60) },
+        Series { label: "L_coord", points: series(|r| Some(r.coord)), color: RGBColor(200, 120, 0) },
+        Series { label: "L_tot", points: series(|r| Some(r.total)), color: RGBColor(0, 0, 0) },
+        Series { label: "L_tot validation (EMA)", points: series(|r| r.val_total), color: RGBColor(200, 30, 30) },
+    ];
+    if rows.iter().any(|r| r.scene_aux != 0.0) {
+        all.push(Series {
+            label: "L_scene_aux arm",
+            points: series(|r| Some(r.scene_aux)),
+            color: RGBColor(140, 60, 160),
+        });
+    }
+    loss_png(path, &format!("{task}: joint training losses"), &all)
 }

@@ -6,5 +6,7 @@ pub mod joint;
 pub mod joint_data;
 pub mod latent_tom;
 pub mod replay;
+pub mod scene_aux;
 
 pub use joint::{replot, train, JointJob, JointSummary};
+pub use scene_aux::{ArmSceneAux, ToyRest};

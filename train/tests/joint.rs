@@ -1,6 +1,7 @@
 //! `falcon train` on two short recorded episodes with a random small CLIP: three checkpoints, each loadable
 //! only by its own program and tied together by the coordinator's hash; a resumed run ends where an
-//! uninterrupted one does; the ablation switches, the arm's encoder channels and its `z_t` dropout reach training.
+//! uninterrupted one does; the ablation switches, the arm's encoder channels, its `z_t` dropout and its scene
+//! auxiliary loss reach training.
 
 use std::path::{Path, PathBuf};
 
@@ -13,8 +14,9 @@ use falcon_coordinator::model::{CoordinatorCheckpoint, CoordinatorConfig};
 use falcon_policy::checkpoint::Checkpoint;
 use falcon_policy::dataset::DatasetConfig;
 use falcon_policy::train::TrainConfig;
+use falcon_record::EpisodeMeta;
 use falcon_sim::task::TaskDef;
-use falcon_train::JointJob;
+use falcon_train::{ArmSceneAux, JointJob};
 
 struct Fixture {
     dir: PathBuf,
@@ -23,9 +25,13 @@ struct Fixture {
 
 impl Fixture {
     fn new(name: &str) -> Self {
+        Self::of_task(name, "t2")
+    }
+
+    fn of_task(name: &str, task: &str) -> Self {
         let dir = std::env::temp_dir().join(format!("falcon-joint-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
-        let mut task = TaskDef::load("t2").unwrap();
+        let mut task = TaskDef::load(task).unwrap();
         task.time_limit_s = 2.0;
         falcon_sim::collect::collect(&task, "center", 2, 0, &dir.join("episodes"), 32, &FalconConfig::default())
             .unwrap();
@@ -70,6 +76,7 @@ impl Fixture {
             arm_vision_channels: None,
             arm_latent_dropout: 0.0,
             arm_latent_dropout_keeps_phase: false,
+            arm_scene_aux: None,
             coordinator,
             resume: false,
             stop_after: None,
@@ -208,4 +215,64 @@ fn arm_only_episodes_train_the_arm_but_not_the_base() {
     arm_only.arm_only_data = vec![f.dir.join("episodes")];
     let err = format!("{:#}", falcon_train::train(&arm_only).unwrap_err());
     assert!(err.contains("arm-only"), "{err}");
+}
+
+/// The toy's start as the simulator draws it from the recording's task, region and seed.
+fn toy_rest(meta: &EpisodeMeta) -> anyhow::Result<[f32; 2]> {
+    let spec = falcon_sim::sim::EpisodeSpec {
+        task: TaskDef::load(&meta.task_id)?,
+        region: meta.region.clone(),
+        seed: meta.seed,
+    };
+    let world = falcon_sim::sim::SimWorld::new(&spec, Default::default())?;
+    Ok([world.toy.position.x, world.toy.position.y])
+}
+
+fn no_toy(_: &EpisodeMeta) -> anyhow::Result<[f32; 2]> {
+    anyhow::bail!("not a simulator episode")
+}
+
+#[test]
+fn the_scene_aux_loss_trains_the_arm_alone_and_is_left_out_of_its_checkpoint() {
+    let f = Fixture::of_task("scene-aux", "t1");
+    falcon_train::train(&f.job("plain", 2)).unwrap();
+    let mut job = f.job("aux", 2);
+    job.arm_scene_aux = Some(ArmSceneAux { weight: 0.5, toy_rest });
+    falcon_train::train(&job).unwrap();
+    let out = |run: &str, part: &str| f.dir.join(run).join(part);
+    // It moves the arm's weights (its gradient reaches the image encoders), not the base's: the base's loss
+    // and the coordinator's see the same batches and noise.
+    assert!(weights(&out("aux", "arm")) != weights(&out("plain", "arm")));
+    assert!(weights(&out("aux", "base")) == weights(&out("plain", "base")));
+    let names = |run: &str| {
+        let mut n: Vec<String> =
+            candle_core::safetensors::load(out(run, "arm").join("model.safetensors"), &Device::Cpu)
+                .unwrap()
+                .into_keys()
+                .collect();
+        n.sort();
+        n
+    };
+    assert_eq!(names("aux"), names("plain"), "the read-out head is not part of the arm");
+    let csv = std::fs::read_to_string(out("aux", "loss.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let column = header.iter().position(|h| *h == "scene_aux").unwrap();
+    let last: f32 = csv.lines().last().unwrap().split(',').nth(column).unwrap().parse().unwrap();
+    assert!(last.is_finite() && last > 0.0, "{csv}");
+    // Resuming with another weight is refused; so are a task starting with the toy in hand and an episode
+    // whose start cannot be rebuilt, naming the file.
+    job.resume = true;
+    job.train.steps = 4;
+    job.arm_scene_aux = Some(ArmSceneAux { weight: 0.25, toy_rest });
+    let err = falcon_train::train(&job).err().unwrap().to_string();
+    assert!(err.contains("cannot resume"), "{err}");
+    job.resume = false;
+    job.arm_scene_aux = Some(ArmSceneAux { weight: 0.5, toy_rest: no_toy });
+    let err = format!("{:#}", falcon_train::train(&job).err().unwrap());
+    assert!(err.contains(".mcap") && err.contains("not a simulator episode"), "{err}");
+    let t2 = Fixture::new("scene-aux-t2");
+    let mut held = t2.job("aux", 2);
+    held.arm_scene_aux = Some(ArmSceneAux { weight: 0.5, toy_rest });
+    let err = format!("{:#}", falcon_train::train(&held).err().unwrap());
+    assert!(err.contains("toy in hand"), "{err}");
 }
