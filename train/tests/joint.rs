@@ -240,8 +240,9 @@ fn the_scene_aux_loss_trains_the_arm_alone_and_is_left_out_of_its_checkpoint() {
     job.arm_scene_aux = Some(ArmSceneAux { weight: 0.5, toy_rest });
     falcon_train::train(&job).unwrap();
     let out = |run: &str, part: &str| f.dir.join(run).join(part);
-    // It moves the arm's weights (its gradient reaches the image encoders), not the base's: the base's loss
-    // and the coordinator's see the same batches and noise.
+    // It moves the arm's weights (its gradient reaches the image encoders). The term does not read z_t, so it
+    // reaches the adapter only through the arm's changed weights, a step later, and the base a step after
+    // that: after two steps the base is the plain run's, bit for bit (the same batches and noise).
     assert!(weights(&out("aux", "arm")) != weights(&out("plain", "arm")));
     assert!(weights(&out("aux", "base")) == weights(&out("plain", "base")));
     let names = |run: &str| {
