@@ -79,7 +79,7 @@ impl Watch {
         let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
         let (stop_flag, trace_sink) = (stop.clone(), trace.clone());
         let poller = std::thread::spawn(move || {
-            let mut last = Vec::new();
+            let mut last: Vec<Introspection> = Vec::new();
             while !stop_flag.load(std::sync::atomic::Ordering::Relaxed) {
                 if let Ok(reports) = tool.query_introspection(Duration::from_millis(300)) {
                     if let Some(sim) = reports.iter().find(|r| r.role == Role::Simulator.name()) {
@@ -87,8 +87,13 @@ impl Watch {
                         let phase = sim.status["true_phase"].as_u64().map(|p| p as usize);
                         trace_sink.lock().unwrap().truth.push((Instant::now(), episode, phase));
                     }
-                    if !reports.is_empty() {
-                        last = reports;
+                    // Each program's latest answer: one that misses a poll (a busy simulator answers after
+                    // the 300 ms) keeps its previous report rather than dropping out of the summary.
+                    for report in reports {
+                        match last.iter_mut().find(|l: &&mut Introspection| l.role == report.role) {
+                            Some(slot) => *slot = report,
+                            None => last.push(report),
+                        }
                     }
                 }
                 std::thread::sleep(Duration::from_millis(200));
@@ -168,7 +173,8 @@ pub fn print_program_status(reports: &[Introspection]) {
         let encode_ms = r.status["encode_ms"].as_f64().map_or_else(|| "?".to_string(), |ms| format!("{ms:.1}"));
         println!("  coordinator  {} z_t published, encode {encode_ms} ms", r.status["published"]);
     }
-    if let Some(r) = reports.iter().find(|r| r.role == Role::Simulator.name()) {
-        println!("  simulator    {} realtime overruns", r.status["realtime_overruns"]);
+    match reports.iter().find(|r| r.role == Role::Simulator.name()) {
+        Some(r) => println!("  simulator    {} realtime overruns", r.status["realtime_overruns"]),
+        None => println!("  simulator    overruns unknown: it answered no status query"),
     }
 }
