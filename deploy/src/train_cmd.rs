@@ -8,7 +8,7 @@ use clap::Args;
 use falcon_coordinator::model::CoordinatorConfig;
 use falcon_policy::dataset::DatasetConfig;
 use falcon_policy::train::TrainConfig;
-use falcon_train::{ArmSceneAux, JointJob};
+use falcon_train::{ArmSceneAux, JointJob, SceneStart};
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
@@ -63,9 +63,10 @@ pub struct TrainArgs {
     /// With --arm-latent-dropout: zero only h_t and keep the phase belief [rho_t, p_t], which times the reach.
     #[arg(long, requires = "arm_latent_dropout")]
     pub arm_latent_dropout_keeps_phase: bool,
-    /// Weight of an auxiliary loss that reads the toy's rest position on the cabinet top (from the recorded
-    /// episode's simulator start: task, region, seed) out of the arm's camera features. Training only: it gives
-    /// the arm's image encoders a reason to place the toy, which with z_t always present they hardly learn.
+    /// Weight of an auxiliary loss that reads what the episode's start drew (the toy's rest position on the
+    /// cabinet top, the drawer's opening: what the task's start ranges vary) out of the arm's camera features,
+    /// the start rebuilt from the recorded simulator episode's task, region and seed. Training only: it gives
+    /// the arm's image encoders a reason to place things, which with z_t always present they hardly learn.
     #[arg(long)]
     pub arm_scene_aux: Option<f32>,
     /// The ablation without the coordination-aware contrastive loss (delta = 0).
@@ -130,7 +131,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         arm_vision_channels: args.arm_vision_channels.clone(),
         arm_latent_dropout: args.arm_latent_dropout,
         arm_latent_dropout_keeps_phase: args.arm_latent_dropout_keeps_phase,
-        arm_scene_aux: args.arm_scene_aux.map(|weight| ArmSceneAux { weight, toy_rest: toy_rest_of_episode }),
+        arm_scene_aux: args.arm_scene_aux.map(|weight| ArmSceneAux { weight, scene_start: scene_start_of_episode }),
         coordinator,
         resume: args.resume,
         stop_after: args.stop_after,
@@ -156,9 +157,9 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Where the toy rests at the start of a recorded simulator episode: the world its task, region and seed
-/// rebuild (the draw does not depend on the experts, perturbations or base model that collected it).
-pub fn toy_rest_of_episode(meta: &falcon_record::EpisodeMeta) -> anyhow::Result<[f32; 2]> {
+/// What the simulator drew for the start of a recorded episode: the world its task, region and seed rebuild
+/// (the draw does not depend on the experts, perturbations or base model that collected it).
+pub fn scene_start_of_episode(meta: &falcon_record::EpisodeMeta) -> anyhow::Result<SceneStart> {
     // Only a simulator episode the scripted collector wrote is rebuilt from its seed (a LeRobot import or a
     // recording of a robot has no such start).
     let recorder = meta.extra.get("recorder").map_or("", String::as_str);
@@ -170,5 +171,6 @@ pub fn toy_rest_of_episode(meta: &falcon_record::EpisodeMeta) -> anyhow::Result<
         .with_context(|| format!("task `{}` of the recording", meta.task_id))?;
     let spec = falcon_sim::sim::EpisodeSpec { task, region: meta.region.clone(), seed: meta.seed };
     let world = falcon_sim::sim::SimWorld::new(&spec, Default::default())?;
-    Ok([world.toy.position.x, world.toy.position.y])
+    let (toy, drawer) = (world.toy.position, world.cabinet.top().opening);
+    Ok(SceneStart { toy_xy: [toy.x, toy.y], drawer_opening: drawer })
 }

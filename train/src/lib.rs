@@ -9,4 +9,4 @@ pub mod replay;
 pub mod scene_aux;
 
 pub use joint::{replot, train, JointJob, JointSummary};
-pub use scene_aux::{ArmSceneAux, ToyRest};
+pub use scene_aux::{ArmSceneAux, SceneStart, SceneStartOf};

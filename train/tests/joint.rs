@@ -16,7 +16,7 @@ use falcon_policy::dataset::DatasetConfig;
 use falcon_policy::train::TrainConfig;
 use falcon_record::EpisodeMeta;
 use falcon_sim::task::TaskDef;
-use falcon_train::{ArmSceneAux, JointJob};
+use falcon_train::{ArmSceneAux, JointJob, SceneStart};
 
 struct Fixture {
     dir: PathBuf,
@@ -217,18 +217,18 @@ fn arm_only_episodes_train_the_arm_but_not_the_base() {
     assert!(err.contains("arm-only"), "{err}");
 }
 
-/// The toy's start as the simulator draws it from the recording's task, region and seed.
-fn toy_rest(meta: &EpisodeMeta) -> anyhow::Result<[f32; 2]> {
+/// The episode's start as the simulator draws it from the recording's task, region and seed.
+fn scene_start(meta: &EpisodeMeta) -> anyhow::Result<SceneStart> {
     let spec = falcon_sim::sim::EpisodeSpec {
         task: TaskDef::load(&meta.task_id)?,
         region: meta.region.clone(),
         seed: meta.seed,
     };
     let world = falcon_sim::sim::SimWorld::new(&spec, Default::default())?;
-    Ok([world.toy.position.x, world.toy.position.y])
+    Ok(SceneStart { toy_xy: [world.toy.position.x, world.toy.position.y], drawer_opening: world.cabinet.top().opening })
 }
 
-fn no_toy(_: &EpisodeMeta) -> anyhow::Result<[f32; 2]> {
+fn no_start(_: &EpisodeMeta) -> anyhow::Result<SceneStart> {
     anyhow::bail!("not a simulator episode")
 }
 
@@ -237,7 +237,7 @@ fn the_scene_aux_loss_trains_the_arm_alone_and_is_left_out_of_its_checkpoint() {
     let f = Fixture::of_task("scene-aux", "t1");
     falcon_train::train(&f.job("plain", 2)).unwrap();
     let mut job = f.job("aux", 2);
-    job.arm_scene_aux = Some(ArmSceneAux { weight: 0.5, toy_rest });
+    job.arm_scene_aux = Some(ArmSceneAux { weight: 0.5, scene_start });
     falcon_train::train(&job).unwrap();
     let out = |run: &str, part: &str| f.dir.join(run).join(part);
     // It moves the arm's weights (its gradient reaches the image encoders). The term does not read z_t, so it
@@ -260,20 +260,24 @@ fn the_scene_aux_loss_trains_the_arm_alone_and_is_left_out_of_its_checkpoint() {
     let column = header.iter().position(|h| *h == "scene_aux").unwrap();
     let last: f32 = csv.lines().last().unwrap().split(',').nth(column).unwrap().parse().unwrap();
     assert!(last.is_finite() && last > 0.0, "{csv}");
-    // Resuming with another weight is refused; so are a task starting with the toy in hand and an episode
-    // whose start cannot be rebuilt, naming the file.
+    // Resuming with another weight is refused; so are an episode whose start cannot be rebuilt, naming the
+    // file, and a task whose start draws nothing to read out.
     job.resume = true;
     job.train.steps = 4;
-    job.arm_scene_aux = Some(ArmSceneAux { weight: 0.25, toy_rest });
+    job.arm_scene_aux = Some(ArmSceneAux { weight: 0.25, scene_start });
     let err = falcon_train::train(&job).err().unwrap().to_string();
     assert!(err.contains("cannot resume"), "{err}");
     job.resume = false;
-    job.arm_scene_aux = Some(ArmSceneAux { weight: 0.5, toy_rest: no_toy });
+    job.arm_scene_aux = Some(ArmSceneAux { weight: 0.5, scene_start: no_start });
     let err = format!("{:#}", falcon_train::train(&job).err().unwrap());
     assert!(err.contains(".mcap") && err.contains("not a simulator episode"), "{err}");
+    // Task 2 starts with the toy in hand and the drawer's opening drawn: that is what it reads out.
     let t2 = Fixture::new("scene-aux-t2");
-    let mut held = t2.job("aux", 2);
-    held.arm_scene_aux = Some(ArmSceneAux { weight: 0.5, toy_rest });
-    let err = format!("{:#}", falcon_train::train(&held).err().unwrap());
-    assert!(err.contains("toy in hand"), "{err}");
+    let mut drawer = t2.job("aux", 2);
+    drawer.arm_scene_aux = Some(ArmSceneAux { weight: 0.5, scene_start });
+    falcon_train::train(&drawer).unwrap();
+    drawer.task.start.drawer_opening = [0.2, 0.2];
+    drawer.out = t2.dir.join("fixed");
+    let err = format!("{:#}", falcon_train::train(&drawer).err().unwrap());
+    assert!(err.contains("draws nothing"), "{err}");
 }
