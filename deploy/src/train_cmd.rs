@@ -165,7 +165,7 @@ pub fn scene_start_of_episode(meta: &falcon_record::EpisodeMeta) -> anyhow::Resu
     let recorder = meta.extra.get("recorder").map_or("", String::as_str);
     anyhow::ensure!(
         recorder.starts_with("falcon collect"),
-        "recorder is `{recorder}`, not `falcon collect`: its toy position cannot be rebuilt from its seed"
+        "recorder is `{recorder}`, not `falcon collect`: its start cannot be rebuilt from its seed"
     );
     let task = falcon_sim::task::TaskDef::load(&meta.task_id)
         .with_context(|| format!("task `{}` of the recording", meta.task_id))?;

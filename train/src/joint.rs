@@ -63,7 +63,8 @@ pub struct JointJob {
     /// With `arm_latent_dropout`: zero only `h_t` and keep `[rho_t, p_t]`, so the phase belief still times
     /// the arm's reach while its cameras have to place it.
     pub arm_latent_dropout_keeps_phase: bool,
-    /// An auxiliary read-out of the toy's rest position from the arm's camera features (training only).
+    /// An auxiliary read-out of what the episode's start drew (the toy's rest position, the drawer's opening)
+    /// from the arm's camera features (training only).
     pub arm_scene_aux: Option<ArmSceneAux>,
     pub coordinator: CoordinatorConfig,
     pub resume: bool,

@@ -125,11 +125,6 @@ impl SceneAuxHead {
         let target = Tensor::from_vec(flat, (episodes.len(), self.outputs), cond.device())?;
         Ok((predicted - target)?.sqr()?.mean_all()?)
     }
-
-    /// The normalised targets of arm episode `episode`.
-    pub fn target(&self, episode: usize) -> &[f32] {
-        &self.targets[episode]
-    }
 }
 
 #[cfg(test)]
