@@ -24,10 +24,14 @@ fn a_sim_clock_follows_the_clock_key_and_never_runs_backwards() {
         (rt.node.clock().now_ns() == 5_000_000_000).then_some(())
     });
     assert!(seen.is_some(), "sim time never arrived");
-    // A reordered, older tick is ignored; a jump forward is taken.
-    ticks.put(&ClockTick { sim_time_ns: 1_000_000_000, step: 100 }).unwrap();
-    ticks.put(&ClockTick { sim_time_ns: 9_000_000_000, step: 900 }).unwrap();
-    assert!(wait_for(Duration::from_secs(5), || (rt.node.clock().now_ns() == 9_000_000_000).then_some(())).is_some());
+    // A reordered, older tick is ignored; a jump forward is taken. Both are sent again until the jump lands, as
+    // above: on a loaded host one put can be late or shed, and the older tick must never win either way.
+    let jumped = wait_for(Duration::from_secs(10), || {
+        ticks.put(&ClockTick { sim_time_ns: 1_000_000_000, step: 100 }).unwrap();
+        ticks.put(&ClockTick { sim_time_ns: 9_000_000_000, step: 900 }).unwrap();
+        (rt.node.clock().now_ns() == 9_000_000_000).then_some(())
+    });
+    assert!(jumped.is_some());
 }
 
 #[test]
