@@ -288,7 +288,7 @@ mod tests {
             cdp.commands,
             [format!(
                 "falcon train-cdp --data demos/t2-64 demos/t2-64-dart --out runs/models/cdp/t2 --model {} --steps \
-                 2400 --seed 0",
+                 6000 --seed 0",
                 falcon_eval::experiment::method::CDP_MODEL
             )]
         );
