@@ -5,6 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::train_missing::shipped_stale;
 use anyhow::Context;
 use clap::Args;
 use falcon_common::config::FalconConfig;
@@ -53,7 +54,8 @@ pub struct EvalArgs {
     /// Router port on 127.0.0.1 for --distributed.
     #[arg(long, default_value_t = 7461)]
     pub port: u16,
-    /// First train every method (of --method, default all) that has no checkpoint under --models into
+    /// First train every method (of --method, default all) that has no checkpoint under --models, or one trained
+    /// with other commands than the experiment derives now (a stale one: it is then scored from DIR), into
     /// `DIR/<method>/<task>` with its training command (the FALCON run's episodes, steps and seed), collecting
     /// the demonstrations it names (config/demos.json) into demos/; then evaluate with checkpoints from
     /// --models, else from DIR. Hours on a CPU; every step resumes where an interrupted run stopped.
@@ -68,25 +70,50 @@ pub fn run(args: &EvalArgs, config: &FalconConfig) -> anyhow::Result<()> {
     }
     let asked = args.method.iter().map(|m| Method::parse(m)).collect::<anyhow::Result<Vec<_>>>()?;
     let mut roots = vec![args.models.clone()];
+    // Methods whose checkpoints under --models record other training commands than the experiment derives.
+    let stale: Vec<(Method, String)> = Method::ALL
+        .into_iter()
+        .filter(|&m| MethodCheckpoints::resolve(m, &args.models, &task.id).is_ok())
+        .filter_map(|m| shipped_stale(m, &args.models, &task.id).map(|why| (m, why)))
+        .collect();
     if let Some(into) = &args.train_into {
         let wanted = if asked.is_empty() { Method::ALL.to_vec() } else { asked.clone() };
         train_missing(&wanted, &args.models, into, &task.id)?;
         roots.push(into.clone());
     }
+    // With --train-into a stale method is scored from there (just trained with the commands it needs), never from
+    // --models; without it, it is scored as it is and the tables name it stale.
+    let roots_of = |m: Method| -> &[PathBuf] {
+        match stale.iter().any(|(s, _)| *s == m) && args.train_into.is_some() {
+            true => &roots[1..],
+            false => &roots[..],
+        }
+    };
     // Every checkpoint is found and hashed before the first trial, so a missing one stops the run at once; by
     // default every method with checkpoints runs, and the others are named with the command that trains them.
     let methods = if asked.is_empty() {
         let mut found = Vec::new();
         for m in Method::ALL {
-            match MethodCheckpoints::resolve_in(m, &roots, &task.id) {
+            match MethodCheckpoints::resolve_in(m, roots_of(m), &task.id) {
                 Ok(ck) => found.push(ck),
                 Err(e) => eprintln!("skipping `{}`: {e:#}", m.name()),
             }
         }
         found
     } else {
-        asked.iter().map(|&m| MethodCheckpoints::resolve_in(m, &roots, &task.id)).collect::<anyhow::Result<Vec<_>>>()?
+        asked
+            .iter()
+            .map(|&m| MethodCheckpoints::resolve_in(m, roots_of(m), &task.id))
+            .collect::<anyhow::Result<Vec<_>>>()?
     };
+    let stale_checkpoints: Vec<String> = stale
+        .iter()
+        .filter(|(m, _)| args.train_into.is_none() && methods.iter().any(|ck| ck.method == *m))
+        .map(|(_, why)| why.clone())
+        .collect();
+    for why in &stale_checkpoints {
+        eprintln!("warning: {why}; `--train-into DIR` trains it with the commands the experiment needs");
+    }
     let protocol = Protocol { regions: args.regions.clone(), trials: args.trials, first_seed: args.seed };
     let execution = if args.distributed { Execution::Distributed } else { Execution::InProcess };
     anyhow::ensure!(
@@ -140,6 +167,7 @@ pub fn run(args: &EvalArgs, config: &FalconConfig) -> anyhow::Result<()> {
         wall_s: outcome.wall_s,
         trials_run: outcome.ran,
         machine: crate::machine::describe(),
+        stale_checkpoints,
     };
     let results = experiment.results(&outcome.records);
     println!("{} stage-wise success (%), {} trials per region:", experiment.task.id.to_uppercase(), args.trials);
@@ -176,6 +204,15 @@ fn train_missing(methods: &[Method], models: &Path, into: &Path, task: &str) -> 
         recipes: Recipes::load(Path::new(RECIPES_FILE))?,
     };
     for step in &steps {
+        // DIR must not reach the --models checkpoints (e.g. through a link): training there would overwrite them.
+        let shipped = step.method.dir(models, task);
+        let same = |a: &Path, b: &Path| matches!((a.canonicalize(), b.canonicalize()), (Ok(a), Ok(b)) if a == b);
+        anyhow::ensure!(
+            !same(&step.dir, &shipped),
+            "{} is {} of --models: --train-into would train over the checkpoints it replaces",
+            step.dir.display(),
+            shipped.display()
+        );
         runner.train(step, task)?;
     }
     Ok(())

@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Context;
-use falcon_eval::experiment::method::{flag_values, with_out};
+use falcon_eval::experiment::method::{flag_values, same_training, with_out};
 use falcon_eval::experiment::{Method, MethodCheckpoints};
 use serde::{Deserialize, Serialize};
 
@@ -86,6 +86,38 @@ pub struct TrainStep {
     pub data: Vec<String>,
     /// Why the method's directory must be set aside first (it was trained or started with other commands).
     pub stale: Option<String>,
+    /// Why the method's checkpoints under the models directory do not answer the experiment (they record other
+    /// training commands than it needs): the experiment then scores the ones trained into `dir` instead.
+    pub replaces_shipped: Option<String>,
+}
+
+/// Why the checkpoints of `method` under `models` do not answer the experiment on `task`: they record other
+/// training commands than [`Method::train_command`] derives now, e.g. the FALCON run they are compared with was
+/// retrained with another step budget. `None` when they match (or the method has no checkpoints to train).
+pub fn shipped_stale(method: Method, models: &Path, task: &str) -> Option<String> {
+    if method == Method::Expert {
+        return None;
+    }
+    let dir = method.dir(models, task);
+    let needed = commands_of(&method.train_command(models, task, &dir));
+    let recorded = match method.recorded_training(&dir) {
+        Ok(recorded) => recorded,
+        Err(e) => return Some(format!("{}: {e:#}", dir.display())),
+    };
+    let same = recorded.len() == needed.len() && recorded.iter().zip(&needed).all(|(r, n)| same_training(r, n));
+    (!same).then(|| {
+        format!(
+            "{} was trained with `{}`, the experiment needs `{}`",
+            dir.display(),
+            recorded.join("; "),
+            needed.join("; ")
+        )
+    })
+}
+
+/// A `;`-separated command list, each trimmed.
+fn commands_of(line: &str) -> Vec<String> {
+    line.split(';').map(|c| c.trim().to_string()).collect()
 }
 
 /// The commands a method's directory records it was trained (or started) with, if it records any.
@@ -100,17 +132,24 @@ fn recorded_commands(dir: &Path) -> Option<(&'static str, Vec<String>)> {
     })
 }
 
-/// The training `methods` need for `task`: those without checkpoints under `models` and not yet trained into
+/// The training `methods` need for `task`: those without checkpoints under `models`, or whose checkpoints there
+/// were trained with other commands than the experiment needs ([`shipped_stale`]), and not yet trained into
 /// `into`, in the given order.
 pub fn plan(methods: &[Method], models: &Path, into: &Path, task: &str) -> Vec<TrainStep> {
     let mut steps = Vec::new();
     for &method in methods {
-        if method == Method::Expert || MethodCheckpoints::resolve(method, models, task).is_ok() {
+        if method == Method::Expert {
             continue;
         }
+        let replaces_shipped = match MethodCheckpoints::resolve(method, models, task) {
+            Ok(_) => match shipped_stale(method, models, task) {
+                None => continue,
+                stale => stale,
+            },
+            Err(_) => None,
+        };
         let dir = method.dir(into, task);
-        let commands: Vec<String> =
-            method.train_command(models, task, &dir).split(';').map(|c| c.trim().to_string()).collect();
+        let commands = commands_of(&method.train_command(models, task, &dir));
         let stale = match recorded_commands(&dir) {
             Some((file, recorded)) if recorded != commands => Some(format!(
                 "{} records `{}`, the experiment needs `{}`",
@@ -133,7 +172,7 @@ pub fn plan(methods: &[Method], models: &Path, into: &Path, task: &str) -> Vec<T
                 }
             }
         }
-        steps.push(TrainStep { method, dir, commands, data, stale });
+        steps.push(TrainStep { method, dir, commands, data, stale, replaces_shipped });
     }
     steps
 }
@@ -159,6 +198,9 @@ impl Runner {
     pub fn train(&self, step: &TrainStep, task: &str) -> anyhow::Result<()> {
         for set in &step.data {
             self.collect(set)?;
+        }
+        if let Some(why) = &step.replaces_shipped {
+            eprintln!("{why}: training it into {}", step.dir.display());
         }
         if let Some(why) = &step.stale {
             let aside = set_aside(&step.dir)?;
@@ -259,14 +301,65 @@ mod tests {
 
     const SHIPPED: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../models");
 
+    /// A models directory holding the shipped FALCON run of `task` (its metadata: planning reads no weights) and,
+    /// for each `(method, commands)`, that method's checkpoints recording `commands` (`;` between the sides).
+    fn models_with(task: &str, shipped: &[(Method, &str)]) -> tempfile::TempDir {
+        use falcon_policy::checkpoint::{CheckpointMeta, META_FILE};
+        let root = tempfile::tempdir().unwrap();
+        let falcon = Path::new(SHIPPED).join(task);
+        let copy_meta = |to: &Path, side: &str, command: Option<&str>| {
+            std::fs::create_dir_all(to.join(side)).unwrap();
+            let mut meta = CheckpointMeta::read(&falcon.join(side)).unwrap();
+            if let Some(c) = command {
+                meta.training.command = c.to_string();
+            }
+            std::fs::write(to.join(side).join(META_FILE), serde_json::to_string(&meta).unwrap()).unwrap();
+        };
+        let copy_coordinator = |to: &Path| {
+            let file = falcon_coordinator::model::checkpoint::META_FILE;
+            std::fs::create_dir_all(to.join("coordinator")).unwrap();
+            std::fs::copy(falcon.join("coordinator").join(file), to.join("coordinator").join(file)).unwrap();
+        };
+        let into = Method::Falcon.dir(root.path(), task);
+        copy_meta(&into, "arm", None);
+        copy_meta(&into, "base", None);
+        copy_coordinator(&into);
+        for (method, commands) in shipped {
+            let dir = method.dir(root.path(), task);
+            let commands = commands_of(commands);
+            match method {
+                Method::NoZt => {
+                    copy_meta(&dir, "arm", Some(&commands[0]));
+                    copy_meta(&dir, "base", Some(&commands[1]));
+                }
+                _ => {
+                    copy_meta(&dir, "arm", Some(&commands[0]));
+                    copy_meta(&dir, "base", Some(&commands[0]));
+                    copy_coordinator(&dir);
+                }
+            }
+        }
+        root
+    }
+
+    /// The shipped FALCON run's training command for `task`.
+    fn falcon_command(task: &str) -> String {
+        Method::Falcon.recorded_training(&Path::new(SHIPPED).join(task)).unwrap().remove(0)
+    }
+
     #[test]
     fn the_committed_recipes_collect_every_set_a_missing_method_trains_on() {
         let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
         let recipes = Recipes::load(&root.join(RECIPES_FILE)).unwrap();
         let into = Path::new("runs/models");
         for task in ["t1", "t2"] {
-            let steps = plan(&Method::ALL, Path::new(SHIPPED), into, task);
-            assert!(!steps.is_empty(), "{task}: the shipped models hold every method; nothing to train");
+            // Beside the shipped FALCON run alone, every other method is to train.
+            let models = models_with(task, &[]);
+            let steps = plan(&Method::ALL, models.path(), into, task);
+            let methods: Vec<Method> = steps.iter().map(|s| s.method).collect();
+            let expected: Vec<Method> =
+                Method::ALL.into_iter().filter(|m| !matches!(m, Method::Falcon | Method::Expert)).collect();
+            assert_eq!(methods, expected, "{task}");
             for step in steps {
                 for set in &step.data {
                     recipes.command(set).unwrap();
@@ -276,66 +369,122 @@ mod tests {
     }
 
     #[test]
-    fn shipped_methods_are_not_retrained_and_the_baselines_get_the_falcon_run_budget() {
+    fn the_baselines_get_the_falcon_run_budget_and_the_pair_its_episodes() {
         let into = Path::new("runs/models");
-        let steps = plan(&Method::ALL, Path::new(SHIPPED), into, "t2");
-        let methods: Vec<Method> = steps.iter().map(|s| s.method).collect();
-        // models/ ships FALCON, its ablations, ACT and the decoupled pair for Task 2.
-        assert_eq!(methods, [Method::Cdp, Method::LatentTom]);
+        let models = models_with("t2", &[]);
+        let steps = plan(&[Method::Cdp, Method::NoZt], models.path(), into, "t2");
         let cdp = &steps[0];
         assert_eq!(cdp.dir, into.join("cdp/t2"));
+        let falcon = falcon_command("t2");
+        let budget = |flag: &str| flag_values(&falcon, flag).first().map(|v| format!("{flag} {v}")).unwrap();
+        let (steps_flag, seed_flag) = (budget("--steps"), budget("--seed"));
         assert_eq!(
             cdp.commands,
             [format!(
-                "falcon train-cdp --data demos/t2-64 demos/t2-64-dart --out runs/models/cdp/t2 --model {} --steps \
-                 6000 --seed 0",
+                "falcon train-cdp --data demos/t2-64 demos/t2-64-dart --out runs/models/cdp/t2 --model {} \
+                 {steps_flag} {seed_flag}",
                 falcon_eval::experiment::method::CDP_MODEL
             )]
         );
         assert_eq!(cdp.data, ["demos/t2-64", "demos/t2-64-dart"]);
-        // Task 1 lacks its ablations too; they add FALCON's arm-only set.
-        let t1 = plan(&[Method::FalconNoCl], Path::new(SHIPPED), into, "t1");
-        assert_eq!(t1.len(), 1);
+        assert_eq!(cdp.replaces_shipped, None);
+        // The decoupled pair without z_t: each side alone, on FALCON's episodes with its budget.
+        assert_eq!(
+            steps[1].commands,
+            [
+                format!("falcon train-policy --side arm --data demos/t2-64 demos/t2-64-dart --out runs/models/no-zt/t2/arm {steps_flag} {seed_flag}"),
+                format!("falcon train-policy --side base --data demos/t2-64 demos/t2-64-dart --out runs/models/no-zt/t2/base {steps_flag} {seed_flag}"),
+            ]
+        );
+        // Task 1's ablations add FALCON's arm-only set; so does the pair's arm, with FALCON's arm crop.
+        let models = models_with("t1", &[]);
+        let t1 = plan(&[Method::FalconNoCl, Method::NoZt], models.path(), into, "t1");
         assert!(t1[0].commands[0].ends_with("--no-contrastive"), "{:?}", t1[0].commands);
         assert_eq!(t1[0].data.last().map(String::as_str), Some("demos/t1-64-p0-armdart"));
+        let (arm, base) = (&t1[1].commands[0], &t1[1].commands[1]);
+        assert!(arm.contains("demos/t1-64-p0-armdart") && arm.ends_with("--crop 56"), "{arm}");
+        assert!(!base.contains("demos/t1-64-p0-armdart") && !base.contains("--crop"), "{base}");
+    }
+
+    #[test]
+    fn a_shipped_method_is_retrained_only_when_it_records_other_commands_than_needed() {
+        let into = Path::new("runs/models");
+        let falcon = falcon_command("t2");
+        // The same training written another way (flags reordered, another --out and program path): current.
+        let same = format!("./falcon-bin {} --no-contrastive", with_out(&falcon, Path::new("elsewhere"))).replacen(
+            "./falcon-bin falcon",
+            "./falcon-bin",
+            1,
+        );
+        let reordered = {
+            let (head, tail) = same.split_at(same.find(" --seed").unwrap());
+            format!("{head} --no-contrastive {}", tail.replace(" --no-contrastive", ""))
+        };
+        let models = models_with("t2", &[(Method::FalconNoCl, &reordered)]);
+        assert_eq!(shipped_stale(Method::FalconNoCl, models.path(), "t2"), None, "{reordered}");
+        assert!(plan(&[Method::FalconNoCl], models.path(), into, "t2").is_empty());
+        // Trained with another budget: trained again into `into`, saying why.
+        let steps = flag_values(&falcon, "--steps")[0];
+        let other = format!("{falcon} --no-contrastive").replace(&format!("--steps {steps}"), "--steps 17");
+        let models = models_with("t2", &[(Method::FalconNoCl, &other)]);
+        let plan = plan(&[Method::FalconNoCl], models.path(), into, "t2");
+        assert_eq!(plan.len(), 1);
+        assert_eq!(plan[0].dir, into.join("falcon-no-cl/t2"));
+        assert!(plan[0].commands[0].contains(&format!("--steps {steps}")), "{:?}", plan[0].commands);
+        let why = plan[0].replaces_shipped.clone().expect("stale");
+        assert!(why.contains("--steps 17") && why.contains("falcon-no-cl/t2 was trained with"), "{why}");
+        // A pair whose base side was trained on other episodes is stale too.
+        let pair = plan_commands(Method::NoZt, "t2");
+        let models = models_with("t2", &[(Method::NoZt, &pair.join("; "))]);
+        assert_eq!(shipped_stale(Method::NoZt, models.path(), "t2"), None);
+        let models = models_with("t2", &[(Method::NoZt, &format!("{}; {} demos/extra", pair[0], pair[1]))]);
+        assert!(shipped_stale(Method::NoZt, models.path(), "t2").unwrap().contains("demos/extra"));
+    }
+
+    /// The commands `method` trains with beside the shipped FALCON run of `task`.
+    fn plan_commands(method: Method, task: &str) -> Vec<String> {
+        let models = models_with(task, &[]);
+        plan(&[method], models.path(), Path::new("x"), task).remove(0).commands
     }
 
     #[test]
     fn a_finished_method_is_skipped_by_its_mark() {
         let into = tempfile::tempdir().unwrap();
+        let models = models_with("t2", &[]);
         let dir = Method::Cdp.dir(into.path(), "t2");
         std::fs::create_dir_all(&dir).unwrap();
-        assert_eq!(plan(&[Method::Cdp], Path::new(SHIPPED), into.path(), "t2").len(), 1, "no mark: still to train");
+        assert_eq!(plan(&[Method::Cdp], models.path(), into.path(), "t2").len(), 1, "no mark: still to train");
         std::fs::write(dir.join(TRAINED_FILE), "{}").unwrap();
-        assert!(plan(&[Method::Cdp], Path::new(SHIPPED), into.path(), "t2").is_empty(), "a mark of an older run");
+        assert!(plan(&[Method::Cdp], models.path(), into.path(), "t2").is_empty(), "a mark of an older run");
     }
 
     #[test]
     fn a_method_trained_or_started_with_other_commands_is_set_aside_and_trained_again() {
         let into = tempfile::tempdir().unwrap();
+        let models = models_with("t2", &[]);
         let dir = Method::Cdp.dir(into.path(), "t2");
         std::fs::create_dir_all(&dir).unwrap();
-        let needed = plan(&[Method::Cdp], Path::new(SHIPPED), into.path(), "t2").remove(0).commands;
+        let needed = plan(&[Method::Cdp], models.path(), into.path(), "t2").remove(0).commands;
         let record = |file: &str, commands: &[String]| {
             std::fs::write(dir.join(file), serde_json::json!({ "commands": commands, "train_s": 1.0 }).to_string())
                 .unwrap()
         };
         // Trained with the commands needed: skipped.
         record(TRAINED_FILE, &needed);
-        assert!(plan(&[Method::Cdp], Path::new(SHIPPED), into.path(), "t2").is_empty());
+        assert!(plan(&[Method::Cdp], models.path(), into.path(), "t2").is_empty());
         // Trained on other demonstrations: trained again, after the old run is set aside.
         let other = vec![needed[0].replace("demos/t2-64-dart", "demos/t2-old-dart")];
         record(TRAINED_FILE, &other);
-        let step = plan(&[Method::Cdp], Path::new(SHIPPED), into.path(), "t2").remove(0);
+        let step = plan(&[Method::Cdp], models.path(), into.path(), "t2").remove(0);
         let why = step.stale.clone().expect("stale");
         assert!(why.contains("demos/t2-old-dart") && why.contains(TRAINED_FILE), "{why}");
         // Started with other commands and interrupted: not resumed either.
         std::fs::remove_file(dir.join(TRAINED_FILE)).unwrap();
         record(STARTED_FILE, &other);
-        assert!(plan(&[Method::Cdp], Path::new(SHIPPED), into.path(), "t2").remove(0).stale.is_some());
+        assert!(plan(&[Method::Cdp], models.path(), into.path(), "t2").remove(0).stale.is_some());
         // Started with the commands needed: resumed.
         record(STARTED_FILE, &needed);
-        assert_eq!(plan(&[Method::Cdp], Path::new(SHIPPED), into.path(), "t2").remove(0).stale, None);
+        assert_eq!(plan(&[Method::Cdp], models.path(), into.path(), "t2").remove(0).stale, None);
         // Setting aside never overwrites an earlier one.
         assert_eq!(set_aside(&dir).unwrap(), PathBuf::from(format!("{}.superseded", dir.display())));
         std::fs::create_dir_all(&dir).unwrap();

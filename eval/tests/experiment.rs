@@ -61,6 +61,7 @@ fn experts_run_the_protocol_resume_for_free_and_repeat_exactly() {
         wall_s: fresh.wall_s,
         trials_run: fresh.ran,
         machine: "test CPU, AVX2".into(),
+        stale_checkpoints: vec!["models/act/t2 was trained with `falcon train-act --steps 2400`".into()],
     };
     let written = experiment::write_outputs(&dir, &exp, &fresh, &provenance).unwrap();
     let names: Vec<String> = written.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
@@ -69,6 +70,7 @@ fn experts_run_the_protocol_resume_for_free_and_repeat_exactly() {
     assert!(md.contains("| center | Navigation | 100 (1/1) |"), "{md}");
     assert!(md.contains("falcon eval --task t2 --method expert"), "{md}");
     assert!(md.contains("Machine: test CPU, AVX2"), "{md}");
+    assert!(md.contains("Stale checkpoints") && md.contains("- models/act/t2 was trained with"), "{md}");
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).unwrap()).unwrap();
     assert_eq!(json["provenance"]["trials_run"], 2);

@@ -125,10 +125,30 @@ impl Method {
             Method::Falcon => falcon,
             Method::FalconNoCl => format!("{falcon} --no-contrastive"),
             Method::FalconNoPhaseCl => format!("{falcon} --no-contrastive --no-phase"),
-            Method::NoZt => format!(
-                "falcon train-policy --side arm {data} --out {0}/arm; falcon train-policy --side base {data} --out {0}/base",
-                dir.display()
-            ),
+            Method::NoZt => {
+                // Each side alone on the episodes FALCON trains it on (the arm also on FALCON's arm-only ones),
+                // with FALCON's budget, seed and crops: the pair differs from FALCON only by the missing z_t.
+                let values = |flag: &str| flag_values(&falcon, flag);
+                let both = values("--data");
+                let arm_data: Vec<&str> = both.iter().chain(&values("--arm-only-data")).copied().collect();
+                let side = |side: &str, data: &[&str], crop_flag: &str| {
+                    let mut command = format!(
+                        "falcon train-policy --side {side} --data {} --out {}/{side}",
+                        data.join(" "),
+                        dir.display()
+                    );
+                    for flag in ["--steps", "--seed"] {
+                        if let Some(v) = values(flag).first() {
+                            command.push_str(&format!(" {flag} {v}"));
+                        }
+                    }
+                    if let Some(v) = values(crop_flag).first() {
+                        command.push_str(&format!(" --crop {v}"));
+                    }
+                    command
+                };
+                format!("{}; {}", side("arm", &arm_data, "--arm-crop"), side("base", &both, "--base-crop"))
+            }
             Method::Cdp | Method::Act | Method::LatentTom => {
                 let values = |flag: &str| flag_values(&falcon, flag);
                 // The episodes FALCON trains both sides on, its budget and seed. Its arm-only episodes stay out:
@@ -164,6 +184,58 @@ impl Method {
             Method::Expert => String::new(),
         }
     }
+}
+
+impl Method {
+    /// The training commands the method's checkpoints in `dir` record, one per command of
+    /// [`Method::train_command`] (the decoupled pair trains its sides one after the other).
+    pub fn recorded_training(self, dir: &Path) -> anyhow::Result<Vec<String>> {
+        let files: Vec<PathBuf> = match self {
+            Method::Cdp | Method::Act => vec![dir.join(self.centralized_meta_file().expect("centralized"))],
+            Method::NoZt => {
+                ["arm", "base"].iter().map(|s| dir.join(s).join(falcon_policy::checkpoint::META_FILE)).collect()
+            }
+            // One joint run writes both sides (and the coordinator); the arm's record names it.
+            Method::Falcon | Method::FalconNoCl | Method::FalconNoPhaseCl | Method::LatentTom => {
+                vec![dir.join("arm").join(falcon_policy::checkpoint::META_FILE)]
+            }
+            Method::Expert => Vec::new(),
+        };
+        files.iter().map(|f| recorded_training_command(f)).collect()
+    }
+}
+
+/// `training.command` of a checkpoint's metadata file (every checkpoint format records it there).
+fn recorded_training_command(file: &Path) -> anyhow::Result<String> {
+    let text = std::fs::read_to_string(file).with_context(|| format!("cannot read {}", file.display()))?;
+    let meta: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", file.display()))?;
+    meta["training"]["command"]
+        .as_str()
+        .map(str::to_string)
+        .with_context(|| format!("{} records no `training.command`", file.display()))
+}
+
+/// Whether two training command lines train the same thing: the same subcommand with the same flags and values,
+/// whatever the program's path, the flags' order, `--out` and `--resume`.
+pub fn same_training(a: &str, b: &str) -> bool {
+    fn normalized(command: &str) -> Vec<Vec<&str>> {
+        // Split at the flags: the first group is the program and its subcommand, each other a flag and its values.
+        let mut groups: Vec<Vec<&str>> = vec![Vec::new()];
+        for word in command.split_whitespace() {
+            if word.starts_with("--") {
+                groups.push(Vec::new());
+            }
+            groups.last_mut().expect("one group").push(word);
+        }
+        if let Some(program) = groups[0].first_mut() {
+            *program = "falcon";
+        }
+        groups.retain(|g| g[0] != "--out" && g[0] != "--resume");
+        groups[1..].sort();
+        groups
+    }
+    normalized(a) == normalized(b)
 }
 
 /// The CDP configuration the experiments train (6.85 M parameters), relative to the repository root.
@@ -339,6 +411,17 @@ mod tests {
         }
         let err = Method::parse("falcom").unwrap_err().to_string();
         assert!(err.starts_with("unknown method `falcom`"), "{err}");
+    }
+
+    #[test]
+    fn training_commands_compare_by_subcommand_flags_and_values() {
+        let a = "falcon train --task t2 --data d1 d2 --out models/t2 --steps 6000 --seed 0";
+        assert!(same_training(a, "./bin/falcon train --seed 0 --task t2 --data d1 d2 --steps 6000 --out x --resume"));
+        assert!(!same_training(a, "falcon train --task t2 --data d1 d2 --out models/t2 --steps 2400 --seed 0"));
+        assert!(!same_training(a, "falcon train --task t2 --data d2 d1 --out models/t2 --steps 6000 --seed 0"));
+        assert!(!same_training(a, "falcon train --task t2 --data d1 d2 --out models/t2 --steps 6000"));
+        assert!(!same_training(a, "falcon train-cdp --task t2 --data d1 d2 --steps 6000 --seed 0"));
+        assert!(!same_training(a, &format!("{a} --no-contrastive")));
     }
 
     #[test]

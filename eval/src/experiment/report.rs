@@ -21,6 +21,9 @@ pub struct Provenance {
     /// The CPU the trials ran on: the policies' floating-point results follow its vector instructions (the
     /// matrix kernels pick AVX-512 or AVX2 at run time), so the same seeds give the same table on the same CPU.
     pub machine: String,
+    /// Checkpoints scored although they record other training commands than the experiment derives (see
+    /// `falcon eval --train-into`): why each one is stale. The tables say so under them.
+    pub stale_checkpoints: Vec<String>,
 }
 
 /// One (method, region, stage) count.
@@ -179,6 +182,12 @@ impl Results {
         for (method, hashes) in &provenance.checkpoints {
             let list: Vec<String> = hashes.iter().map(|(p, h)| format!("{p} {h}")).collect();
             out.push_str(&format!("- {method}: {}\n", list.join(", ")));
+        }
+        if !provenance.stale_checkpoints.is_empty() {
+            out.push_str("\nStale checkpoints (trained with other commands than the experiment needs):\n");
+            for why in &provenance.stale_checkpoints {
+                out.push_str(&format!("- {why}\n"));
+            }
         }
         out
     }
