@@ -441,6 +441,33 @@ mod tests {
         assert!(shipped_stale(Method::NoZt, models.path(), "t2").unwrap().contains("demos/extra"));
     }
 
+    /// The shipped checkpoints trained with other commands than the experiment derives from the shipped FALCON
+    /// runs, as models/README.md lists them: retraining one (or FALCON) changes this list and the README.
+    const KNOWN_STALE: [(&str, Method); 5] = [
+        ("t1", Method::NoZt),
+        ("t2", Method::Act),
+        ("t2", Method::NoZt),
+        ("t2", Method::FalconNoPhaseCl),
+        ("t2", Method::FalconNoCl),
+    ];
+
+    #[test]
+    fn the_shipped_checkpoints_stale_against_the_shipped_falcon_runs_are_the_known_ones() {
+        let models = Path::new(SHIPPED);
+        let mut stale = Vec::new();
+        for task in ["t1", "t2"] {
+            for method in Method::ALL {
+                if MethodCheckpoints::resolve(method, models, task).is_ok() {
+                    if let Some(why) = shipped_stale(method, models, task) {
+                        stale.push(((task, method), why));
+                    }
+                }
+            }
+        }
+        let found: Vec<(&str, Method)> = stale.iter().map(|(k, _)| *k).collect();
+        assert_eq!(found, KNOWN_STALE, "{stale:#?}");
+    }
+
     /// The commands `method` trains with beside the shipped FALCON run of `task`.
     fn plan_commands(method: Method, task: &str) -> Vec<String> {
         let models = models_with(task, &[]);
