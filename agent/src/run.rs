@@ -46,7 +46,7 @@ pub fn run<S: Side>(rt: Runtime, driver: Driver<S>) -> anyhow::Result<()> {
         }),
         _ => None,
     };
-    let mut side = SideControl::<S>::new(&rt.config, control, Inference::for_clock(rt.config.clock.source))?;
+    let mut side = SideControl::<S>::new(&rt.config, control, Inference::for_clock(&rt.config.clock))?;
     let mut pacer = Pacer::new(&clock, S::driver_hz(&rt.config));
     let mut latent_gate = LatentGate::new(&rt.config, &clock);
     let mut last_status = Instant::now() - Duration::from_secs(1);

@@ -48,15 +48,27 @@ pub enum Inference {
     /// Within the tick that asked for it (simulated clock): simulated time does not advance while the policy
     /// thinks, so the chunk belongs to the tick of its observation and a run is deterministic.
     InTick,
+    /// At the next tick (simulated clock): the chunk asked for at tick t is awaited at tick t + 1 and acts from
+    /// there, as `Background` on a wall clock when inference is faster than a tick; deterministic too.
+    NextTick,
 }
 
 impl Inference {
     /// The mode a program's clock calls for.
-    pub fn for_clock(source: falcon_common::config::ClockSource) -> Self {
-        match source {
-            falcon_common::config::ClockSource::Wall => Inference::Background,
-            falcon_common::config::ClockSource::Sim => Inference::InTick,
+    pub fn for_clock(clock: &falcon_common::config::ClockConfig) -> Self {
+        use falcon_common::config::{ClockSource, SimInference};
+        match (clock.source, clock.sim_inference) {
+            (ClockSource::Wall, _) => Inference::Background,
+            (ClockSource::Sim, SimInference::InTick) => Inference::InTick,
+            (ClockSource::Sim, SimInference::NextTick) => Inference::NextTick,
         }
+    }
+
+    /// The mode of a simulated clock (in-process runs) as `clock.sim_inference` sets it.
+    pub fn on_sim_clock(clock: &falcon_common::config::ClockConfig) -> Self {
+        let sim =
+            falcon_common::config::ClockConfig { source: falcon_common::config::ClockSource::Sim, ..clock.clone() };
+        Inference::for_clock(&sim)
     }
 }
 
@@ -145,6 +157,12 @@ impl<O: Clone + Send + 'static, A: Clone + Send + 'static> PolicyRunner<O, A> {
         while let Ok(resp) = self.responses.try_recv() {
             self.receive(resp, tick);
         }
+        if self.inference == Inference::NextTick && self.in_flight {
+            match self.responses.recv() {
+                Ok(resp) => self.receive(resp, tick),
+                Err(_) => self.in_flight = false,
+            }
+        }
         if self.inference == Inference::InTick && self.queue.needs_refill() && !self.in_flight && self.request(tick) {
             match self.responses.recv() {
                 Ok(resp) => self.receive(resp, tick),
@@ -152,7 +170,8 @@ impl<O: Clone + Send + 'static, A: Clone + Send + 'static> PolicyRunner<O, A> {
             }
         }
         let action = self.queue.pop(tick);
-        if self.inference == Inference::Background && self.queue.needs_refill() && !self.in_flight {
+        let asks_after = matches!(self.inference, Inference::Background | Inference::NextTick);
+        if asks_after && self.queue.needs_refill() && !self.in_flight {
             self.request(tick);
         }
         action
@@ -342,6 +361,18 @@ mod tests {
         }
         let (t, a) = got.expect("a chunk landed");
         assert_eq!(a, t.min(7), "the action of the current tick, overdue ones skipped");
+    }
+
+    #[test]
+    fn next_tick_inference_acts_from_the_tick_after_its_observation_as_on_a_wall_clock() {
+        let (mut r, windows) = runner(Inference::NextTick);
+        let actions: Vec<Option<u64>> = (0..16).map(|t| r.tick(t, t)).collect();
+        assert_eq!(actions[0], None, "the first tick waits for the first chunk");
+        assert_eq!(actions[1..8], (1..8).map(Some).collect::<Vec<_>>(), "the chunk of tick 0, from its second action");
+        assert_eq!(actions[8], Some(701), "planned at tick 7, when the chunk ran out; its first action is superseded");
+        assert_eq!(actions[15], Some(1401));
+        assert_eq!(windows.lock().unwrap()[..], [vec![0, 0], vec![6, 7], vec![13, 14]]);
+        assert_eq!((r.warmup_ticks(), r.superseded(), r.skipped_late(), r.underruns()), (1, 2, 0, 0));
     }
 
     #[test]

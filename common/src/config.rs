@@ -106,11 +106,45 @@ pub enum ClockSource {
 #[serde(deny_unknown_fields, default)]
 pub struct ClockConfig {
     pub source: ClockSource,
+    /// When a chunk asked for on a simulated clock (lockstep, in-process evaluation) lands; a wall clock
+    /// lands it when inference ends.
+    pub sim_inference: SimInference,
 }
 
 impl Default for ClockConfig {
     fn default() -> Self {
-        Self { source: ClockSource::Wall }
+        Self { source: ClockSource::Wall, sim_inference: SimInference::InTick }
+    }
+}
+
+/// When a policy's chunk lands on a simulated clock.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SimInference {
+    /// In the tick that asked: simulated time stands still while the policy thinks, so a plan acts on the tick
+    /// of its observation (no latency).
+    #[default]
+    InTick,
+    /// At the next policy tick, as a wall clock lands it when inference takes less than a tick (the deployed
+    /// agents: 21-39 ms against 100 ms): a plan acts from the tick after its observation, as deployed.
+    NextTick,
+}
+
+impl SimInference {
+    /// The config's spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            SimInference::InTick => "in-tick",
+            SimInference::NextTick => "next-tick",
+        }
+    }
+
+    pub fn parse(name: &str) -> anyhow::Result<SimInference> {
+        match name {
+            "in-tick" => Ok(SimInference::InTick),
+            "next-tick" => Ok(SimInference::NextTick),
+            _ => anyhow::bail!("unknown inference timing `{name}`: in-tick or next-tick"),
+        }
     }
 }
 

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use crate::train_missing::shipped_stale;
 use anyhow::Context;
 use clap::Args;
-use falcon_common::config::FalconConfig;
+use falcon_common::config::{FalconConfig, SimInference};
 use falcon_eval::experiment::{
     self, Execution, Experiment, Method, MethodCheckpoints, Protocol, Provenance, TrialStore,
 };
@@ -61,6 +61,10 @@ pub struct EvalArgs {
     /// --models, else from DIR. Hours on a CPU; every step resumes where an interrupted run stopped.
     #[arg(long, value_name = "DIR")]
     pub train_into: Option<PathBuf>,
+    /// When a policy's chunk lands on the simulated clock: `in-tick` (the tick that asked; no latency) or
+    /// `next-tick` (the next policy tick, as on the deployed agents' wall clock). Default: `clock.sim_inference`.
+    #[arg(long, value_name = "TIMING")]
+    pub sim_inference: Option<String>,
 }
 
 pub fn run(args: &EvalArgs, config: &FalconConfig) -> anyhow::Result<()> {
@@ -120,7 +124,15 @@ pub fn run(args: &EvalArgs, config: &FalconConfig) -> anyhow::Result<()> {
         !(args.distributed && methods.iter().any(|m| m.method == Method::Expert)),
         "--distributed runs the agent programs; the `expert` method has none (run it in-process)"
     );
-    let experiment = Experiment { task, methods, protocol, execution };
+    let inference = match &args.sim_inference {
+        Some(name) => SimInference::parse(name).context("--sim-inference")?,
+        None => config.clock.sim_inference,
+    };
+    // The distributed programs read the timing from the configuration they are given.
+    let mut config = config.clone();
+    config.clock.sim_inference = inference;
+    let config = &config;
+    let experiment = Experiment { task, methods, protocol, execution, inference };
     let default_out = match execution {
         Execution::InProcess => experiment.task.id.clone(),
         Execution::Distributed => format!("{}-distributed", experiment.task.id),
@@ -168,6 +180,7 @@ pub fn run(args: &EvalArgs, config: &FalconConfig) -> anyhow::Result<()> {
         trials_run: outcome.ran,
         machine: crate::machine::describe(),
         stale_checkpoints,
+        inference: inference.name().to_string(),
     };
     let results = experiment.results(&outcome.records);
     println!("{} stage-wise success (%), {} trials per region:", experiment.task.id.to_uppercase(), args.trials);

@@ -17,6 +17,7 @@ fn experts(regions: &[&str], trials: u64) -> Experiment {
         methods: vec![expert],
         protocol: Protocol { regions: regions.iter().map(|r| r.to_string()).collect(), trials, first_seed: 3000 },
         execution: Execution::InProcess,
+        inference: falcon_common::config::SimInference::InTick,
     }
 }
 
@@ -61,6 +62,7 @@ fn experts_run_the_protocol_resume_for_free_and_repeat_exactly() {
         wall_s: fresh.wall_s,
         trials_run: fresh.ran,
         machine: "test CPU, AVX2".into(),
+        inference: "in-tick".into(),
         stale_checkpoints: vec!["models/act/t2 was trained with `falcon train-act --steps 2400`".into()],
     };
     let written = experiment::write_outputs(&dir, &exp, &fresh, &provenance).unwrap();
@@ -69,7 +71,7 @@ fn experts_run_the_protocol_resume_for_free_and_repeat_exactly() {
     let md = std::fs::read_to_string(dir.join("results.md")).unwrap();
     assert!(md.contains("| center | Navigation | 100 (1/1) |"), "{md}");
     assert!(md.contains("falcon eval --task t2 --method expert"), "{md}");
-    assert!(md.contains("Machine: test CPU, AVX2"), "{md}");
+    assert!(md.contains("Machine: test CPU, AVX2") && md.contains("Inference timing: in-tick"), "{md}");
     assert!(md.contains("Stale checkpoints") && md.contains("- models/act/t2 was trained with"), "{md}");
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).unwrap()).unwrap();
@@ -95,6 +97,7 @@ fn an_interrupted_run_resumes_with_the_trials_it_had_not_finished() {
         duration_s: 1.0,
         path: Vec::new(),
         execution: "in-process".into(),
+        inference: "in-tick".into(),
     };
     // The third trial fails (a crash, an interrupt): the two before it are stored.
     let calls = AtomicUsize::new(0);
@@ -138,5 +141,8 @@ fn an_interrupted_run_resumes_with_the_trials_it_had_not_finished() {
     // A trial stored for other checkpoints does not count for these: it runs again.
     let (calls, _) = resume(&|done| done[0].checkpoints = "another".into());
     assert_eq!(calls, 1);
+    // Nor one whose chunks landed at another time (`clock.sim_inference`).
+    let (calls, _) = resume(&|done| done.iter_mut().for_each(|r| r.inference = "next-tick".into()));
+    assert_eq!(calls, 6);
     std::fs::remove_dir_all(&dir).ok();
 }

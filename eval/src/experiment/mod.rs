@@ -14,7 +14,7 @@ use anyhow::Context;
 use falcon_agent::diffusion::DiffusionPolicy;
 use falcon_agent_arm::ArmSide;
 use falcon_agent_base::BaseSide;
-use falcon_common::config::FalconConfig;
+use falcon_common::config::{FalconConfig, SimInference};
 use falcon_sim::sim::EpisodeSpec;
 use falcon_sim::task::TaskDef;
 
@@ -74,6 +74,9 @@ pub struct Experiment {
     pub methods: Vec<MethodCheckpoints>,
     pub protocol: Protocol,
     pub execution: Execution,
+    /// When a policy's chunk lands on the simulated clock (`clock.sim_inference`): in the tick that asked, or
+    /// in the next one as on the deployed agents' wall clock. A stored trial counts only for its own.
+    pub inference: SimInference,
 }
 
 impl Experiment {
@@ -107,6 +110,7 @@ impl Experiment {
             && record.seed == trial.seed
             && record.checkpoints == self.checkpoints(trial.method).fingerprint()
             && record.execution == self.execution.name()
+            && record.inference == self.inference.name()
     }
 
     /// How many of the plan's trials `done` already holds.
@@ -118,6 +122,9 @@ impl Experiment {
     pub fn run_trial(&self, trial: &Trial, config: &FalconConfig) -> anyhow::Result<TrialRecord> {
         anyhow::ensure!(self.execution == Execution::InProcess, "run_trial runs trials in this process");
         let ck = self.checkpoints(trial.method);
+        let mut config = config.clone();
+        config.clock.sim_inference = self.inference;
+        let config = &config;
         let spec = EpisodeSpec { task: self.task.clone(), region: trial.region.clone(), seed: trial.seed };
         let run = match trial.method {
             Method::Expert => run_episode(&spec, config, ck.image_size, SideBy::Expert, SideBy::Expert, None)?,
@@ -168,6 +175,7 @@ impl Experiment {
             duration_s: report.duration_s,
             path,
             execution: self.execution.name().into(),
+            inference: self.inference.name().into(),
         }
     }
 

@@ -24,6 +24,8 @@ pub struct Provenance {
     /// Checkpoints scored although they record other training commands than the experiment derives (see
     /// `falcon eval --train-into`): why each one is stale. The tables say so under them.
     pub stale_checkpoints: Vec<String>,
+    /// When the policies' chunks landed on the simulated clock (`clock.sim_inference`).
+    pub inference: String,
 }
 
 /// One (method, region, stage) count.
@@ -175,9 +177,14 @@ impl Results {
         out.push_str("\nTask success (%), per region:\n\n");
         out.push_str(&self.success_table());
         out.push_str(&format!(
-            "\nCommand: `{}`\n\nGit revision: {}\n\nMachine: {}\n\nWall time: {:.0} s ({} trials run by this invocation)\n\n\
-             Checkpoints:\n",
-            provenance.command, provenance.git_revision, provenance.machine, provenance.wall_s, provenance.trials_run
+            "\nCommand: `{}`\n\nGit revision: {}\n\nMachine: {}\n\nInference timing: {}\n\nWall time: {:.0} s ({} trials run by \
+             this invocation)\n\nCheckpoints:\n",
+            provenance.command,
+            provenance.git_revision,
+            provenance.machine,
+            provenance.inference,
+            provenance.wall_s,
+            provenance.trials_run
         ));
         for (method, hashes) in &provenance.checkpoints {
             let list: Vec<String> = hashes.iter().map(|(p, h)| format!("{p} {h}")).collect();

@@ -28,10 +28,17 @@ pub struct TrialRecord {
     /// How the trial ran: `in-process` or `distributed` (separate processes over Zenoh in lockstep).
     #[serde(default = "in_process")]
     pub execution: String,
+    /// When the policies' chunks landed on the simulated clock: `in-tick` or `next-tick`.
+    #[serde(default = "in_tick")]
+    pub inference: String,
 }
 
 fn in_process() -> String {
     super::Execution::InProcess.name().to_string()
+}
+
+fn in_tick() -> String {
+    falcon_common::config::SimInference::InTick.name().to_string()
 }
 
 /// Rate of the stored trunk path.
@@ -113,6 +120,7 @@ pub(crate) fn record(method: &str, region: &str, trial: u64, stages: &[(&str, bo
         duration_s: 10.0,
         path: vec![[-0.4, 0.1], [1.5, 0.0]],
         execution: "in-process".into(),
+        inference: "in-tick".into(),
     }
 }
 
