@@ -223,8 +223,14 @@ impl Configs {
     fn write(dir: &Path, credentials: &Path, base: &FalconConfig, sim_mode: &str) -> anyhow::Result<Configs> {
         let zenoh_file = credentials.join(format!("{}.json5", falcon_common::transport::ROLE_PLACEHOLDER));
         let router_file = credentials.join(crate::credentials::ROUTER_FILE);
-        // The agents act only on a fresh z_t, as deployed. In lockstep they run on the simulator's clock.
-        let clock = if sim_mode == "lockstep" { "\n[clock]\nsource = \"sim\"\n" } else { "" };
+        // The agents act only on a fresh z_t, as deployed. In lockstep they run on the simulator's clock, their
+        // chunks landing as `clock.sim_inference` says.
+        let clock = match sim_mode {
+            "lockstep" => {
+                format!("\n[clock]\nsource = \"sim\"\nsim_inference = \"{}\"\n", base.clock.sim_inference.name())
+            }
+            _ => String::new(),
+        };
         let toml_path = |p: &Path| toml_string(&p.to_string_lossy());
         let write = |name: &str, require_latent: bool| -> anyhow::Result<PathBuf> {
             let path = dir.join(name);
@@ -530,4 +536,25 @@ fn run_task(
         args.episodes
     );
     Ok(table)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lockstep_programs_get_the_simulated_clock_and_its_inference_timing() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut base = FalconConfig::default();
+        base.clock.sim_inference = falcon_common::config::SimInference::NextTick;
+        let read = |path: &Path| -> FalconConfig { toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap() };
+        let configs = Configs::write(dir.path(), Path::new("creds"), &base, "lockstep").unwrap();
+        for path in [&configs.programs, &configs.programs_without_latent] {
+            let clock = read(path).clock;
+            assert_eq!(clock.source, falcon_common::config::ClockSource::Sim);
+            assert_eq!(clock.sim_inference, falcon_common::config::SimInference::NextTick);
+        }
+        let configs = Configs::write(dir.path(), Path::new("creds"), &base, "realtime").unwrap();
+        assert_eq!(read(&configs.programs).clock.source, falcon_common::config::ClockSource::Wall);
+    }
 }
