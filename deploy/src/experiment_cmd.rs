@@ -88,9 +88,10 @@ pub fn run(args: &EvalArgs, config: &FalconConfig) -> anyhow::Result<()> {
     // With --train-into a stale method is scored from there (just trained with the commands it needs), never from
     // --models; without it, it is scored as it is and the tables name it stale.
     let roots_of = |m: Method| -> &[PathBuf] {
-        match stale.iter().any(|(s, _)| *s == m) && args.train_into.is_some() {
-            true => &roots[1..],
-            false => &roots[..],
+        if args.train_into.is_some() && stale.iter().any(|(s, _)| *s == m) {
+            &roots[1..]
+        } else {
+            &roots[..]
         }
     };
     // Every checkpoint is found and hashed before the first trial, so a missing one stops the run at once; by
