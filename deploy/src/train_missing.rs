@@ -443,13 +443,7 @@ mod tests {
 
     /// The shipped checkpoints trained with other commands than the experiment derives from the shipped FALCON
     /// runs, as models/README.md lists them: retraining one (or FALCON) changes this list and the README.
-    const KNOWN_STALE: [(&str, Method); 5] = [
-        ("t1", Method::NoZt),
-        ("t2", Method::Act),
-        ("t2", Method::NoZt),
-        ("t2", Method::FalconNoPhaseCl),
-        ("t2", Method::FalconNoCl),
-    ];
+    const KNOWN_STALE: [(&str, Method); 3] = [("t1", Method::NoZt), ("t2", Method::Act), ("t2", Method::NoZt)];
 
     #[test]
     fn the_shipped_checkpoints_stale_against_the_shipped_falcon_runs_are_the_known_ones() {
