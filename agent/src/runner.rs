@@ -56,19 +56,18 @@ pub enum Inference {
 impl Inference {
     /// The mode a program's clock calls for.
     pub fn for_clock(clock: &falcon_common::config::ClockConfig) -> Self {
-        use falcon_common::config::{ClockSource, SimInference};
-        match (clock.source, clock.sim_inference) {
-            (ClockSource::Wall, _) => Inference::Background,
-            (ClockSource::Sim, SimInference::InTick) => Inference::InTick,
-            (ClockSource::Sim, SimInference::NextTick) => Inference::NextTick,
+        match clock.source {
+            falcon_common::config::ClockSource::Wall => Inference::Background,
+            falcon_common::config::ClockSource::Sim => Inference::on_sim_clock(clock.sim_inference),
         }
     }
 
-    /// The mode of a simulated clock (in-process runs) as `clock.sim_inference` sets it.
-    pub fn on_sim_clock(clock: &falcon_common::config::ClockConfig) -> Self {
-        let sim =
-            falcon_common::config::ClockConfig { source: falcon_common::config::ClockSource::Sim, ..clock.clone() };
-        Inference::for_clock(&sim)
+    /// The mode of a simulated clock (in-process runs, lockstep) with chunks landing as `timing` says.
+    pub fn on_sim_clock(timing: falcon_common::config::SimInference) -> Self {
+        match timing {
+            falcon_common::config::SimInference::InTick => Inference::InTick,
+            falcon_common::config::SimInference::NextTick => Inference::NextTick,
+        }
     }
 }
 

@@ -75,11 +75,8 @@ pub fn run(args: &EvalArgs, config: &FalconConfig) -> anyhow::Result<()> {
     let asked = args.method.iter().map(|m| Method::parse(m)).collect::<anyhow::Result<Vec<_>>>()?;
     let mut roots = vec![args.models.clone()];
     // Methods whose checkpoints under --models record other training commands than the experiment derives.
-    let stale: Vec<(Method, String)> = Method::ALL
-        .into_iter()
-        .filter(|&m| MethodCheckpoints::resolve(m, &args.models, &task.id).is_ok())
-        .filter_map(|m| shipped_stale(m, &args.models, &task.id).map(|why| (m, why)))
-        .collect();
+    let stale: Vec<(Method, String)> =
+        Method::ALL.into_iter().filter_map(|m| shipped_stale(m, &args.models, &task.id).map(|why| (m, why))).collect();
     if let Some(into) = &args.train_into {
         let wanted = if asked.is_empty() { Method::ALL.to_vec() } else { asked.clone() };
         train_missing(&wanted, &args.models, into, &task.id)?;

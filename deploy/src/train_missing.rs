@@ -93,9 +93,9 @@ pub struct TrainStep {
 
 /// Why the checkpoints of `method` under `models` do not answer the experiment on `task`: they record other
 /// training commands than [`Method::train_command`] derives now, e.g. the FALCON run they are compared with was
-/// retrained with another step budget. `None` when they match (or the method has no checkpoints to train).
+/// retrained with another step budget. `None` when they match, or when the method has no checkpoints there.
 pub fn shipped_stale(method: Method, models: &Path, task: &str) -> Option<String> {
-    if method == Method::Expert {
+    if method == Method::Expert || MethodCheckpoints::resolve(method, models, task).is_err() {
         return None;
     }
     let dir = method.dir(models, task);
@@ -141,13 +141,10 @@ pub fn plan(methods: &[Method], models: &Path, into: &Path, task: &str) -> Vec<T
         if method == Method::Expert {
             continue;
         }
-        let replaces_shipped = match MethodCheckpoints::resolve(method, models, task) {
-            Ok(_) => match shipped_stale(method, models, task) {
-                None => continue,
-                stale => stale,
-            },
-            Err(_) => None,
-        };
+        let replaces_shipped = shipped_stale(method, models, task);
+        if replaces_shipped.is_none() && MethodCheckpoints::resolve(method, models, task).is_ok() {
+            continue; // shipped and current
+        }
         let dir = method.dir(into, task);
         let commands = commands_of(&method.train_command(models, task, &dir));
         let stale = match recorded_commands(&dir) {
@@ -451,10 +448,8 @@ mod tests {
         let mut stale = Vec::new();
         for task in ["t1", "t2"] {
             for method in Method::ALL {
-                if MethodCheckpoints::resolve(method, models, task).is_ok() {
-                    if let Some(why) = shipped_stale(method, models, task) {
-                        stale.push(((task, method), why));
-                    }
+                if let Some(why) = shipped_stale(method, models, task) {
+                    stale.push(((task, method), why));
                 }
             }
         }

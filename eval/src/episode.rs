@@ -321,7 +321,8 @@ impl<S: OperatedSide> Pilot<S> {
     fn new(config: &FalconConfig, by: SideBy<S>, seed: u64) -> anyhow::Result<Self> {
         // Simulated time stands still while the policy thinks: chunks land in the tick that asked, or in the
         // next one as deployed (`clock.sim_inference`).
-        let policy = |p| SideControl::new(config, Control::Policy(p), Inference::on_sim_clock(&config.clock));
+        let policy =
+            |p| SideControl::new(config, Control::Policy(p), Inference::on_sim_clock(config.clock.sim_inference));
         Ok(match by {
             SideBy::Expert => Pilot::Expert(S::driver(config)?),
             SideBy::Policy(p) => Pilot::Policy(policy(p)?, None),
